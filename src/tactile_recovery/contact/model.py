@@ -1,0 +1,168 @@
+"""Compliant point contact at the shell vertices (paper section 6.1.1, Eqs. 28-31).
+
+Per vertex in contact (signed distance ``d < 0`` to an obstacle with outward normal
+``n_obs``, penetration ``delta = -d``, vertex velocity ``v_i``):
+
+* normal force (Eq. 29 as SPEC section 2 reads it, one-sided Kelvin-Voigt):
+  ``f_n = max(0, k delta - c (v_i . n_obs)) n_obs`` -- damping resists approach and
+  separation and the force never pulls. ``damping_model="printed"`` selects the paper's
+  printed ``(k delta - c |v_i . n_obs|) n_obs`` for comparison (it can pull).
+* friction (Eq. 30): ``f_t = -mu |f_n| tanh(|v_t| / v_eps) v_t / |v_t|`` with ``v_t`` the
+  tangential vertex velocity; the tanh regularises Coulomb friction near zero slip.
+* sums (Eq. 31): ``f_c = sum f_i``, ``tau_c = sum (R r_i) x f_i``.
+
+The defaults were chosen so that an unactuated head-on impact of the tensegrity shell
+(two vertices touching) has an effective restitution near the estimator's ``e = 0.8`` and
+lasts about 15 ms at any speed (a linear spring-damper's restitution and duration do not
+depend on speed); ``docs/contact.md`` lists the measured figures.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from ..world.sdf import KIND_NONE, primitive_sdf
+
+DAMPING_MODELS = ("kelvin-voigt", "printed")
+
+
+@dataclass
+class ContactParams:
+    """Per-vertex penalty contact parameters (SI units)."""
+
+    #: Normal stiffness per vertex, N/m.
+    stiffness: float = 7000.0
+    #: Normal damping per vertex, N s/m.
+    damping: float = 5.0
+    #: Coulomb friction coefficient between vertex and obstacle.
+    friction: float = 0.1
+    #: Slip speed (m/s) over which friction ramps up to its Coulomb value (tanh).
+    slip_velocity: float = 0.01
+    #: "kelvin-voigt" (one-sided, SPEC) or "printed" (the paper's Eq. 29 as printed).
+    damping_model: str = "kelvin-voigt"
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        checks = {
+            "stiffness": self.stiffness > 0,
+            "damping": self.damping >= 0,
+            "friction": self.friction >= 0,
+            "slip_velocity": self.slip_velocity > 0,
+        }
+        for key, ok in checks.items():
+            value = getattr(self, key)
+            if not (ok and math.isfinite(value)):
+                bound = ">= 0" if key in ("damping", "friction") else "> 0"
+                raise ValueError(f"contact.{key}: must be a finite number {bound}, got {value}")
+        if self.damping_model not in DAMPING_MODELS:
+            raise ValueError(
+                f"contact.damping_model: {self.damping_model!r} is not one of {list(DAMPING_MODELS)}"
+            )
+
+    def as_array(self) -> np.ndarray:
+        """``[k, c, mu, v_eps, printed]`` as the kernels read it."""
+        printed = 1.0 if self.damping_model == "printed" else 0.0
+        return np.array([self.stiffness, self.damping, self.friction, self.slip_velocity, printed])
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def vertex_contact_force(depth, n0, n1, n2, v0, v1, v2, cp):
+    """Contact force ``(fx, fy, fz)`` on one vertex penetrating ``depth > 0`` (Eqs. 28-30)."""
+    k, c, mu, v_eps, printed = cp[0], cp[1], cp[2], cp[3], cp[4]
+    vn = v0 * n0 + v1 * n1 + v2 * n2
+    if printed != 0.0:
+        fn = k * depth - c * abs(vn)  # Eq. 29 as printed
+    else:
+        fn = max(0.0, k * depth - c * vn)  # Eq. 29, one-sided Kelvin-Voigt
+    f0, f1, f2 = fn * n0, fn * n1, fn * n2
+    t0, t1, t2 = v0 - vn * n0, v1 - vn * n1, v2 - vn * n2
+    vt = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+    if vt > 1e-12:
+        s = -mu * abs(fn) * math.tanh(vt / v_eps) / vt  # Eq. 30, regularised Coulomb
+        f0 += s * t0
+        f1 += s * t1
+        f2 += s * t2
+    return f0, f1, f2
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def shell_contact(p, R, v, w_world, vertices, kinds, groups, prims, n_groups, shell_radius,
+                  cp, ground_group, force, torque, vertex_force, flags, near, best_d, best_n):
+    """Sum the contact forces and torques on the shell (Eq. 31).
+
+    ``p``, ``R``, ``v``, ``w_world``: pose, velocity and world-frame angular velocity.
+    Writes ``force`` (3), ``torque`` (3, world frame, about the centre of mass),
+    ``vertex_force`` (V, 3) and ``flags`` (V; 1 in contact with anything, 2 in contact with
+    the ground); ``near`` (P, bool), ``best_d`` (G) and ``best_n`` (G, 3) are scratch. Each obstacle (group) acts on a vertex at most once: for a compound, the
+    part it penetrates deepest. Broad phase: a primitive farther than the shell radius from
+    the centre cannot touch any vertex (the distances are exact, hence 1-Lipschitz).
+    Returns True when any vertex touches the ground group.
+    """
+    V = vertices.shape[0]
+    P = kinds.shape[0]
+    for i in range(3):
+        force[i] = 0.0
+        torque[i] = 0.0
+    for i in range(V):
+        flags[i] = 0
+        vertex_force[i, 0] = 0.0
+        vertex_force[i, 1] = 0.0
+        vertex_force[i, 2] = 0.0
+    touched_ground = False
+    any_near = False
+    for j in range(P):
+        near[j] = False
+        if kinds[j] != KIND_NONE:
+            dc, _, _, _ = primitive_sdf(kinds[j], prims, j, p[0], p[1], p[2])
+            if dc < shell_radius:
+                near[j] = True
+                any_near = True
+    if not any_near:
+        return False
+    for i in range(V):
+        r0 = R[0, 0] * vertices[i, 0] + R[0, 1] * vertices[i, 1] + R[0, 2] * vertices[i, 2]
+        r1 = R[1, 0] * vertices[i, 0] + R[1, 1] * vertices[i, 1] + R[1, 2] * vertices[i, 2]
+        r2 = R[2, 0] * vertices[i, 0] + R[2, 1] * vertices[i, 1] + R[2, 2] * vertices[i, 2]
+        x0, x1, x2 = p[0] + r0, p[1] + r1, p[2] + r2
+        for g in range(n_groups):
+            best_d[g] = 0.0
+        for j in range(P):
+            if near[j]:
+                d, n0, n1, n2 = primitive_sdf(kinds[j], prims, j, x0, x1, x2)
+                g = groups[j]
+                if d < best_d[g]:
+                    best_d[g] = d
+                    best_n[g, 0] = n0
+                    best_n[g, 1] = n1
+                    best_n[g, 2] = n2
+        # vertex velocity v_i = v + w x (R r_i)  (Eq. 2)
+        vi0 = v[0] + w_world[1] * r2 - w_world[2] * r1
+        vi1 = v[1] + w_world[2] * r0 - w_world[0] * r2
+        vi2 = v[2] + w_world[0] * r1 - w_world[1] * r0
+        for g in range(n_groups):
+            if best_d[g] < 0.0:
+                f0, f1, f2 = vertex_contact_force(
+                    -best_d[g], best_n[g, 0], best_n[g, 1], best_n[g, 2], vi0, vi1, vi2, cp
+                )
+                vertex_force[i, 0] += f0
+                vertex_force[i, 1] += f1
+                vertex_force[i, 2] += f2
+                if g == ground_group:
+                    flags[i] = 2
+                    touched_ground = True
+                elif flags[i] == 0:
+                    flags[i] = 1
+        fx, fy, fz = vertex_force[i, 0], vertex_force[i, 1], vertex_force[i, 2]
+        force[0] += fx
+        force[1] += fy
+        force[2] += fz
+        torque[0] += r1 * fz - r2 * fy
+        torque[1] += r2 * fx - r0 * fz
+        torque[2] += r0 * fy - r1 * fx
+    return touched_ground

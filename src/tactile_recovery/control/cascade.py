@@ -1,0 +1,185 @@
+"""Cascaded controller: position -> acceleration -> thrust and attitude -> rates -> torques -> motors.
+
+The structure of paper section 3 ("a position reference is converted into an acceleration
+reference, which is then translated into total thrust and attitude commands; these are
+tracked by a rate controller"), with SPEC section 3's gains:
+
+1. Position: ``a_cmd = wn^2 (p_ref - p) + 2 zeta wn (v_ref - v) + a_ff``.
+2. Thrust direction ``t = a_cmd + g e3``; its tilt from vertical is limited to ``max_tilt``
+   and its vertical part kept >= ``min_vertical_accel``. Collective thrust
+   ``T = m t . (R e3)`` (the part the current attitude can deliver), within the motors'
+   collective range.
+3. Reduced attitude: body rates that turn the body z axis onto ``t`` with time constant
+   ``attitude_tau``; yaw separately with ``yaw_tau``. Rates limited to ``max_rate``.
+4. Rates: ``tau = I (w_des - w) / T_rate + w x I w`` (time constants per axis).
+5. Mixer: motor thrusts from the vehicle's allocation matrix with priorities roll/pitch,
+   then collective thrust, then yaw: roll/pitch torque is scaled down only when no
+   collective thrust fits it; the collective is shifted as little as possible to make
+   room; yaw gets whatever headroom is left.
+
+The controller reads whatever state it is given (ground truth for now).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+
+@dataclass
+class ControllerParams:
+    """Gains and limits of the cascade (SPEC section 3 defaults)."""
+
+    position_wn: float = 2.0
+    position_zeta: float = 0.7
+    attitude_tau: float = 0.08
+    yaw_tau: float = 0.3
+    rate_tau: tuple = (0.04, 0.04, 0.14)
+    max_tilt_deg: float = 60.0
+    #: Largest commanded body rate per axis group (roll/pitch norm, yaw), rad/s.
+    max_rate: float = 20.0
+    #: Lowest vertical part of the thrust direction, m/s^2 (keeps the direction defined).
+    min_vertical_accel: float = 1.0
+
+    def __post_init__(self) -> None:
+        self.rate_tau = tuple(float(t) for t in np.broadcast_to(self.rate_tau, (3,)))
+        self.validate()
+
+    def validate(self) -> None:
+        positive = ["position_wn", "position_zeta", "attitude_tau", "yaw_tau", "max_rate",
+                    "min_vertical_accel"]
+        for key in positive:
+            value = getattr(self, key)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"controller.{key}: must be a finite number > 0, got {value}")
+        if not all(math.isfinite(t) and t > 0 for t in self.rate_tau):
+            raise ValueError(f"controller.rate_tau: must be 3 numbers > 0, got {list(self.rate_tau)}")
+        if not 0 < self.max_tilt_deg < 90:
+            raise ValueError(f"controller.max_tilt_deg: must be in (0, 90), got {self.max_tilt_deg}")
+
+    def as_array(self) -> np.ndarray:
+        """``[wn, zeta, att_tau, yaw_tau, rate_tau x3, max_tilt (rad), max_rate, min_vert]``."""
+        return np.array(
+            [self.position_wn, self.position_zeta, self.attitude_tau, self.yaw_tau,
+             *self.rate_tau, math.radians(self.max_tilt_deg), self.max_rate,
+             self.min_vertical_accel]
+        )
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _wrap_pi(a):
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@njit(cache=True, error_model="numpy")
+def mix(T, tx, ty, tz, alloc_inv, fmin, fmax, out):
+    """Motor thrusts for the wrench ``[T, tx, ty, tz]``: roll/pitch, then thrust, then yaw.
+
+    ``f = a0 T' + s d_rp + s_y d_y`` with ``a0, d_rp, d_y`` the columns of the inverse
+    allocation matrix, ``s`` the largest roll/pitch scale in [0, 1] for which some collective
+    ``T'`` keeps every motor in its range, ``T'`` the feasible collective nearest ``T`` and
+    ``s_y`` the largest yaw scale in [0, 1] left at that ``T'``.
+    """
+    n = out.shape[0]
+    # roll/pitch scale s: for all motor pairs (i, j), lower_i(s) <= upper_j(s)
+    s = 1.0
+    for i in range(n):
+        ai = alloc_inv[i, 0]
+        di = (alloc_inv[i, 1] * tx + alloc_inv[i, 2] * ty) / ai
+        for j in range(n):
+            aj = alloc_inv[j, 0]
+            dj = (alloc_inv[j, 1] * tx + alloc_inv[j, 2] * ty) / aj
+            c = dj - di
+            rhs = fmax[j] / aj - fmin[i] / ai
+            if c > 1e-15 and s * c > rhs:
+                s = max(0.0, rhs / c)
+    lo = -np.inf
+    hi = np.inf
+    for i in range(n):
+        ai = alloc_inv[i, 0]
+        di = s * (alloc_inv[i, 1] * tx + alloc_inv[i, 2] * ty)
+        lo = max(lo, (fmin[i] - di) / ai)
+        hi = min(hi, (fmax[i] - di) / ai)
+    Tc = min(max(T, lo), hi)
+    for i in range(n):
+        out[i] = alloc_inv[i, 0] * Tc + s * (alloc_inv[i, 1] * tx + alloc_inv[i, 2] * ty)
+    # yaw scale with what is left
+    sy = 1.0
+    for i in range(n):
+        dy = alloc_inv[i, 3] * tz
+        if dy > 1e-15:
+            sy = min(sy, max(0.0, (fmax[i] - out[i]) / dy))
+        elif dy < -1e-15:
+            sy = min(sy, max(0.0, (fmin[i] - out[i]) / dy))
+    for i in range(n):
+        out[i] = min(max(out[i] + sy * alloc_inv[i, 3] * tz, fmin[i]), fmax[i])
+
+
+@njit(cache=True, error_model="numpy")
+def cascade_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inertia, alloc_inv,
+                    fmin, fmax, acc_cmd, rate_cmd, f_cmd):
+    """One control step. Writes ``acc_cmd`` (3), ``rate_cmd`` (3) and motor ``f_cmd`` (4).
+
+    ``R`` is the attitude's rotation matrix, ``w`` the body rates. Returns the commanded
+    collective thrust (before mixing).
+    """
+    g = 9.81
+    wn, zeta = cpar[0], cpar[1]
+    att_tau, yaw_tau = cpar[2], cpar[3]
+    max_tilt, max_rate, min_vert = cpar[7], cpar[8], cpar[9]
+    # 1. position loop
+    for i in range(3):
+        acc_cmd[i] = wn * wn * (p_ref[i] - p[i]) + 2.0 * zeta * wn * (v_ref[i] - v[i]) + a_ff[i]
+    # 2. thrust direction with tilt limit
+    t0, t1, t2 = acc_cmd[0], acc_cmd[1], acc_cmd[2] + g
+    t2 = max(t2, min_vert)
+    hor = math.sqrt(t0 * t0 + t1 * t1)
+    hmax = t2 * math.tan(max_tilt)
+    if hor > hmax:
+        t0 *= hmax / hor
+        t1 *= hmax / hor
+    tn = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+    z0, z1, z2 = t0 / tn, t1 / tn, t2 / tn
+    T = mass * (t0 * R[0, 2] + t1 * R[1, 2] + t2 * R[2, 2])
+    T_lo = 0.0
+    T_hi = 0.0
+    for i in range(fmin.shape[0]):
+        T_lo += fmin[i]
+        T_hi += fmax[i]
+    T = min(max(T, T_lo), T_hi)
+    # 3. reduced attitude: rotate body z (e3) onto the desired direction, in the body frame
+    b0 = R[0, 0] * z0 + R[1, 0] * z1 + R[2, 0] * z2
+    b1 = R[0, 1] * z0 + R[1, 1] * z1 + R[2, 1] * z2
+    b2 = R[0, 2] * z0 + R[1, 2] * z1 + R[2, 2] * z2
+    sin_a = math.sqrt(b0 * b0 + b1 * b1)  # |e3 x b|, with e3 x b = (-b1, b0, 0)
+    angle = math.atan2(sin_a, b2)
+    if sin_a > 1e-9:
+        ax0, ax1 = -b1 / sin_a, b0 / sin_a
+    else:
+        ax0, ax1 = 1.0, 0.0  # aligned (angle 0) or exactly inverted: roll about x
+    r0 = angle * ax0 / att_tau
+    r1 = angle * ax1 / att_tau
+    rn = math.sqrt(r0 * r0 + r1 * r1)
+    if rn > max_rate:
+        r0 *= max_rate / rn
+        r1 *= max_rate / rn
+    yaw = math.atan2(R[1, 0], R[0, 0])
+    r2 = _wrap_pi(yaw_ref - yaw) / yaw_tau
+    r2 = min(max(r2, -max_rate), max_rate)
+    rate_cmd[0], rate_cmd[1], rate_cmd[2] = r0, r1, r2
+    # 4. rate loop: tau = I (w_des - w) / T_rate + w x I w
+    e0 = (r0 - w[0]) / cpar[4]
+    e1 = (r1 - w[1]) / cpar[5]
+    e2 = (r2 - w[2]) / cpar[6]
+    h0 = inertia[0, 0] * w[0] + inertia[0, 1] * w[1] + inertia[0, 2] * w[2]
+    h1 = inertia[1, 0] * w[0] + inertia[1, 1] * w[1] + inertia[1, 2] * w[2]
+    h2 = inertia[2, 0] * w[0] + inertia[2, 1] * w[1] + inertia[2, 2] * w[2]
+    tx = inertia[0, 0] * e0 + inertia[0, 1] * e1 + inertia[0, 2] * e2 + (w[1] * h2 - w[2] * h1)
+    ty = inertia[1, 0] * e0 + inertia[1, 1] * e1 + inertia[1, 2] * e2 + (w[2] * h0 - w[0] * h2)
+    tz = inertia[2, 0] * e0 + inertia[2, 1] * e1 + inertia[2, 2] * e2 + (w[0] * h1 - w[1] * h0)
+    # 5. mixer
+    mix(T, tx, ty, tz, alloc_inv, fmin, fmax, f_cmd)
+    return T

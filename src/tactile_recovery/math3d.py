@@ -1,0 +1,98 @@
+"""Rotation helpers shared by every kernel.
+
+Conventions, stated once for the whole package:
+
+* World frame: right-handed, z up, gravity ``(0, 0, -9.81)`` m/s^2.
+* Attitude: unit quaternion ``q = [w, x, y, z]`` (scalar first, Hamilton product),
+  rotating body-frame vectors into the world frame: ``x_world = R(q) x_body``.
+* Angular velocity ``omega`` is expressed in the body frame (Eq. 1); the impulse model of
+  later issues converts it to the world frame where it needs to.
+* Obstacle normals point out of the obstacle, toward free space.
+
+All functions are ``numba.njit`` so the hot kernels can call them; they work on plain
+Python floats and numpy arrays too.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+GRAVITY = 9.81
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def quat_to_rotmat(q, R):
+    """Fill the 3x3 ``R`` with the rotation matrix of the unit quaternion ``q`` (w, x, y, z)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    R[0, 0] = 1.0 - 2.0 * (y * y + z * z)
+    R[0, 1] = 2.0 * (x * y - w * z)
+    R[0, 2] = 2.0 * (x * z + w * y)
+    R[1, 0] = 2.0 * (x * y + w * z)
+    R[1, 1] = 1.0 - 2.0 * (x * x + z * z)
+    R[1, 2] = 2.0 * (y * z - w * x)
+    R[2, 0] = 2.0 * (x * z - w * y)
+    R[2, 1] = 2.0 * (y * z + w * x)
+    R[2, 2] = 1.0 - 2.0 * (x * x + y * y)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def quat_normalize(q):
+    """Normalise ``q`` in place and keep ``w >= 0`` (the same rotation, a unique sign)."""
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    if q[0] < 0.0:
+        n = -n
+    for i in range(4):
+        q[i] /= n
+
+
+def rotmat(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of one quaternion or of a stack ``(..., 4)`` of them (numpy)."""
+    q = np.asarray(q, dtype=float)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    R = np.empty(q.shape[:-1] + (3, 3))
+    R[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    R[..., 0, 1] = 2 * (x * y - w * z)
+    R[..., 0, 2] = 2 * (x * z + w * y)
+    R[..., 1, 0] = 2 * (x * y + w * z)
+    R[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    R[..., 1, 2] = 2 * (y * z - w * x)
+    R[..., 2, 0] = 2 * (x * z - w * y)
+    R[..., 2, 1] = 2 * (y * z + w * x)
+    R[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def quat_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Quaternion (w, x, y, z) of the z-y-x (yaw, then pitch, then roll) Euler angles in rad."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    q = np.array(
+        [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ]
+    )
+    return q if q[0] >= 0 else -q
+
+
+def euler_from_quat(q: np.ndarray) -> np.ndarray:
+    """Roll, pitch, yaw (z-y-x) in rad of one quaternion or a stack ``(..., 4)``."""
+    q = np.asarray(q, dtype=float)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return np.stack([roll, pitch, yaw], axis=-1)
+
+
+def tilt_angle(q: np.ndarray) -> np.ndarray:
+    """Angle in rad between the body z axis and world z, for ``(..., 4)`` quaternions."""
+    q = np.asarray(q, dtype=float)
+    cos_tilt = 1.0 - 2.0 * (q[..., 1] ** 2 + q[..., 2] ** 2)
+    return np.arccos(np.clip(cos_tilt, -1.0, 1.0))

@@ -1,0 +1,230 @@
+"""Python entry point of the simulator: :func:`simulate` and the :class:`SimLog` it returns."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..contact.model import ContactParams
+from ..control.cascade import ControllerParams
+from ..vehicle.dynamics import STATE_SIZE, VehicleArrays
+from ..vehicle.params import VehicleParams
+from ..world.obstacles import PackedWorld, World, pack
+from .loop import STATUS_NAMES, simulate_kernel
+
+
+@dataclass
+class SimOptions:
+    """How the loop runs."""
+
+    duration: float = 3.0
+    #: Control (and logging base) step, s. 2 ms = 500 Hz.
+    dt: float = 0.002
+    #: Physics substeps per control step.
+    substeps: int = 4
+    #: Log rate, Hz; must divide the control rate. Rows aggregate the steps between them.
+    log_rate: float = 500.0
+    #: End a trial when a shell vertex touches the ground plane.
+    end_on_ground_contact: bool = True
+    #: Axis-aligned box ``[[xmin, ymin, zmin], [xmax, ymax, zmax]]`` the centre must stay in.
+    bounds: np.ndarray = field(default_factory=lambda: np.array([[-100.0, -100.0, -10.0],
+                                                                  [100.0, 100.0, 100.0]]))
+
+    def __post_init__(self) -> None:
+        self.bounds = np.asarray(self.bounds, dtype=float)
+        self.validate()
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.duration / self.dt))
+
+    @property
+    def log_every(self) -> int:
+        return int(round(1.0 / (self.dt * self.log_rate)))
+
+    def validate(self) -> None:
+        if not (math.isfinite(self.dt) and 0 < self.dt <= 0.1):
+            raise ValueError(f"sim.dt: must be in (0, 0.1] s, got {self.dt}")
+        if not (math.isfinite(self.duration) and self.dt <= self.duration <= 3600):
+            raise ValueError(f"sim.duration: must be in [dt, 3600] s, got {self.duration}")
+        if not (isinstance(self.substeps, (int, np.integer)) and 1 <= self.substeps <= 1000):
+            raise ValueError(f"sim.substeps: must be an integer in [1, 1000], got {self.substeps}")
+        rate = 1.0 / self.dt
+        if not (math.isfinite(self.log_rate) and 0 < self.log_rate <= rate):
+            raise ValueError(f"sim.log_rate: must be in (0, {rate:g}] Hz, got {self.log_rate}")
+        ratio = rate / self.log_rate
+        if abs(ratio - round(ratio)) > 1e-9 * ratio:
+            raise ValueError(
+                f"sim.log_rate: {self.log_rate:g} Hz must divide the control rate {rate:g} Hz"
+            )
+        if self.bounds.shape != (2, 3) or not np.all(self.bounds[0] < self.bounds[1]):
+            raise ValueError("sim.bounds: must be [[xmin, ymin, zmin], [xmax, ymax, zmax]] with min < max")
+
+
+@dataclass
+class SimLog:
+    """What :func:`simulate` returns. Arrays have a leading time axis ``T`` then trials ``B``.
+
+    Row ``k`` describes the log interval starting at ``time[k]``: the state at its start,
+    the commands issued then, the contact flags OR-ed and the contact forces averaged over
+    the interval. ``status``/``t_end`` are the final per-trial outcome.
+    """
+
+    time: np.ndarray  # (T,)
+    position: np.ndarray  # (T, B, 3) world, m
+    velocity: np.ndarray  # (T, B, 3) world, m/s
+    quaternion: np.ndarray  # (T, B, 4) w, x, y, z; body -> world
+    omega: np.ndarray  # (T, B, 3) body rates, rad/s
+    motor_thrust: np.ndarray  # (T, B, 4) N
+    acc_cmd: np.ndarray  # (T, B, 3) m/s^2
+    rate_cmd: np.ndarray  # (T, B, 3) rad/s
+    thrust_cmd: np.ndarray  # (T, B) N
+    motor_cmd: np.ndarray  # (T, B, 4) N
+    contact_flags: np.ndarray  # (T, B, V) uint8: 0 free, 1 obstacle, 2 ground
+    vertex_force: np.ndarray  # (T, B, V, 3) N, world
+    contact_force: np.ndarray  # (T, B, 3) N, world
+    row_status: np.ndarray  # (T, B) status at the start of each row
+    status: np.ndarray  # (B,) final status code
+    t_end: np.ndarray  # (B,) s
+    final_state: np.ndarray  # (B, 17)
+    meta: dict = field(default_factory=dict)
+
+    ARRAYS = ("time", "position", "velocity", "quaternion", "omega", "motor_thrust", "acc_cmd",
+              "rate_cmd", "thrust_cmd", "motor_cmd", "contact_flags", "vertex_force",
+              "contact_force", "row_status", "status", "t_end", "final_state")
+
+    @property
+    def n_trials(self) -> int:
+        return int(self.status.shape[0])
+
+    @property
+    def status_names(self) -> list[str]:
+        return [STATUS_NAMES[s] for s in self.status]
+
+    def trial(self, b: int) -> "SimLog":
+        """The log of trial ``b`` alone (a batch of one)."""
+        kw = {}
+        for name in self.ARRAYS:
+            a = getattr(self, name)
+            if name == "time":
+                kw[name] = a
+            elif name in ("status", "t_end", "final_state"):
+                kw[name] = a[b : b + 1]
+            else:
+                kw[name] = a[:, b : b + 1]
+        return SimLog(**kw, meta=dict(self.meta))
+
+    def save(self, path) -> None:
+        """Write the arrays (and the status names) to a compressed ``.npz``."""
+        arrays = {name: getattr(self, name) for name in self.ARRAYS}
+        arrays["status_names"] = np.array(STATUS_NAMES)
+        np.savez_compressed(path, **arrays)
+
+    @classmethod
+    def load(cls, path) -> "SimLog":
+        with np.load(path) as data:
+            return cls(**{name: data[name] for name in cls.ARRAYS})
+
+
+def hover_state(vehicle: VehicleParams, position, yaw: float = 0.0, velocity=(0.0, 0.0, 0.0)):
+    """A state row (17,) at ``position`` with motors at hover thrust."""
+    x = np.zeros(STATE_SIZE)
+    x[0:3] = position
+    x[3:6] = velocity
+    x[6] = math.cos(yaw / 2)
+    x[9] = math.sin(yaw / 2)
+    x[13:17] = vehicle.hover_thrust() / 4
+    return x
+
+
+def simulate(
+    initial_state,
+    reference,
+    vehicle: VehicleParams | None = None,
+    world: World | list | PackedWorld | None = None,
+    controller: ControllerParams | None = None,
+    contact: ContactParams | None = None,
+    options: SimOptions | None = None,
+    actuated: bool = True,
+) -> SimLog:
+    """Run a batch of closed-loop trials.
+
+    ``initial_state``: ``(B, 17)`` (or ``(17,)``) state rows, layout of
+    :mod:`tactile_recovery.vehicle.dynamics`. ``reference``: ``(B, 7)`` (or ``(7,)``) rows
+    ``[p0 (3), velocity (3), yaw]``: the position reference is ``p0 + velocity * t`` (a hover
+    when the velocity is zero). ``world``: one :class:`World` for all trials, a list with one
+    per trial, or an already packed world. The controller flies on the true state.
+    ``actuated=False`` switches the motors off (zero thrust, the initial motor state
+    ignored): a free body, for impact and drop experiments.
+    """
+    vehicle = vehicle or VehicleParams()
+    controller = controller or ControllerParams()
+    contact = contact or ContactParams()
+    options = options or SimOptions()
+    world = World() if world is None else world
+    x = np.array(np.atleast_2d(initial_state), dtype=float)
+    if x.shape[1] != STATE_SIZE:
+        raise ValueError(f"initial_state: rows must have {STATE_SIZE} entries, got {x.shape[1]}")
+    B = x.shape[0]
+    ref = np.atleast_2d(np.asarray(reference, dtype=float))
+    if ref.shape[1] != 7:
+        raise ValueError(f"reference: rows must be [p0 (3), velocity (3), yaw], got {ref.shape[1]}")
+    ref = np.ascontiguousarray(np.broadcast_to(ref, (B, 7)))
+    if not (np.isfinite(x).all() and np.isfinite(ref).all()):
+        raise ValueError("initial_state/reference: must be finite")
+    q_norm = np.linalg.norm(x[:, 6:10], axis=1)
+    if np.any(q_norm < 1e-9):
+        raise ValueError("initial_state: quaternion must be non-zero")
+    x[:, 6:10] /= q_norm[:, None]
+    if not actuated:
+        x[:, 13:17] = 0.0
+    packed = world if isinstance(world, PackedWorld) else pack(world)
+    kinds, groups, prims = packed.broadcast(B)
+    va = VehicleArrays(vehicle)
+    n_steps, log_every = options.n_steps, options.log_every
+    T = -(-n_steps // log_every)
+    V = va.vertices.shape[0]
+    L = dict(
+        state=np.zeros((T, B, STATE_SIZE)),
+        acc=np.zeros((T, B, 3)),
+        rate=np.zeros((T, B, 3)),
+        thrust=np.zeros((T, B)),
+        fcmd=np.zeros((T, B, 4)),
+        flags=np.zeros((T, B, V), dtype=np.uint8),
+        vforce=np.zeros((T, B, V, 3)),
+        force=np.zeros((T, B, 3)),
+        status=np.zeros((T, B), dtype=np.int8),
+    )
+    status = np.zeros(B, dtype=np.int8)
+    t_end = np.zeros(B)
+    simulate_kernel(
+        x, status, t_end, n_steps, options.dt, options.substeps, log_every, va.scalars(),
+        va.inertia, va.inertia_inv, va.alloc, va.alloc_inv, va.thrust_min, va.thrust_max,
+        va.vertices, kinds, groups, prims, packed.n_groups, contact.as_array(),
+        packed.ground_group, controller.as_array(), ref, np.ascontiguousarray(options.bounds),
+        options.end_on_ground_contact, actuated, L["state"], L["acc"], L["rate"], L["thrust"],
+        L["fcmd"], L["flags"], L["vforce"], L["force"], L["status"],
+    )
+    S = L["state"]
+    return SimLog(
+        time=np.arange(T) * log_every * options.dt,
+        position=S[..., 0:3],
+        velocity=S[..., 3:6],
+        quaternion=S[..., 6:10],
+        omega=S[..., 10:13],
+        motor_thrust=S[..., 13:17],
+        acc_cmd=L["acc"],
+        rate_cmd=L["rate"],
+        thrust_cmd=L["thrust"],
+        motor_cmd=L["fcmd"],
+        contact_flags=L["flags"],
+        vertex_force=L["vforce"],
+        contact_force=L["force"],
+        row_status=L["status"],
+        status=status,
+        t_end=t_end,
+        final_state=x,
+        meta={"dt": options.dt, "substeps": options.substeps, "log_rate": options.log_rate},
+    )
