@@ -7,7 +7,11 @@ world, after Bredenbeck et al., Drones 2025 (9), 758. Conventions: world z up; q
 
 __version__ = "0.1.0"
 
-from .contact import ContactParams
+from . import _numba_cache
+
+_numba_cache.configure()
+
+from .contact import ContactParams  # noqa: E402
 from .control import ControllerParams
 from .simulation import SimLog, SimOptions, hover_state, simulate
 from .vehicle import VehicleParams

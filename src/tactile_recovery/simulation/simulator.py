@@ -15,6 +15,10 @@ from ..world.obstacles import PackedWorld, World, pack
 from .loop import STATUS_NAMES, simulate_kernel
 
 
+#: Largest log :func:`simulate` will allocate.
+MAX_LOG_BYTES = 8 * 2**30
+
+
 @dataclass
 class SimOptions:
     """How the loop runs."""
@@ -171,7 +175,7 @@ def simulate(
     ref = np.atleast_2d(np.asarray(reference, dtype=float))
     if ref.shape[1] != 7:
         raise ValueError(f"reference: rows must be [p0 (3), velocity (3), yaw], got {ref.shape[1]}")
-    ref = np.ascontiguousarray(np.broadcast_to(ref, (B, 7)))
+    ref = np.broadcast_to(ref, (B, 7)).copy()  # writable: numba types readonly arrays apart
     if not (np.isfinite(x).all() and np.isfinite(ref).all()):
         raise ValueError("initial_state/reference: must be finite")
     q_norm = np.linalg.norm(x[:, 6:10], axis=1)
@@ -186,6 +190,12 @@ def simulate(
     n_steps, log_every = options.n_steps, options.log_every
     T = -(-n_steps // log_every)
     V = va.vertices.shape[0]
+    log_bytes = T * B * (8 * (STATE_SIZE + 14) + 1 + V * 25)
+    if log_bytes > MAX_LOG_BYTES:
+        raise ValueError(
+            f"sim.log_rate: the log of {B} trials x {T} rows would take {log_bytes / 2**30:.1f} "
+            f"GiB (limit {MAX_LOG_BYTES / 2**30:.0f}); lower sim.log_rate or the trial count"
+        )
     L = dict(
         state=np.zeros((T, B, STATE_SIZE)),
         acc=np.zeros((T, B, 3)),
@@ -203,7 +213,7 @@ def simulate(
         x, status, t_end, n_steps, options.dt, options.substeps, log_every, va.scalars(),
         va.inertia, va.inertia_inv, va.alloc, va.alloc_inv, va.thrust_min, va.thrust_max,
         va.vertices, kinds, groups, prims, packed.n_groups, contact.as_array(),
-        packed.ground_group, controller.as_array(), ref, np.ascontiguousarray(options.bounds),
+        packed.ground_group, controller.as_array(), ref, options.bounds.copy(),
         options.end_on_ground_contact, actuated, L["state"], L["acc"], L["rate"], L["thrust"],
         L["fcmd"], L["flags"], L["vforce"], L["force"], L["status"],
     )

@@ -26,19 +26,24 @@ STATE_SIZE = 17
 P, V, Q, W, F = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13), slice(13, 17)
 
 
+def _c(a, dtype=float):
+    """A C-contiguous, writable float copy (numba compiles readonly arrays separately)."""
+    return np.array(a, dtype=dtype, order="C")
+
+
 class VehicleArrays:
     """The numbers of :class:`~tactile_recovery.vehicle.params.VehicleParams` as the kernels read them."""
 
     def __init__(self, vp) -> None:
         self.mass = float(vp.mass)
-        self.inertia = np.ascontiguousarray(vp.inertia, dtype=float)
-        self.inertia_inv = np.ascontiguousarray(np.linalg.inv(vp.inertia))
-        self.alloc = np.ascontiguousarray(vp.allocation_matrix())
-        self.alloc_inv = np.ascontiguousarray(np.linalg.inv(self.alloc))
-        self.vertices = np.ascontiguousarray(vp.vertices, dtype=float)
+        self.inertia = _c(vp.inertia)
+        self.inertia_inv = _c(np.linalg.inv(vp.inertia))
+        self.alloc = _c(vp.allocation_matrix())
+        self.alloc_inv = _c(np.linalg.inv(self.alloc))
+        self.vertices = _c(vp.vertices)
         self.shell_radius = float(vp.shell_radius)
-        self.thrust_min = np.ascontiguousarray(vp.thrust_min, dtype=float)
-        self.thrust_max = np.ascontiguousarray(vp.thrust_max, dtype=float)
+        self.thrust_min = _c(vp.thrust_min)
+        self.thrust_max = _c(vp.thrust_max)
         self.motor_tau = float(vp.motor_time_constant)
 
     def scalars(self) -> np.ndarray:

@@ -156,7 +156,8 @@ class PackedWorld:
     def broadcast(self, n_trials: int):
         """The arrays repeated to ``n_trials`` rows (contiguous), for a world shared by all."""
         if self.n_trials == n_trials:
-            return self.kinds, self.groups, self.prims
+            return (np.array(self.kinds, dtype=np.int64), np.array(self.groups, dtype=np.int64),
+                    np.array(self.prims, dtype=float))
         if self.n_trials != 1:
             raise ValueError(f"world has {self.n_trials} trials, cannot broadcast to {n_trials}")
         rep = lambda a: np.ascontiguousarray(np.repeat(a, n_trials, axis=0))  # noqa: E731

@@ -1,0 +1,61 @@
+"""Per-trial metrics of a :class:`~tactile_recovery.simulation.SimLog` (for summary.json)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..math3d import rotmat, tilt_angle
+from ..simulation.loop import STATUS_NAMES
+
+
+def vertex_heights(log, vertices: np.ndarray) -> np.ndarray:
+    """World z of every shell vertex, ``(T, B, V)``."""
+    R = rotmat(log.quaternion)  # (T, B, 3, 3)
+    return log.position[..., 2:3] + np.einsum("tbj,vj->tbv", R[..., 2, :], vertices)
+
+
+def _first(mask: np.ndarray) -> int | None:
+    idx = np.flatnonzero(mask)
+    return int(idx[0]) if idx.size else None
+
+
+def trial_summaries(log, vertices: np.ndarray) -> list[dict]:
+    """One dict per trial: status, end time, first obstacle contact, impact speed and
+    rebound, peak contact force, lowest centre and vertex height, peak tilt and speed."""
+    out = []
+    heights = vertex_heights(log, vertices)
+    tilt = np.degrees(tilt_angle(log.quaternion))
+    speed = np.linalg.norm(log.velocity, axis=-1)
+    fmag = np.linalg.norm(log.contact_force, axis=-1)
+    for b in range(log.n_trials):
+        alive = log.time < log.t_end[b] - 1e-12
+        alive[0] = True
+        obstacle = (log.contact_flags[:, b] == 1).any(axis=1) & alive
+        k = _first(obstacle)
+        rec = {
+            "trial": b,
+            "status": STATUS_NAMES[int(log.status[b])],
+            "t_end": float(log.t_end[b]),
+            "first_contact_time": None if k is None else float(log.time[k]),
+            "first_contact_vertices": [] if k is None else
+            np.flatnonzero(log.contact_flags[k, b] == 1).tolist(),
+            "impact_speed": None if k is None else float(speed[max(k - 1, 0), b]),
+            "contact_steps": int(obstacle.sum()),
+            "peak_contact_force": float(fmag[alive, b].max()),
+            "min_height": float(log.position[alive, b, 2].min()),
+            "min_vertex_height": float(heights[alive, b].min()),
+            "max_tilt_deg": float(tilt[alive, b].max()),
+            "max_speed": float(speed[alive, b].max()),
+            "final_position": log.final_state[b, 0:3].tolist(),
+            "final_speed": float(np.linalg.norm(log.final_state[b, 3:6])),
+        }
+        out.append(rec)
+    return out
+
+
+def batch_summary(log, vertices: np.ndarray) -> dict:
+    trials = trial_summaries(log, vertices)
+    counts = {name: 0 for name in STATUS_NAMES[1:]}
+    for t in trials:
+        counts[t["status"]] = counts.get(t["status"], 0) + 1
+    return {"n_trials": log.n_trials, "status_counts": counts, "trials": trials}

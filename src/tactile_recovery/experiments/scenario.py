@@ -1,0 +1,374 @@
+"""Scenario files (TOML): what to fly, where, how long, how many trials.
+
+The format, every key optional unless marked (README "Scenario format" lists them all)::
+
+    name = "wall-4ms"          # defaults to the file's stem
+    description = "..."
+    trials = 1                  # trials in the batch, [1, 1000000]
+    seed = 0                    # per-trial randomness derives from (seed, trial index)
+
+    [sim]        duration, dt, substeps, log_rate, end_on_ground_contact, actuated, bounds
+    [vehicle]    preset = "tensegrity", then any VehicleParams field
+    [contact]    stiffness, damping, friction, slip_velocity, damping_model
+    [controller] position_wn, position_zeta, attitude_tau, yaw_tau, rate_tau, max_tilt_deg,
+                 max_rate, min_vertical_accel
+    [initial]    position, velocity, attitude_rpy_deg, omega, position_jitter,
+                 velocity_jitter, yaw_jitter_deg
+    [reference]  type = "hover" (position, yaw_deg) or "line" (start, velocity, yaw_deg)
+    [world]      ground = true, ground_height = 0.0
+    [[obstacles]] type = "wall" | "halfspace" | "box" | "cylinder" | "sphere" | "compound",
+                 its geometry, and jitter = [dx, dy, dz] (uniform per-trial offset)
+
+Loading validates everything and raises :class:`ConfigError` with one line naming the key.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+
+from ..contact.model import DAMPING_MODELS, ContactParams
+from ..control.cascade import ControllerParams
+from ..math3d import quat_from_euler
+from ..simulation.simulator import SimLog, SimOptions, hover_state, simulate
+from ..vehicle.params import VehicleParams, vehicle_preset
+from ..world.obstacles import Box, Compound, Cylinder, HalfSpace, Sphere, World, rotation_zyx
+from . import validate as V
+from .validate import ConfigError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+TOP_KEYS = ("name", "description", "trials", "seed", "sim", "vehicle", "contact", "controller",
+            "initial", "reference", "world", "obstacles")
+MAX_TRIALS = 1_000_000
+
+
+# --- sections that map onto parameter dataclasses ------------------------------------------
+def _read_fields(table: dict, where: str, spec: dict) -> dict:
+    """Read ``table`` against ``spec = {key: reader}``; unknown keys are an error."""
+    V.check_keys(table, spec, where)
+    return {k: spec[k](v, f"{where}.{k}") for k, v in table.items()}
+
+
+def _num(**kw):
+    return lambda v, w: V.number(v, w, **kw)
+
+
+def _vec_or_num(n):
+    def read(v, w):
+        return V.vector(v, w, n) if isinstance(v, list) else V.number(v, w)
+    return read
+
+
+def _inertia(v, w):
+    if isinstance(v, list) and v and isinstance(v[0], list):
+        return V.matrix(v, w, 3, 3)
+    return V.vector(v, w, 3)
+
+
+def _rods(v, w):
+    if not isinstance(v, list) or not v:
+        raise ConfigError(f"{w}: expected a list of [i, j] vertex pairs, got {v!r}")
+    out = []
+    for i, r in enumerate(v):
+        if not (isinstance(r, list) and len(r) == 2):
+            raise ConfigError(f"{w}[{i}]: expected a pair [i, j], got {r!r}")
+        out.append(tuple(V.number(x, f"{w}[{i}]", 0, 10_000, integer=True) for x in r))
+    return tuple(out)
+
+
+VEHICLE_SPEC = {
+    "preset": lambda v, w: V.choice(v, w, ["tensegrity"]),
+    "mass": _num(lo=0, hi=1000, lo_open=True),
+    "inertia": _inertia,
+    "rod_length": _num(lo=0, hi=100, lo_open=True),
+    "vertices": lambda v, w: V.matrix(v, w, 3),
+    "rods": _rods,
+    "rotor_positions": lambda v, w: V.matrix(v, w, 3, 4),
+    "rotor_spin": lambda v, w: V.vector(v, w, 4),
+    "thrust_min": _vec_or_num(4),
+    "thrust_max": _vec_or_num(4),
+    "yaw_torque_coeff": _num(lo=0, hi=10, lo_open=True),
+    "motor_time_constant": _num(lo=0, hi=10, lo_open=True),
+}
+CONTACT_SPEC = {
+    "stiffness": _num(lo=0, hi=1e9, lo_open=True),
+    "damping": _num(lo=0, hi=1e7),
+    "friction": _num(lo=0, hi=10),
+    "slip_velocity": _num(lo=0, hi=100, lo_open=True),
+    "damping_model": lambda v, w: V.choice(v, w, DAMPING_MODELS),
+}
+CONTROLLER_SPEC = {
+    "position_wn": _num(lo=0, hi=100, lo_open=True),
+    "position_zeta": _num(lo=0, hi=10, lo_open=True),
+    "attitude_tau": _num(lo=0, hi=10, lo_open=True),
+    "yaw_tau": _num(lo=0, hi=100, lo_open=True),
+    "rate_tau": lambda v, w: tuple(
+        V.number(x, f"{w}[{i}]", 0, 10, lo_open=True) for i, x in enumerate(V.vector(v, w, 3))
+    ),
+    "max_tilt_deg": _num(lo=0, hi=89.9, lo_open=True),
+    "max_rate": _num(lo=0, hi=1000, lo_open=True),
+    "min_vertical_accel": _num(lo=0, hi=100, lo_open=True),
+}
+SIM_SPEC = {
+    "duration": _num(lo=0, hi=3600, lo_open=True),
+    "dt": _num(lo=0, hi=0.1, lo_open=True),
+    "substeps": lambda v, w: V.number(v, w, 1, 1000, integer=True),
+    "log_rate": _num(lo=0, hi=1e6, lo_open=True),
+    "end_on_ground_contact": V.boolean,
+    "actuated": V.boolean,
+    "bounds": lambda v, w: V.matrix(v, w, 3, 2),
+}
+INITIAL_SPEC = {
+    "position": V.vector,
+    "velocity": V.vector,
+    "attitude_rpy_deg": V.vector,
+    "omega": V.vector,
+    "position_jitter": lambda v, w: [V.number(x, f"{w}[{i}]", 0) for i, x in
+                                     enumerate(V.vector(v, w))],
+    "velocity_jitter": lambda v, w: [V.number(x, f"{w}[{i}]", 0) for i, x in
+                                     enumerate(V.vector(v, w))],
+    "yaw_jitter_deg": _num(lo=0, hi=180),
+}
+
+
+def _build(cls, kwargs: dict, where: str):
+    try:
+        return cls(**kwargs)
+    except ValueError as exc:  # the dataclass names the field
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+# --- obstacles --------------------------------------------------------------------------
+OBSTACLE_KEYS = {
+    "wall": ("point", "normal"),
+    "halfspace": ("point", "normal"),
+    "box": ("center", "size", "rotation_deg"),
+    "cylinder": ("center", "radius", "length", "axis"),
+    "sphere": ("center", "radius"),
+    "compound": ("parts",),
+}
+
+
+def _primitive(t: dict, where: str, allow_compound: bool = True):
+    if not isinstance(t, dict):
+        raise ConfigError(f"{where}: expected a table, got {t!r}")
+    kinds = list(OBSTACLE_KEYS) if allow_compound else [k for k in OBSTACLE_KEYS if k != "compound"]
+    if "type" not in t:
+        raise ConfigError(f"{where}.type: missing (one of {kinds})")
+    kind = V.choice(t["type"], f"{where}.type", kinds)
+    extra = ("jitter",) if allow_compound else ()
+    V.check_keys(t, ("type",) + OBSTACLE_KEYS[kind] + extra, where)
+
+    def need(key):
+        if key not in t:
+            raise ConfigError(f"{where}.{key}: missing (a {kind} needs {list(OBSTACLE_KEYS[kind])})")
+        return t[key]
+
+    try:
+        if kind in ("wall", "halfspace"):
+            normal = V.vector(need("normal"), f"{where}.normal")
+            if np.linalg.norm(normal) < 1e-9:
+                raise ConfigError(f"{where}.normal: must be non-zero")
+            return HalfSpace(V.vector(need("point"), f"{where}.point"), normal)
+        if kind == "box":
+            size = [V.number(x, f"{where}.size[{i}]", 0, lo_open=True)
+                    for i, x in enumerate(V.vector(need("size"), f"{where}.size"))]
+            ypr = V.vector(t.get("rotation_deg", [0, 0, 0]), f"{where}.rotation_deg")
+            return Box(V.vector(need("center"), f"{where}.center"), size, rotation_zyx(*ypr))
+        if kind == "cylinder":
+            axis = V.vector(t.get("axis", [0, 0, 1]), f"{where}.axis")
+            if np.linalg.norm(axis) < 1e-9:
+                raise ConfigError(f"{where}.axis: must be non-zero")
+            return Cylinder(
+                V.vector(need("center"), f"{where}.center"),
+                V.number(need("radius"), f"{where}.radius", 0, lo_open=True),
+                V.number(need("length"), f"{where}.length", 0, lo_open=True),
+                axis,
+            )
+        if kind == "sphere":
+            return Sphere(V.vector(need("center"), f"{where}.center"),
+                          V.number(need("radius"), f"{where}.radius", 0, lo_open=True))
+        parts = need("parts")
+        if not isinstance(parts, list) or not parts:
+            raise ConfigError(f"{where}.parts: expected a non-empty list of primitives")
+        return Compound([_primitive(p, f"{where}.parts[{i}]", False) for i, p in enumerate(parts)])
+    except ValueError as exc:
+        if isinstance(exc, ConfigError):
+            raise
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def _shift(ob, offset):
+    """A copy of obstacle ``ob`` translated by ``offset``."""
+    o = np.asarray(offset, dtype=float)
+    if isinstance(ob, Compound):
+        return Compound([_shift(p, o) for p in ob.parts])
+    if isinstance(ob, HalfSpace):
+        return HalfSpace(np.asarray(ob.point) + o, ob.normal)
+    if isinstance(ob, Box):
+        return Box(np.asarray(ob.center) + o, ob.size, ob.rotation)
+    if isinstance(ob, Cylinder):
+        return Cylinder(np.asarray(ob.center) + o, ob.radius, ob.length, ob.axis)
+    return Sphere(np.asarray(ob.center) + o, ob.radius)
+
+
+# --- the scenario -----------------------------------------------------------------------
+@dataclass
+class Scenario:
+    """A validated scenario. :meth:`build` draws the per-trial arrays; :meth:`run` flies them."""
+
+    name: str = "scenario"
+    description: str = ""
+    trials: int = 1
+    seed: int = 0
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    contact: ContactParams = field(default_factory=ContactParams)
+    controller: ControllerParams = field(default_factory=ControllerParams)
+    sim: SimOptions = field(default_factory=SimOptions)
+    actuated: bool = True
+    initial: dict = field(default_factory=dict)
+    reference: dict = field(default_factory=lambda: {"type": "hover"})
+    ground: bool = True
+    ground_height: float = 0.0
+    obstacles: list = field(default_factory=list)  # (obstacle, jitter) pairs
+
+    def trial_rng(self, index: int) -> np.random.Generator:
+        """The random stream of trial ``index``: a function of (seed, index) only."""
+        return np.random.default_rng([self.seed, index])
+
+    def build(self, trials: int | None = None, first: int = 0):
+        """Per-trial ``(initial_state (B, 17), reference (B, 7), worlds)`` for trials
+        ``first .. first + B - 1``."""
+        B = self.trials if trials is None else trials
+        ini = self.initial
+        pos0 = np.array(ini.get("position", [0.0, 0.0, 1.0]))
+        vel0 = np.array(ini.get("velocity", [0.0, 0.0, 0.0]))
+        rpy = np.radians(ini.get("attitude_rpy_deg", [0.0, 0.0, 0.0]))
+        omega0 = np.array(ini.get("omega", [0.0, 0.0, 0.0]))
+        pj = np.array(ini.get("position_jitter", [0.0, 0.0, 0.0]))
+        vj = np.array(ini.get("velocity_jitter", [0.0, 0.0, 0.0]))
+        yj = math.radians(ini.get("yaw_jitter_deg", 0.0))
+        ref = self.reference
+        x0 = np.empty((B, 17))
+        refs = np.empty((B, 7))
+        worlds = []
+        for b in range(B):
+            rng = self.trial_rng(first + b)
+            # fixed draw order, so adding jitter to one thing never reshuffles another
+            dp = rng.uniform(-1, 1, 3) * pj
+            dv = rng.uniform(-1, 1, 3) * vj
+            dyaw = rng.uniform(-1, 1) * yj
+            offsets = [rng.uniform(-1, 1, 3) * np.asarray(j) for _, j in self.obstacles]
+            x = hover_state(self.vehicle, pos0 + dp, velocity=vel0 + dv)
+            x[6:10] = quat_from_euler(rpy[0], rpy[1], rpy[2] + dyaw)
+            x[10:13] = omega0
+            x0[b] = x
+            if ref["type"] == "hover":
+                p_ref = np.array(ref.get("position", pos0))
+                v_ref = np.zeros(3)
+            else:
+                p_ref = np.array(ref["start"]) if "start" in ref else x[0:3]
+                v_ref = np.array(ref["velocity"])
+            refs[b, 0:3], refs[b, 3:6] = p_ref, v_ref
+            refs[b, 6] = math.radians(ref.get("yaw_deg", 0.0))
+            obs = [_shift(o, off) if np.any(off) else o for (o, _), off in zip(self.obstacles, offsets)]
+            worlds.append(World(obs, ground=self.ground, ground_height=self.ground_height))
+        return x0, refs, worlds
+
+    def run(self, trials: int | None = None) -> SimLog:
+        x0, refs, worlds = self.build(trials)
+        log = simulate(x0, refs, self.vehicle, worlds, self.controller, self.contact, self.sim,
+                       actuated=self.actuated)
+        log.meta.update(scenario=self.name, seed=self.seed)
+        return log
+
+
+def scenario_from_dict(d: dict, where: str = "scenario") -> Scenario:
+    """Validate a parsed TOML document and build the :class:`Scenario`."""
+    p = f"{where}: "
+    V.check_keys(d, TOP_KEYS, where)
+    name = d.get("name", "scenario")
+    if not isinstance(name, str) or not name:
+        raise ConfigError(f"{p}name: expected a non-empty string, got {name!r}")
+    desc = d.get("description", "")
+    if not isinstance(desc, str):
+        raise ConfigError(f"{p}description: expected a string, got {desc!r}")
+    trials = V.number(d.get("trials", 1), f"{p}trials", 1, MAX_TRIALS, integer=True)
+    seed = V.number(d.get("seed", 0), f"{p}seed", 0, 2**63 - 1, integer=True)
+
+    veh = _read_fields(V.get_table(d, "vehicle", p), f"{p}vehicle", VEHICLE_SPEC)
+    base = vehicle_preset(veh.pop("preset", "tensegrity"))
+    vkw = {f.name: getattr(base, f.name) for f in fields(VehicleParams)}
+    if "rod_length" in veh and "vertices" not in veh:
+        vkw["vertices"] = None  # re-derive the shell from the new rod length
+    vkw.update(veh)
+    vehicle = _build(VehicleParams, vkw, f"{p}vehicle")
+    contact = _build(ContactParams, _read_fields(V.get_table(d, "contact", p), f"{p}contact",
+                                                 CONTACT_SPEC), f"{p}contact")
+    controller = _build(ControllerParams, _read_fields(V.get_table(d, "controller", p),
+                                                       f"{p}controller", CONTROLLER_SPEC),
+                        f"{p}controller")
+    simkw = _read_fields(V.get_table(d, "sim", p), f"{p}sim", SIM_SPEC)
+    actuated = simkw.pop("actuated", True)
+    sim = _build(SimOptions, simkw, f"{p}sim")
+
+    initial = _read_fields(V.get_table(d, "initial", p), f"{p}initial", INITIAL_SPEC)
+
+    rt = V.get_table(d, "reference", p)
+    rtype = V.choice(rt.get("type", "hover"), f"{p}reference.type", ["hover", "line"])
+    if rtype == "hover":
+        V.check_keys(rt, ("type", "position", "yaw_deg"), f"{p}reference")
+    else:
+        V.check_keys(rt, ("type", "start", "velocity", "yaw_deg"), f"{p}reference")
+        if "velocity" not in rt:
+            raise ConfigError(f"{p}reference.velocity: missing (a line needs its velocity)")
+    reference = {"type": rtype}
+    for key in ("position", "start", "velocity"):
+        if key in rt:
+            reference[key] = V.vector(rt[key], f"{p}reference.{key}")
+    if "yaw_deg" in rt:
+        reference["yaw_deg"] = V.number(rt["yaw_deg"], f"{p}reference.yaw_deg", -360, 360)
+
+    wt = V.get_table(d, "world", p)
+    V.check_keys(wt, ("ground", "ground_height"), f"{p}world")
+    ground = V.boolean(wt.get("ground", True), f"{p}world.ground")
+    ground_height = V.number(wt.get("ground_height", 0.0), f"{p}world.ground_height", -1e4, 1e4)
+
+    obs_list = d.get("obstacles", [])
+    if not isinstance(obs_list, list):
+        raise ConfigError(f"{p}obstacles: expected an array of tables ([[obstacles]])")
+    obstacles = []
+    for i, t in enumerate(obs_list):
+        w = f"{p}obstacles[{i}]"
+        ob = _primitive(t, w)
+        jitter = [V.number(x, f"{w}.jitter[{k}]", 0) for k, x in
+                  enumerate(V.vector(t.get("jitter", [0, 0, 0]), f"{w}.jitter"))]
+        obstacles.append((ob, jitter))
+
+    return Scenario(name=name, description=desc, trials=trials, seed=seed, vehicle=vehicle,
+                    contact=contact, controller=controller, sim=sim, actuated=actuated,
+                    initial=initial, reference=reference, ground=ground,
+                    ground_height=ground_height, obstacles=obstacles)
+
+
+def load_scenario(path) -> Scenario:
+    """Read and validate a scenario file; :class:`ConfigError` names the file and the key."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such scenario file")
+    try:
+        d = tomllib.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a UTF-8 text file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: malformed TOML: {exc}") from None
+    d.setdefault("name", path.stem)
+    return scenario_from_dict(d, str(path))
