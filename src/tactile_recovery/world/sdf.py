@@ -156,7 +156,8 @@ def query(packed, points):
     shape ``(B, V, 3)`` (trials x query points, e.g. the 12 shell vertices), ``(V, 3)`` or
     ``(3,)``, broadcast against the world's trials. Returns ``(d, n, closest)`` of shapes
     ``(B, V, G)``, ``(B, V, G, 3)`` and ``(B, V, G, 3)`` with one column per obstacle ``G``
-    (a compound obstacle is one column: the union of its parts).
+    (a compound obstacle is one column: the union of its parts). A trial with fewer
+    obstacles than the widest has padding columns: ``d = inf``, ``closest = nan``.
     """
     pts = np.asarray(points, dtype=float)
     if pts.ndim == 1:
@@ -171,5 +172,6 @@ def query(packed, points):
     d = np.empty((B, pts.shape[1], packed.n_groups))
     n = np.empty(d.shape + (3,))
     _query_kernel(kinds, groups, prims, packed.n_groups, pts, d, n)
-    closest = pts[:, :, None, :] - d[..., None] * n
+    with np.errstate(invalid="ignore"):  # padding columns: d = inf, closest = nan
+        closest = pts[:, :, None, :] - d[..., None] * n
     return d, n, closest

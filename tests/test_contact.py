@@ -1,0 +1,140 @@
+"""Contact physics: the force never pulls, friction only slows, restitution as documented."""
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tactile_recovery import ContactParams, HalfSpace, SimOptions, VehicleParams, World
+from tactile_recovery import hover_state, simulate
+from tactile_recovery.contact import vertex_contact_force
+from tactile_recovery.experiments.impacts import measure_impacts
+
+VEH = VehicleParams()
+CP = ContactParams()
+DOC = Path(__file__).resolve().parents[1] / "docs" / "contact.md"
+
+unit = st.tuples(*[st.floats(-1, 1)] * 3).filter(lambda v: np.linalg.norm(v) > 0.1)
+vel = st.tuples(*[st.floats(-10, 10)] * 3)
+
+
+@settings(max_examples=300, deadline=None)
+@given(depth=st.floats(0, 0.05), n=unit, v=vel)
+def test_kelvin_voigt_force_never_pulls_and_friction_opposes_slip(depth, n, v):
+    n = np.asarray(n) / np.linalg.norm(n)
+    v = np.asarray(v)
+    f = np.array(vertex_contact_force(depth, *n, *v, CP.as_array()))
+    fn = f @ n
+    assert fn >= 0.0
+    ft = f - fn * n
+    vt = v - (v @ n) * n
+    assert ft @ vt <= 1e-12  # friction never pushes along the slip
+    assert np.linalg.norm(ft) <= CP.friction * fn + 1e-9  # inside the Coulomb cone
+
+
+def test_printed_damping_can_pull_while_separating():
+    """The paper's printed Eq. 29 subtracts |v.n| even when separating: it can pull."""
+    printed = ContactParams(damping_model="printed").as_array()
+    # shallow penetration, separating fast (v along +n)
+    f = vertex_contact_force(0.001, 0.0, 0.0, 1.0, 0.0, 0.0, 3.0, printed)
+    assert f[2] < 0
+    f_kv = vertex_contact_force(0.001, 0.0, 0.0, 1.0, 0.0, 0.0, 3.0, CP.as_array())
+    assert f_kv[2] == 0.0
+
+
+def test_simulated_wall_impact_never_pulls_on_any_vertex():
+    r = measure_impacts([1.0, 4.0, 8.0], "wall")
+    fx = r["log"].vertex_force[..., 0]  # the wall's outward normal is -x
+    assert fx.max() <= 0.0
+    assert fx.min() < -10.0  # and it did push
+
+
+def _documented():
+    """The table of docs/contact.md: speed -> (wall e, wall ms, drop e, drop ms)."""
+    rows = {}
+    for line in DOC.read_text().splitlines():
+        m = re.match(r"\|\s*([\d.]+)\s*\|\s*([\d.]+)\s*\|\s*([\d.]+)\s*\|\s*([\d.]+)\s*\|"
+                     r"\s*([\d.]+)\s*\|", line)
+        if m:
+            rows[float(m.group(1))] = tuple(float(g) for g in m.groups()[1:])
+    return rows
+
+
+def test_restitution_is_in_0_1_and_matches_the_documented_figures():
+    doc = _documented()
+    assert set(doc) >= {1.0, 2.0, 4.0, 8.0}
+    speeds = sorted(doc)
+    wall = measure_impacts(speeds, "wall")
+    drop = measure_impacts(speeds, "drop")
+    for i, s in enumerate(speeds):
+        e_wall, ms_wall, e_drop, ms_drop = doc[s]
+        for e, e_doc in ((wall["restitution"][i], e_wall), (drop["restitution"][i], e_drop)):
+            assert 0.0 < e < 1.0
+            assert e == pytest.approx(e_doc, abs=0.01)
+        assert wall["duration"][i] * 1e3 == pytest.approx(ms_wall, abs=0.6)
+        assert drop["duration"][i] * 1e3 == pytest.approx(ms_drop, abs=0.6)
+        if s >= 1.0:  # the issue's design target for the defaults
+            assert 0.75 <= wall["restitution"][i] <= 0.85
+            assert 10.0 <= wall["duration"][i] * 1e3 <= 30.0
+
+
+def resting_on_a_face(velocity):
+    """A state resting on the ground on the hull face (0, 8, 10), sliding at ``velocity``."""
+    from scipy.spatial.transform import Rotation
+
+    v = VEH.vertices
+    face = v[[0, 8, 10]]
+    n = np.cross(face[1] - face[0], face[2] - face[0])
+    n /= np.linalg.norm(n)
+    if n @ face[0] < 0:
+        n = -n  # outward
+    others = np.delete(v, [0, 8, 10], axis=0)
+    assert np.all((others - face[0]) @ n < 0)  # a face of the convex hull
+    rot, _ = Rotation.align_vectors([[0.0, 0.0, -1.0]], [n])
+    q = rot.as_quat()  # x, y, z, w
+    x0 = hover_state(VEH, [0.0, 0.0, 0.0], velocity=velocity)
+    x0[6:10] = [q[3], q[0], q[1], q[2]]
+    x0[2] = -(rot.apply(v)[:, 2]).min()
+    return x0
+
+
+def test_friction_slows_a_sliding_contact_and_never_accelerates_it():
+    """Resting on a face, unactuated, sliding at 1 m/s: Coulomb deceleration ~ mu g."""
+    x0 = resting_on_a_face([1.0, 0.0, 0.0])
+    opts = SimOptions(duration=1.3, end_on_ground_contact=False)
+    log = simulate(x0, np.zeros(7), VEH, World(), options=opts, actuated=False)
+    assert (log.contact_flags[-1, 0] == 2).sum() == 3  # still on its face
+    speed = np.linalg.norm(log.velocity[:, 0, :2], axis=1)
+    settled = log.time > 0.05
+    sliding = settled & (speed > 0.01)
+    assert np.all(np.diff(speed[sliding]) <= 0.0)  # friction only slows
+    # once stopped, the compliant contacts rock the body back by well under 1 mm/s
+    assert np.all(log.velocity[:, 0, 0] >= -1e-3)
+    sliding &= speed > 0.2
+    slope = np.polyfit(log.time[sliding], speed[sliding], 1)[0]
+    assert slope == pytest.approx(-CP.friction * 9.81, rel=0.1)
+    assert speed[-1] < 0.02  # mu g = 0.98 m/s^2 stops 1 m/s in about 1 s
+
+
+def test_without_friction_a_slide_keeps_its_speed():
+    x0 = resting_on_a_face([1.0, 0.0, 0.0])
+    opts = SimOptions(duration=0.5, end_on_ground_contact=False)
+    log = simulate(x0, np.zeros(7), VEH, World(), contact=ContactParams(friction=0.0),
+                   options=opts, actuated=False)
+    np.testing.assert_allclose(log.velocity[:, 0, 0], 1.0, atol=1e-9)
+
+
+def test_wall_contact_flags_mark_the_touching_vertices():
+    r = measure_impacts([4.0], "wall")
+    touched = np.flatnonzero(r["log"].contact_flags[:, 0].any(axis=0))
+    assert touched.tolist() == [1, 3]  # the two front vertices (+x)
+    # and a wall at an angle: a single front vertex first
+    x0 = hover_state(VEH, [-0.3, 0.0, 2.0], velocity=[4.0, 0.0, 0.0], yaw=0.0)
+    normal = np.array([-1.0, 0.0, -0.4])
+    log = simulate(x0, np.zeros(7), VEH, World([HalfSpace([0, 0, 2.0], normal)], ground=False),
+                   options=SimOptions(duration=0.1), actuated=False)
+    first = np.argmax(log.contact_flags[:, 0].any(axis=1))
+    assert np.flatnonzero(log.contact_flags[first, 0]).tolist() == [3]  # the upper front one

@@ -1,0 +1,72 @@
+"""Rigid-body dynamics and the integrator: free fall, hover, torque-free tumbling, convergence."""
+
+import numpy as np
+import pytest
+
+from tactile_recovery import SimOptions, VehicleParams, World, hover_state, simulate
+from tactile_recovery.math3d import rotmat
+
+VEH = VehicleParams()
+FREE = World(ground=False)
+
+
+def free_body(x0, duration, dt=0.002, substeps=4, vehicle=VEH):
+    return simulate(np.atleast_2d(x0), np.zeros(7), vehicle, FREE,
+                    options=SimOptions(duration=duration, dt=dt, substeps=substeps),
+                    actuated=False)
+
+
+def test_free_fall_matches_the_analytic_solution():
+    x0 = hover_state(VEH, [0.0, 1.0, 50.0], velocity=[1.0, -2.0, 3.0])
+    log = free_body(x0, 2.0)
+    t = log.time
+    expected = np.array([0.0, 1.0, 50.0]) + np.outer(t, [1.0, -2.0, 3.0])
+    expected[:, 2] -= 0.5 * 9.81 * t**2
+    # Heun integrates a constant acceleration exactly: only round-off remains
+    np.testing.assert_allclose(log.position[:, 0], expected, atol=1e-9)
+    np.testing.assert_allclose(log.velocity[:, 0, 2], 3.0 - 9.81 * t, atol=1e-9)
+    assert log.status_names == ["completed"]
+
+
+def test_hover_equilibrium_holds():
+    x0 = hover_state(VEH, [0.5, -0.5, 1.0], yaw=0.3)
+    log = simulate(x0, [0.5, -0.5, 1.0, 0, 0, 0, 0.3], VEH, World(),
+                   options=SimOptions(duration=3.0))
+    drift = np.abs(log.position[:, 0] - [0.5, -0.5, 1.0]).max()
+    assert drift < 1e-9
+    assert np.abs(log.velocity).max() < 1e-9
+    # each motor carries a quarter of the weight
+    np.testing.assert_allclose(log.motor_thrust[-1, 0], VEH.mass * 9.81 / 4, rtol=1e-9)
+
+
+def _energy_momentum(log, inertia):
+    w = log.omega[:, 0]
+    energy = 0.5 * np.einsum("ti,ij,tj->t", w, inertia, w)
+    R = rotmat(log.quaternion[:, 0])
+    L_world = np.einsum("tij,jk,tk->ti", R, inertia, w)
+    return energy, L_world
+
+
+@pytest.mark.parametrize("w0", [[8.0, 0.3, 0.2], [0.3, 0.2, 9.0], [3.0, -4.0, 5.0]])
+def test_torque_free_tumbling_conserves_energy_and_angular_momentum(w0):
+    x0 = hover_state(VEH, [0, 0, 100.0])
+    x0[10:13] = w0
+    log = free_body(x0, 2.0)
+    energy, L = _energy_momentum(log, VEH.inertia)
+    assert np.abs(energy / energy[0] - 1).max() < 1e-4
+    assert np.abs(np.linalg.norm(L - L[0], axis=1)).max() / np.linalg.norm(L[0]) < 1e-4
+    assert np.abs(np.linalg.norm(log.quaternion[:, 0], axis=1) - 1).max() < 1e-12
+
+
+def test_halving_the_step_converges_at_second_order():
+    """Tumbling about the unstable intermediate axis: the error falls ~4x per halving."""
+    x0 = hover_state(VEH, [0, 0, 100.0])
+    x0[10:13] = [0.2, 6.0, 0.3]
+
+    def final(substeps):
+        return free_body(x0, 1.0, substeps=substeps).final_state[0]
+
+    ref = final(64)
+    errors = [np.linalg.norm(final(s)[6:13] - ref[6:13]) for s in (1, 2, 4)]
+    ratios = [errors[i] / errors[i + 1] for i in range(2)]
+    assert all(3.0 < r < 5.5 for r in ratios), (errors, ratios)
