@@ -2,8 +2,15 @@
 
 import numpy as np
 
-from tactile_recovery import HalfSpace, SimOptions, Sphere, VehicleParams, World, hover_state
-from tactile_recovery import simulate
+from tactile_recovery import (
+    HalfSpace,
+    SimOptions,
+    Sphere,
+    VehicleParams,
+    World,
+    hover_state,
+    simulate,
+)
 from tactile_recovery.simulation import STATUS_NAMES
 
 VEH = VehicleParams()

@@ -8,8 +8,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tactile_recovery import ContactParams, HalfSpace, SimOptions, VehicleParams, World
-from tactile_recovery import hover_state, simulate
+from tactile_recovery import (
+    ContactParams,
+    HalfSpace,
+    SimOptions,
+    VehicleParams,
+    World,
+    hover_state,
+    simulate,
+)
 from tactile_recovery.contact import vertex_contact_force
 from tactile_recovery.experiments.impacts import measure_impacts
 

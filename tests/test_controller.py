@@ -5,8 +5,14 @@ import math
 import numpy as np
 import pytest
 
-from tactile_recovery import ControllerParams, SimOptions, VehicleParams, World, hover_state
-from tactile_recovery import simulate
+from tactile_recovery import (
+    ControllerParams,
+    SimOptions,
+    VehicleParams,
+    World,
+    hover_state,
+    simulate,
+)
 from tactile_recovery.control import mix
 from tactile_recovery.math3d import tilt_angle
 

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from tactile_recovery import SimOptions, VehicleParams, World, HalfSpace, hover_state, simulate
+from tactile_recovery import HalfSpace, SimOptions, VehicleParams, World, hover_state, simulate
 from tactile_recovery.experiments.impacts import measure_impacts
 
 VEH = VehicleParams()

@@ -11,7 +11,7 @@ from . import _numba_cache
 
 _numba_cache.configure()
 
-from .contact import ContactParams  # noqa: E402
+from .contact import ContactParams
 from .control import ControllerParams
 from .simulation import SimLog, SimOptions, hover_state, simulate
 from .vehicle import VehicleParams

@@ -23,24 +23,19 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
-    return v
+def _int_at_least(lo: int):
+    """An argparse type: an integer >= ``lo``."""
 
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            v = None
+        if v is None or v < lo:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {lo}, got {text!r}")
+        return v
 
-def _nonneg_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {v}")
-    return v
+    return parse
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -60,10 +55,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file (TOML)")
     run.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     run.add_argument("--plot", action="store_true", help="also write PNG plots")
-    run.add_argument("--trials", type=_positive_int, metavar="N",
+    run.add_argument("--trials", type=_int_at_least(1), metavar="N",
                      help="override the scenario's trial count")
-    run.add_argument("--seed", type=_nonneg_int, metavar="N", help="override the scenario's seed")
-    run.add_argument("--plot-trial", type=_nonneg_int, default=0, metavar="K",
+    run.add_argument("--seed", type=_int_at_least(0), metavar="N", help="override the scenario's seed")
+    run.add_argument("--plot-trial", type=_int_at_least(0), default=0, metavar="K",
                      help="trial shown in the contact raster (default 0)")
     run.set_defaults(func=cmd_run)
     return p

@@ -99,8 +99,9 @@ def shell_contact(p, R, v, w_world, vertices, kinds, groups, prims, n_groups, sh
     ``p``, ``R``, ``v``, ``w_world``: pose, velocity and world-frame angular velocity.
     Writes ``force`` (3), ``torque`` (3, world frame, about the centre of mass),
     ``vertex_force`` (V, 3) and ``flags`` (V; 1 in contact with anything, 2 in contact with
-    the ground); ``near`` (P, bool), ``best_d`` (G) and ``best_n`` (G, 3) are scratch. Each obstacle (group) acts on a vertex at most once: for a compound, the
-    part it penetrates deepest. Broad phase: a primitive farther than the shell radius from
+    the ground); ``near`` (P, bool), ``best_d`` (G) and ``best_n`` (G, 3) are scratch.
+    Each obstacle (group) acts on a vertex at most once: for a compound, the part it
+    penetrates deepest. Broad phase: a primitive farther than the shell radius from
     the centre cannot touch any vertex (the distances are exact, hence 1-Lipschitz).
     Returns True when any vertex touches the ground group.
     """

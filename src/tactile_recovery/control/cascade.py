@@ -23,7 +23,7 @@ The controller reads whatever state it is given (ground truth for now).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit

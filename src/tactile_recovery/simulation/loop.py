@@ -51,6 +51,9 @@ def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, scal, inertia
     V = vertices.shape[0]
     ws = make_workspace(V, kinds.shape[1], n_groups)
     xb = x[b]
+    # per-trial views made once, not every step (each view costs a reference count)
+    kinds_b, groups_b, prims_b = kinds[b], groups[b], prims[b]
+    p_b, v_b, q_b, w_b = xb[0:3], xb[3:6], xb[6:10], xb[10:13]
     x_prev = np.empty(STATE_SIZE)
     Rm = np.empty((3, 3))
     p_ref = np.empty(3)
@@ -83,8 +86,8 @@ def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, scal, inertia
             v_ref[i] = ref[b, 3 + i]
         T = 0.0
         if actuated:
-            quat_to_rotmat(xb[6:10], Rm)
-            T = cascade_control(xb[0:3], xb[3:6], Rm, xb[10:13], p_ref, v_ref, a_ff, ref[b, 6],
+            quat_to_rotmat(q_b, Rm)
+            T = cascade_control(p_b, v_b, Rm, w_b, p_ref, v_ref, a_ff, ref[b, 6],
                                 cpar, scal[0], inertia, alloc_inv, fmin, fmax, acc, rate, fcmd)
         if s % log_every == 0:
             for i in range(3):
@@ -96,8 +99,8 @@ def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, scal, inertia
         x_prev[:] = xb
         ground = False
         for _ in range(n_sub):
-            if heun_step(xb, h, fcmd, scal, inertia, inertia_inv, alloc, vertices, kinds[b],
-                         groups[b], prims[b], n_groups, cp, ground_group, ws, facc, vfacc, flacc):
+            if heun_step(xb, h, fcmd, scal, inertia, inertia_inv, alloc, vertices, kinds_b,
+                         groups_b, prims_b, n_groups, cp, ground_group, ws, facc, vfacc, flacc):
                 ground = True
         steps_in_row += 1
         # end of this trial?

@@ -14,7 +14,6 @@ from ..vehicle.params import VehicleParams
 from ..world.obstacles import PackedWorld, World, pack
 from .loop import STATUS_NAMES, simulate_kernel
 
-
 #: Largest log :func:`simulate` will allocate.
 MAX_LOG_BYTES = 8 * 2**30
 
@@ -107,7 +106,7 @@ class SimLog:
     def status_names(self) -> list[str]:
         return [STATUS_NAMES[s] for s in self.status]
 
-    def trial(self, b: int) -> "SimLog":
+    def trial(self, b: int) -> SimLog:
         """The log of trial ``b`` alone (a batch of one)."""
         kw = {}
         for name in self.ARRAYS:
@@ -127,7 +126,7 @@ class SimLog:
         np.savez_compressed(path, **arrays)
 
     @classmethod
-    def load(cls, path) -> "SimLog":
+    def load(cls, path) -> SimLog:
         with np.load(path) as data:
             return cls(**{name: data[name] for name in cls.ARRAYS})
 

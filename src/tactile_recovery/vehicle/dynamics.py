@@ -127,33 +127,30 @@ def heun_step(x, h, f_cmd, scal, inertia, inertia_inv, alloc, vertices, kinds, g
     """
     R, wbuf, k1, k2, xp, force, torque, vforce, flags, near, best_d, best_n = ws
     n = x.shape[0]
-    g1 = rigid_body_derivative(x, f_cmd, scal, inertia, inertia_inv, alloc, vertices, kinds,
-                               groups, prims, n_groups, cp, ground_group, R, wbuf, k1, force,
-                               torque, vforce, flags, near, best_d, best_n)
-    for i in range(3):
-        force_acc[i] += 0.5 * h * force[i]
     V = vertices.shape[0]
-    for i in range(V):
-        for j in range(3):
-            vforce_acc[i, j] += 0.5 * h * vforce[i, j]
-        if flags[i] > flags_acc[i]:
-            flags_acc[i] = flags[i]
-    for i in range(n):
-        xp[i] = x[i] + h * k1[i]
-    g2 = rigid_body_derivative(xp, f_cmd, scal, inertia, inertia_inv, alloc, vertices, kinds,
-                               groups, prims, n_groups, cp, ground_group, R, wbuf, k2, force,
-                               torque, vforce, flags, near, best_d, best_n)
-    for i in range(3):
-        force_acc[i] += 0.5 * h * force[i]
-    for i in range(V):
-        for j in range(3):
-            vforce_acc[i, j] += 0.5 * h * vforce[i, j]
-        if flags[i] > flags_acc[i]:
-            flags_acc[i] = flags[i]
+    touched = False
+    # both stages share one (inlined) copy of the derivative: stage 0 at x into k1, stage 1
+    # at the predictor xp = x + h k1 into k2 (half the compile time of two call sites)
+    for stage in range(2):
+        xs = x if stage == 0 else xp
+        ks = k1 if stage == 0 else k2
+        if rigid_body_derivative(xs, f_cmd, scal, inertia, inertia_inv, alloc, vertices, kinds,
+                                 groups, prims, n_groups, cp, ground_group, R, wbuf, ks, force,
+                                 torque, vforce, flags, near, best_d, best_n):
+            touched = True
+        for i in range(3):
+            force_acc[i] += 0.5 * h * force[i]
+        for i in range(V):
+            for j in range(3):
+                vforce_acc[i, j] += 0.5 * h * vforce[i, j]
+            flags_acc[i] = max(flags_acc[i], flags[i])
+        if stage == 0:
+            for i in range(n):
+                xp[i] = x[i] + h * k1[i]
     for i in range(n):
         x[i] += 0.5 * h * (k1[i] + k2[i])
     quat_normalize(x[6:10])
-    return g1 or g2
+    return touched
 
 
 @njit(cache=True, error_model="numpy")

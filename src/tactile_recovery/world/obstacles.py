@@ -9,8 +9,9 @@ a leading trial axis, so every trial of a batch can have its own obstacle placem
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence, Union
+from typing import Union
 
 import numpy as np
 
@@ -160,11 +161,10 @@ class PackedWorld:
                     np.array(self.prims, dtype=float))
         if self.n_trials != 1:
             raise ValueError(f"world has {self.n_trials} trials, cannot broadcast to {n_trials}")
-        rep = lambda a: np.ascontiguousarray(np.repeat(a, n_trials, axis=0))  # noqa: E731
-        return rep(self.kinds), rep(self.groups), rep(self.prims)
+        return tuple(np.repeat(a, n_trials, axis=0) for a in (self.kinds, self.groups, self.prims))
 
 
-def pack(worlds: Union[World, Sequence[World]]) -> PackedWorld:
+def pack(worlds: World | Sequence[World]) -> PackedWorld:
     """Pack one world (shared) or one world per trial into padded arrays.
 
     Every trial must agree on whether there is a ground plane; they may differ in the

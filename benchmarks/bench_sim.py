@@ -1,0 +1,68 @@
+"""Closed-loop throughput of the batched simulator (physics, contact, controller).
+
+Each trial flies level at 2-6 m/s into a wall 1 m above the ground (contact against the
+wall and the ground plane, cascade controller on the true state) for 2 s of simulated
+time. One drone-step is one 2 ms control step with its 4 physics substeps. Prints a table
+and, last, one line of JSON: {"drone_steps_per_s": {"1": ..., "100": ..., ...}, ...}.
+
+    python benchmarks/bench_sim.py [--repeat 3] [--duration 2.0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+import numpy as np
+
+from tactile_recovery import HalfSpace, SimOptions, VehicleParams, World, hover_state, simulate
+
+BATCHES = (1, 100, 1000, 4800)
+
+
+def make_batch(B: int, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    veh = VehicleParams()
+    speed = rng.uniform(2.0, 6.0, B)
+    x0 = np.array([hover_state(veh, [-1.0, y, 1.0], velocity=[s, 0, 0])
+                   for s, y in zip(speed, rng.uniform(-0.5, 0.5, B))])
+    ref = np.column_stack([x0[:, 0:3], x0[:, 3:6], np.zeros(B)])
+    world = World([HalfSpace([0.0, 0.0, 0.0], [-1.0, 0.0, 0.0])], ground=True)
+    return veh, x0, ref, world
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=3, help="best of N runs per batch size")
+    ap.add_argument("--duration", type=float, default=2.0, help="simulated seconds per trial")
+    args = ap.parse_args()
+    opts = SimOptions(duration=args.duration, log_rate=50.0)
+    t0 = time.perf_counter()
+    veh, x0, ref, world = make_batch(1)
+    simulate(x0, ref, veh, world, options=opts)  # compile (or load the cached kernel)
+    warmup = time.perf_counter() - t0
+    rates = {}
+    contact_share = {}
+    print(f"{'trials':>7} {'wall [s]':>9} {'drone-steps/s':>14} {'trials hitting':>15}")
+    for B in BATCHES:
+        veh, x0, ref, world = make_batch(B)
+        best = np.inf
+        for _ in range(args.repeat):
+            t = time.perf_counter()
+            log = simulate(x0, ref, veh, world, options=opts)
+            best = min(best, time.perf_counter() - t)
+        steps = B * opts.n_steps
+        rates[str(B)] = round(steps / best)
+        contact_share[str(B)] = float(log.contact_flags.any(axis=(0, 2)).mean())
+        print(f"{B:>7} {best:>9.3f} {steps / best:>14,.0f} {contact_share[str(B)]:>15.0%}")
+    print(f"first call (compile or cache load): {warmup:.1f} s; "
+          f"{os.cpu_count()} cores, {platform.processor() or platform.machine()}")
+    print(json.dumps({"drone_steps_per_s": rates, "warmup_s": round(warmup, 2),
+                      "substeps": opts.substeps, "dt": opts.dt}))
+
+
+if __name__ == "__main__":
+    main()
