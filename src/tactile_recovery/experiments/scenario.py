@@ -12,6 +12,12 @@ The format, every key optional unless marked (README "Scenario format" lists the
     [contact]    stiffness, damping, friction, slip_velocity, damping_model
     [controller] position_wn, position_zeta, attitude_tau, yaw_tau, rate_tau, max_tilt_deg,
                  max_rate, min_vertical_accel
+    [sensors]    tactile_vertices, tactile_gain, tactile_noise_std, tactile_threshold,
+                 tactile_latency, mocap_rate, mocap_position_std, mocap_attitude_std_deg,
+                 mocap_latency, gyro_noise_std, accel_noise_std
+    [estimator]  enabled, collision_jump, restitution, friction, impulse_model, omega_tau,
+                 accel_noise, attitude_noise, rate_noise, position_noise, jump_uncertainty,
+                 jump_duration, initial_std
     [initial]    position, velocity, attitude_rpy_deg, omega, position_jitter,
                  velocity_jitter, yaw_jitter_deg
     [reference]  type = "hover" (position, yaw_deg) or "line" (start, velocity, yaw_deg)
@@ -33,6 +39,9 @@ import numpy as np
 
 from ..contact.model import DAMPING_MODELS, ContactParams
 from ..control.cascade import ControllerParams
+from ..estimation.impulse import IMPULSE_MODELS
+from ..estimation.kf import EstimatorParams
+from ..sensing.sensors import SensorParams
 from ..math3d import quat_from_euler
 from ..simulation.simulator import SimLog, SimOptions, hover_state, simulate
 from ..vehicle.params import VehicleParams, vehicle_preset
@@ -46,7 +55,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 TOP_KEYS = ("name", "description", "trials", "seed", "sim", "vehicle", "contact", "controller",
-            "initial", "reference", "world", "obstacles")
+            "sensors", "estimator", "initial", "reference", "world", "obstacles")
 MAX_TRIALS = 1_000_000
 
 
@@ -117,6 +126,42 @@ CONTROLLER_SPEC = {
     "max_rate": _num(lo=0, hi=1000, lo_open=True),
     "min_vertical_accel": _num(lo=0, hi=100, lo_open=True),
 }
+def _vertex_list(v, w):
+    if not isinstance(v, list):
+        raise ConfigError(f"{w}: expected a list of vertex indices, got {v!r}")
+    return tuple(V.number(x, f"{w}[{i}]", 0, 10_000, integer=True) for i, x in enumerate(v))
+
+
+SENSOR_SPEC = {
+    "tactile_vertices": _vertex_list,
+    "tactile_gain": _num(lo=0, hi=1e6, lo_open=True),
+    "tactile_noise_std": _num(lo=0, hi=1e6),
+    "tactile_threshold": _num(lo=0, hi=1e6, lo_open=True),
+    "tactile_latency": _num(lo=0, hi=0.126),
+    "mocap_rate": _num(lo=0, hi=1e4, lo_open=True),
+    "mocap_position_std": _num(lo=0, hi=10),
+    "mocap_attitude_std_deg": _num(lo=0, hi=90),
+    "mocap_latency": _num(lo=0, hi=0.126),
+    "gyro_noise_std": _num(lo=0, hi=100),
+    "accel_noise_std": _num(lo=0, hi=1000),
+}
+ESTIMATOR_SPEC = {
+    "enabled": V.boolean,
+    "collision_jump": V.boolean,
+    "restitution": _num(lo=0, hi=1),
+    "friction": _num(lo=0, hi=2),
+    "impulse_model": lambda v, w: V.choice(v, w, IMPULSE_MODELS),
+    "omega_tau": _num(lo=0, hi=10, lo_open=True),
+    "accel_noise": _num(lo=0, hi=1e4, lo_open=True),
+    "attitude_noise": _num(lo=0, hi=100, lo_open=True),
+    "rate_noise": _num(lo=0, hi=1e4, lo_open=True),
+    "position_noise": _num(lo=0, hi=100, lo_open=True),
+    "jump_uncertainty": _num(lo=0, hi=10),
+    "jump_duration": _num(lo=0, hi=0.5),
+    "initial_std": lambda v, w: tuple(
+        V.number(x, f"{w}[{i}]", 0, 100, lo_open=True) for i, x in enumerate(V.vector(v, w, 4))
+    ),
+}
 SIM_SPEC = {
     "duration": _num(lo=0, hi=3600, lo_open=True),
     "dt": _num(lo=0, hi=0.1, lo_open=True),
@@ -139,11 +184,12 @@ INITIAL_SPEC = {
 }
 
 
-def _build(cls, kwargs: dict, where: str):
+def _build(cls, kwargs: dict, prefix: str):
+    """``cls(**kwargs)``; its ValueError (which names the field) prefixed with the file."""
     try:
         return cls(**kwargs)
-    except ValueError as exc:  # the dataclass names the field
-        raise ConfigError(f"{where}: {exc}") from None
+    except ValueError as exc:
+        raise ConfigError(f"{prefix}{exc}") from None
 
 
 # --- obstacles --------------------------------------------------------------------------
@@ -233,6 +279,9 @@ class Scenario:
     contact: ContactParams = field(default_factory=ContactParams)
     controller: ControllerParams = field(default_factory=ControllerParams)
     sim: SimOptions = field(default_factory=SimOptions)
+    sensors: SensorParams = field(default_factory=SensorParams)
+    #: ``None``: the controller flies on the true state.
+    estimator: EstimatorParams | None = field(default_factory=EstimatorParams)
     actuated: bool = True
     initial: dict = field(default_factory=dict)
     reference: dict = field(default_factory=lambda: {"type": "hover"})
@@ -283,10 +332,12 @@ class Scenario:
             worlds.append(World(obs, ground=self.ground, ground_height=self.ground_height))
         return x0, refs, worlds
 
-    def run(self, trials: int | None = None) -> SimLog:
-        x0, refs, worlds = self.build(trials)
+    def run(self, trials: int | None = None, first: int = 0) -> SimLog:
+        """Fly trials ``first .. first + trials - 1`` (all of them by default)."""
+        x0, refs, worlds = self.build(trials, first)
         log = simulate(x0, refs, self.vehicle, worlds, self.controller, self.contact, self.sim,
-                       actuated=self.actuated)
+                       actuated=self.actuated, sensors=self.sensors, estimator=self.estimator,
+                       seed=self.seed, first_trial=first)
         log.meta.update(scenario=self.name, seed=self.seed)
         return log
 
@@ -310,15 +361,24 @@ def scenario_from_dict(d: dict, where: str = "scenario") -> Scenario:
     if "rod_length" in veh and "vertices" not in veh:
         vkw["vertices"] = None  # re-derive the shell from the new rod length
     vkw.update(veh)
-    vehicle = _build(VehicleParams, vkw, f"{p}vehicle")
+    vehicle = _build(VehicleParams, vkw, p)
     contact = _build(ContactParams, _read_fields(V.get_table(d, "contact", p), f"{p}contact",
-                                                 CONTACT_SPEC), f"{p}contact")
+                                                 CONTACT_SPEC), p)
     controller = _build(ControllerParams, _read_fields(V.get_table(d, "controller", p),
                                                        f"{p}controller", CONTROLLER_SPEC),
-                        f"{p}controller")
+                        p)
+    sensors = _build(SensorParams, _read_fields(V.get_table(d, "sensors", p), f"{p}sensors",
+                                                SENSOR_SPEC), p)
+    try:
+        sensors.validate(vehicle.n_vertices)
+    except ValueError as exc:
+        raise ConfigError(f"{p}{exc}") from None
+    estkw = _read_fields(V.get_table(d, "estimator", p), f"{p}estimator", ESTIMATOR_SPEC)
+    enabled = estkw.pop("enabled", True)
+    estimator = _build(EstimatorParams, estkw, p) if enabled else None
     simkw = _read_fields(V.get_table(d, "sim", p), f"{p}sim", SIM_SPEC)
     actuated = simkw.pop("actuated", True)
-    sim = _build(SimOptions, simkw, f"{p}sim")
+    sim = _build(SimOptions, simkw, p)
 
     initial = _read_fields(V.get_table(d, "initial", p), f"{p}initial", INITIAL_SPEC)
 
@@ -354,7 +414,8 @@ def scenario_from_dict(d: dict, where: str = "scenario") -> Scenario:
         obstacles.append((ob, jitter))
 
     return Scenario(name=name, description=desc, trials=trials, seed=seed, vehicle=vehicle,
-                    contact=contact, controller=controller, sim=sim, actuated=actuated,
+                    contact=contact, controller=controller, sim=sim, sensors=sensors,
+                    estimator=estimator, actuated=actuated,
                     initial=initial, reference=reference, ground=ground,
                     ground_height=ground_height, obstacles=obstacles)
 

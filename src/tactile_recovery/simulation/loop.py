@@ -20,6 +20,18 @@ head-on impact sharing the 0.321 kg) oscillates at about 210 rad/s, so one subst
 0.1 rad of it: Heun's amplitude error per substep is ``(w h)^4 / 8 ~ 1e-5`` and the contact
 is resolved by some 30 substeps. ``tests/test_convergence.py`` checks that halving the step
 changes the rebound speed of a 4 m/s head-on impact by less than 2 %.
+
+One control step at time ``t``:
+
+1. sensors: gyroscope at ``t``; the tactile domes read the vertex forces of the step that
+   just ended (delayed by their latency); a motion-capture pose when one is due (delayed
+   by its latency); the accelerometer's specific force of the step that just ended;
+2. estimator (when on): the prediction from the previous step's commands (Eqs. 6-10), with
+   the collision jump when a contact event rises -- the instrumented vertices' OR signal
+   going from none to some -- then the motion-capture update;
+3. controller: position and attitude loops on the estimate (or the truth when the
+   estimator is off), the rate loop on the gyroscope (or the true rates);
+4. physics: ``substeps`` Heun steps with the motor command held.
 """
 
 from __future__ import annotations
@@ -28,7 +40,10 @@ import numpy as np
 from numba import njit, prange
 
 from ..control.cascade import cascade_control
+from ..estimation.impulse import predict_impulse
+from ..estimation.kf import EST_SIZE, N_ERR, kf_predict, kf_update_pose
 from ..math3d import quat_to_rotmat
+from ..sensing.sensors import imu_read, mocap_read, tactile_read
 from ..vehicle.dynamics import STATE_SIZE, heun_step, make_workspace
 
 STATUS_NAMES = ("running", "completed", "ground_contact", "out_of_bounds", "non_finite")
@@ -44,18 +59,25 @@ def _finite(x):
 
 
 @njit(cache=True, error_model="numpy")
-def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, scal, inertia, inertia_inv,
-               alloc, alloc_inv, fmin, fmax, vertices, kinds, groups, prims, n_groups, cp,
-               ground_group, cpar, ref, bounds, end_on_ground, actuated, L_state, L_acc, L_rate,
-               L_thrust, L_fcmd, L_flags, L_vforce, L_force, L_status):
+def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, cp, ground_group,
+               cpar, ref, bounds, end_on_ground, actuated, use_est, sp, ep, rng, xe, P, logs):
+    scal, inertia, inertia_inv, alloc, alloc_inv, fmin, fmax, vertices, rod_dirs = veh
+    kinds, groups, prims, n_groups = world
+    (L_state, L_acc, L_rate, L_thrust, L_fcmd, L_flags, L_vforce, L_force, L_status, L_est,
+     L_pdiag, L_tact, L_gyro, L_accel, L_events, L_jump) = logs
     V = vertices.shape[0]
     ws = make_workspace(V, kinds.shape[1], n_groups)
     xb = x[b]
     # per-trial views made once, not every step (each view costs a reference count)
     kinds_b, groups_b, prims_b = kinds[b], groups[b], prims[b]
     p_b, v_b, q_b, w_b = xb[0:3], xb[3:6], xb[6:10], xb[10:13]
+    rng_b = rng[b]
+    xe_b = xe[b]
+    P_b = P[b]
+    pe_b, ve_b, qe_b, we_b = xe_b[0:3], xe_b[3:6], xe_b[6:10], xe_b[10:13]
     x_prev = np.empty(STATE_SIZE)
     Rm = np.empty((3, 3))
+    Re = np.empty((3, 3))
     p_ref = np.empty(3)
     v_ref = np.empty(3)
     a_ff = np.zeros(3)
@@ -65,44 +87,159 @@ def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, scal, inertia
     facc = np.zeros(3)
     vfacc = np.zeros((V, 3))
     flacc = np.zeros(V, dtype=np.int8)
+    fstep = np.zeros(3)
+    vfstep = np.zeros((V, 3))
+    flstep = np.zeros(V, dtype=np.int8)
+    # sensors and their delay lines
+    gyro = np.zeros(3)
+    accel = np.zeros(3)
+    tact_now = np.zeros(V, dtype=np.bool_)
+    tact_delay = int(sp[3])
+    tact_ring = np.zeros((tact_delay + 1, V), dtype=np.bool_)
+    tact_seen = False  # any instrumented vertex on, as the estimator last saw it
+    mocap_delay = int(sp[7])
+    mocap_ring = np.zeros((mocap_delay + 1, 7))
+    mocap_due = np.zeros(mocap_delay + 1, dtype=np.bool_)
+    z = np.empty(7)
+    # estimator scratch
+    F = np.empty((N_ERR, N_ERR))
+    T12 = np.empty((N_ERR, N_ERR))
+    S6 = np.empty((6, 6))
+    K6 = np.empty((N_ERR, 6))
+    dx12 = np.empty(N_ERR)
+    dv = np.zeros(3)
+    dw_world = np.zeros(3)
+    dw_body = np.zeros(3)
+    w_world = np.empty(3)
+    active = np.zeros(V, dtype=np.bool_)
+    acc_prev = np.zeros(3)
+    rate_prev = np.zeros(3)
+    ramp_left = 0  # steps of the current jump still to apply
+    jump_steps = int(ep[12])
+    quat_to_rotmat(q_b, Rm)
+    imu_read(xb, Rm, scal[0], fstep, sp, rng_b, gyro, accel)  # at rest: thrust only
     h = dt / n_sub
     steps_in_row = 0
+    events_in_row = 0
     for s in range(n_steps):
         k = s // log_every
-        if s % log_every == 0:
+        new_row = s % log_every == 0
+        if new_row:
             # a new log row: the state at its start and the commands issued then
             for i in range(STATE_SIZE):
                 L_state[k, b, i] = xb[i]
+            for i in range(EST_SIZE):
+                L_est[k, b, i] = xe_b[i]
+            for i in range(N_ERR):
+                L_pdiag[k, b, i] = P_b[i, i]
             L_status[k, b] = status[b]
             facc[:] = 0.0
             vfacc[:, :] = 0.0
             flacc[:] = 0
             steps_in_row = 0
+            events_in_row = 0
         if status[b] != RUNNING:
             continue
         t = s * dt
+        # 1. sensors (gyroscope and accelerometer were read at the end of the last step)
+        slot = s % (tact_delay + 1)
+        for i in range(V):
+            tact_ring[slot, i] = tact_now[i]  # read at the end of the previous step
+        delivered = (s - tact_delay) % (tact_delay + 1)
+        any_on = False
+        if s >= tact_delay:
+            for i in range(V):
+                active[i] = tact_ring[delivered, i]
+                any_on = any_on or active[i]
+        event = any_on and not tact_seen
+        tact_seen = any_on
+        mslot = s % (mocap_delay + 1)
+        mocap_due[mslot] = False
+        if np.floor(s * sp[4]) != np.floor((s - 1) * sp[4]):  # a sample at mocap_rate
+            mocap_read(xb, sp, rng_b, mocap_ring[mslot])
+            mocap_due[mslot] = True
+        mdel = (s - mocap_delay) % (mocap_delay + 1)
+        have_mocap = s >= mocap_delay and mocap_due[mdel]
+        # 2. estimator
+        if use_est:
+            if event and ep[0] != 0.0:
+                # the impulse model's jump from the pre-collision estimate (Eq. 5), applied
+                # over the next jump_steps predictions (1: all at once, as the paper)
+                quat_to_rotmat(qe_b, Re)
+                for i in range(3):
+                    w_world[i] = Re[i, 0] * we_b[0] + Re[i, 1] * we_b[1] + Re[i, 2] * we_b[2]
+                predict_impulse(ve_b, w_world, Re, active, vertices, rod_dirs, scal[0],
+                                inertia_inv, ep[1], ep[2], ep[3] != 0.0, dv, dw_world)
+                for i in range(3):
+                    dw_body[i] = (Re[0, i] * dw_world[0] + Re[1, i] * dw_world[1]
+                                  + Re[2, i] * dw_world[2])
+                    L_jump[k, b, i] += dv[i]
+                    L_jump[k, b, 3 + i] += dw_body[i]
+                    dv[i] /= jump_steps
+                    dw_body[i] /= jump_steps
+                ramp_left = jump_steps
+            if s > 0:
+                kf_predict(xe_b, P_b, acc_prev, rate_prev, ramp_left > 0, dv, dw_body, ep, dt,
+                           F, T12)
+                if ramp_left > 0:
+                    ramp_left -= 1
+            if have_mocap:
+                kf_update_pose(xe_b, P_b, mocap_ring[mdel], ep, S6, K6, dx12)
+        if event:
+            events_in_row += 1
+        # 3. controller
         for i in range(3):
             p_ref[i] = ref[b, i] + ref[b, 3 + i] * t
             v_ref[i] = ref[b, 3 + i]
         T = 0.0
         if actuated:
-            quat_to_rotmat(q_b, Rm)
-            T = cascade_control(p_b, v_b, Rm, w_b, p_ref, v_ref, a_ff, ref[b, 6],
-                                cpar, scal[0], inertia, alloc_inv, fmin, fmax, acc, rate, fcmd)
-        if s % log_every == 0:
+            if use_est:
+                quat_to_rotmat(qe_b, Re)
+                T = cascade_control(pe_b, ve_b, Re, gyro, p_ref, v_ref, a_ff, ref[b, 6], cpar,
+                                    scal[0], inertia, alloc_inv, fmin, fmax, acc, rate, fcmd)
+            else:
+                quat_to_rotmat(q_b, Rm)
+                T = cascade_control(p_b, v_b, Rm, w_b, p_ref, v_ref, a_ff, ref[b, 6], cpar,
+                                    scal[0], inertia, alloc_inv, fmin, fmax, acc, rate, fcmd)
+        for i in range(3):
+            acc_prev[i] = acc[i]
+            rate_prev[i] = rate[i]
+        if new_row:
             for i in range(3):
                 L_acc[k, b, i] = acc[i]
                 L_rate[k, b, i] = rate[i]
+                L_gyro[k, b, i] = gyro[i]
+                L_accel[k, b, i] = accel[i]
             L_thrust[k, b] = T
             for i in range(4):
                 L_fcmd[k, b, i] = fcmd[i]
+        # 4. physics
         x_prev[:] = xb
         ground = False
+        fstep[:] = 0.0
+        vfstep[:, :] = 0.0
+        flstep[:] = 0
         for _ in range(n_sub):
             if heun_step(xb, h, fcmd, scal, inertia, inertia_inv, alloc, vertices, kinds_b,
-                         groups_b, prims_b, n_groups, cp, ground_group, ws, facc, vfacc, flacc):
+                         groups_b, prims_b, n_groups, cp, ground_group, ws, fstep, vfstep,
+                         flstep):
                 ground = True
         steps_in_row += 1
+        for i in range(3):
+            facc[i] += fstep[i]
+            fstep[i] /= dt  # the step's mean contact force
+        for i in range(V):
+            flacc[i] = max(flacc[i], flstep[i])
+            for j in range(3):
+                vfacc[i, j] += vfstep[i, j]
+                vfstep[i, j] /= dt
+        # the tactile domes and the accelerometer sense this step's contact
+        tactile_read(vfstep, sp, rng_b, tact_now)
+        quat_to_rotmat(q_b, Rm)
+        imu_read(xb, Rm, scal[0], fstep, sp, rng_b, gyro, accel)
+        for i in range(V):
+            if tact_now[i]:
+                L_tact[k, b, i] = 1
         # end of this trial?
         if not _finite(xb):
             xb[:] = x_prev
@@ -123,19 +260,18 @@ def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, scal, inertia
                 L_flags[k, b, i] = flacc[i]
                 for j in range(3):
                     L_vforce[k, b, i, j] = vfacc[i, j] * inv
+            L_events[k, b] = events_in_row
     if status[b] == RUNNING:
         status[b] = COMPLETED
         t_end[b] = n_steps * dt
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
-def simulate_kernel(x, status, t_end, n_steps, dt, n_sub, log_every, scal, inertia, inertia_inv,
-                    alloc, alloc_inv, fmin, fmax, vertices, kinds, groups, prims, n_groups, cp,
-                    ground_group, cpar, ref, bounds, end_on_ground, actuated, L_state, L_acc, L_rate,
-                    L_thrust, L_fcmd, L_flags, L_vforce, L_force, L_status):
+def simulate_kernel(x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, cp,
+                    ground_group, cpar, ref, bounds, end_on_ground, actuated, use_est, sp, ep,
+                    rng, xe, P, logs):
     """Run every trial of the batch ``x (B, 17)`` for ``n_steps`` control steps, in place."""
     for b in prange(x.shape[0]):
-        _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, scal, inertia,
-                   inertia_inv, alloc, alloc_inv, fmin, fmax, vertices, kinds, groups, prims,
-                   n_groups, cp, ground_group, cpar, ref, bounds, end_on_ground, actuated, L_state, L_acc,
-                   L_rate, L_thrust, L_fcmd, L_flags, L_vforce, L_force, L_status)
+        _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, cp,
+                   ground_group, cpar, ref, bounds, end_on_ground, actuated, use_est, sp, ep,
+                   rng, xe, P, logs)

@@ -9,6 +9,8 @@ import numpy as np
 
 from ..contact.model import ContactParams
 from ..control.cascade import ControllerParams
+from ..estimation.kf import EST_SIZE, EstimatorParams
+from ..sensing.sensors import SensorParams, trial_seeds
 from ..vehicle.dynamics import STATE_SIZE, VehicleArrays
 from ..vehicle.params import VehicleParams
 from ..world.obstacles import PackedWorld, World, pack
@@ -92,11 +94,23 @@ class SimLog:
     status: np.ndarray  # (B,) final status code
     t_end: np.ndarray  # (B,) s
     final_state: np.ndarray  # (B, 17)
+    est_position: np.ndarray  # (T, B, 3) the estimate at the row's start (truth if no filter)
+    est_velocity: np.ndarray  # (T, B, 3)
+    est_quaternion: np.ndarray  # (T, B, 4)
+    est_omega: np.ndarray  # (T, B, 3)
+    est_cov_diag: np.ndarray  # (T, B, 12) diagonal of P: p, v, attitude, rates
+    tactile: np.ndarray  # (T, B, V) uint8: the tactile signal (Eq. 27), OR over the row
+    gyro: np.ndarray  # (T, B, 3) rad/s, body
+    accel: np.ndarray  # (T, B, 3) specific force, m/s^2, body
+    contact_events: np.ndarray  # (T, B) contact events (rising tactile signal) in the row
+    jump: np.ndarray  # (T, B, 6) predicted dv (world) and domega (body) applied in the row
     meta: dict = field(default_factory=dict)
 
     ARRAYS = ("time", "position", "velocity", "quaternion", "omega", "motor_thrust", "acc_cmd",
               "rate_cmd", "thrust_cmd", "motor_cmd", "contact_flags", "vertex_force",
-              "contact_force", "row_status", "status", "t_end", "final_state")
+              "contact_force", "row_status", "status", "t_end", "final_state", "est_position",
+              "est_velocity", "est_quaternion", "est_omega", "est_cov_diag", "tactile", "gyro",
+              "accel", "contact_events", "jump")
 
     @property
     def n_trials(self) -> int:
@@ -151,6 +165,11 @@ def simulate(
     contact: ContactParams | None = None,
     options: SimOptions | None = None,
     actuated: bool = True,
+    sensors: SensorParams | None = None,
+    estimator: EstimatorParams | None = None,
+    seed: int = 0,
+    first_trial: int = 0,
+    initial_estimate=None,
 ) -> SimLog:
     """Run a batch of closed-loop trials.
 
@@ -161,11 +180,18 @@ def simulate(
     per trial, or an already packed world. The controller flies on the true state.
     ``actuated=False`` switches the motors off (zero thrust, the initial motor state
     ignored): a free body, for impact and drop experiments.
+
+    ``estimator``: ``None`` flies on the true state; an :class:`EstimatorParams` flies the
+    position and attitude loops on the filter's estimate and the rate loop on the gyroscope.
+    ``sensors`` (default :class:`SensorParams`) are simulated either way and logged. Noise of
+    trial ``k`` comes from ``(seed, first_trial + k)`` only. ``initial_estimate``: ``(B, 13)``
+    rows ``[p, v, q, omega]`` to start the filter from (default: the true initial state).
     """
     vehicle = vehicle or VehicleParams()
     controller = controller or ControllerParams()
     contact = contact or ContactParams()
     options = options or SimOptions()
+    sensors = sensors or SensorParams()
     world = World() if world is None else world
     x = np.array(np.atleast_2d(initial_state), dtype=float)
     if x.shape[1] != STATE_SIZE:
@@ -187,9 +213,22 @@ def simulate(
     kinds, groups, prims = packed.broadcast(B)
     va = VehicleArrays(vehicle)
     n_steps, log_every = options.n_steps, options.log_every
+    sp = sensors.as_array(options.dt, vehicle.n_vertices)
+    use_est = estimator is not None
+    est = estimator or EstimatorParams()
+    ep = est.as_array(options.dt, sensors)
+    xe = np.empty((B, EST_SIZE))
+    xe[:, 0:13] = x[:, 0:13]
+    if initial_estimate is not None:
+        xe[:] = np.broadcast_to(np.asarray(initial_estimate, dtype=float), (B, EST_SIZE))
+        if not np.isfinite(xe).all():
+            raise ValueError("initial_estimate: must be finite")
+        xe[:, 6:10] /= np.linalg.norm(xe[:, 6:10], axis=1)[:, None]
+    P = np.repeat(est.initial_covariance()[None], B, axis=0)
+    rng = trial_seeds(seed, first_trial, B)
     T = -(-n_steps // log_every)
     V = va.vertices.shape[0]
-    log_bytes = T * B * (8 * (STATE_SIZE + 14) + 1 + V * 25)
+    log_bytes = T * B * (8 * (STATE_SIZE + 14 + 40) + 3 + V * 26)
     if log_bytes > MAX_LOG_BYTES:
         raise ValueError(
             f"sim.log_rate: the log of {B} trials x {T} rows would take {log_bytes / 2**30:.1f} "
@@ -205,16 +244,26 @@ def simulate(
         vforce=np.zeros((T, B, V, 3)),
         force=np.zeros((T, B, 3)),
         status=np.zeros((T, B), dtype=np.int8),
+        est=np.zeros((T, B, EST_SIZE)),
+        pdiag=np.zeros((T, B, 12)),
+        tact=np.zeros((T, B, V), dtype=np.uint8),
+        gyro=np.zeros((T, B, 3)),
+        accel=np.zeros((T, B, 3)),
+        events=np.zeros((T, B), dtype=np.int16),
+        jump=np.zeros((T, B, 6)),
     )
     status = np.zeros(B, dtype=np.int8)
     t_end = np.zeros(B)
+    veh = (va.scalars(), va.inertia, va.inertia_inv, va.alloc, va.alloc_inv, va.thrust_min,
+           va.thrust_max, va.vertices, va.rod_dirs)
+    logs = (L["state"], L["acc"], L["rate"], L["thrust"], L["fcmd"], L["flags"], L["vforce"],
+            L["force"], L["status"], L["est"], L["pdiag"], L["tact"], L["gyro"], L["accel"],
+            L["events"], L["jump"])
     simulate_kernel(
-        x, status, t_end, n_steps, options.dt, options.substeps, log_every, va.scalars(),
-        va.inertia, va.inertia_inv, va.alloc, va.alloc_inv, va.thrust_min, va.thrust_max,
-        va.vertices, kinds, groups, prims, packed.n_groups, contact.as_array(),
-        packed.ground_group, controller.as_array(), ref, options.bounds.copy(),
-        options.end_on_ground_contact, actuated, L["state"], L["acc"], L["rate"], L["thrust"],
-        L["fcmd"], L["flags"], L["vforce"], L["force"], L["status"],
+        x, status, t_end, n_steps, options.dt, options.substeps, log_every, veh,
+        (kinds, groups, prims, packed.n_groups), contact.as_array(), packed.ground_group,
+        controller.as_array(), ref, options.bounds.copy(), options.end_on_ground_contact,
+        actuated, use_est, sp, ep, rng, xe, P, logs,
     )
     S = L["state"]
     return SimLog(
@@ -235,5 +284,16 @@ def simulate(
         status=status,
         t_end=t_end,
         final_state=x,
-        meta={"dt": options.dt, "substeps": options.substeps, "log_rate": options.log_rate},
+        est_position=L["est"][..., 0:3] if use_est else S[..., 0:3],
+        est_velocity=L["est"][..., 3:6] if use_est else S[..., 3:6],
+        est_quaternion=L["est"][..., 6:10] if use_est else S[..., 6:10],
+        est_omega=L["est"][..., 10:13] if use_est else S[..., 10:13],
+        est_cov_diag=L["pdiag"] if use_est else np.zeros((T, B, 12)),
+        tactile=L["tact"],
+        gyro=L["gyro"],
+        accel=L["accel"],
+        contact_events=L["events"],
+        jump=L["jump"],
+        meta={"dt": options.dt, "substeps": options.substeps, "log_rate": options.log_rate,
+              "estimator": use_est, "seed": seed},
     )

@@ -41,6 +41,7 @@ class VehicleArrays:
         self.alloc = _c(vp.allocation_matrix())
         self.alloc_inv = _c(np.linalg.inv(self.alloc))
         self.vertices = _c(vp.vertices)
+        self.rod_dirs = _c(vp.vertex_normals)
         self.shell_radius = float(vp.shell_radius)
         self.thrust_min = _c(vp.thrust_min)
         self.thrust_max = _c(vp.thrust_max)

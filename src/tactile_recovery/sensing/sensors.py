@@ -1,0 +1,212 @@
+"""Sensors: tactile (Hall-effect domes, Eq. 27), motion capture and IMU, batched and seeded.
+
+Randomness is per trial: each trial owns a xoroshiro128+ stream seeded from
+``(seed, trial index)``, so a trial's noise is the same alone or in any batch.
+
+* **Tactile** (Eq. 27 as SPEC reads it): the contact force ``f_i`` on vertex ``i``
+  displaces its dome's magnet; the Hall sensor sees the field deviation
+  ``dB_i = gain * f_i + noise`` (3 axes, Gaussian ``noise_std`` each) and reports contact
+  when ``|dB_i| > threshold``. A false positive happens when the noise alone exceeds the
+  threshold: ``p = P(chi_3 > threshold / noise_std)`` per sample
+  (:func:`tactile_false_positive_rate`). Only the ``tactile_vertices`` carry a sensor; the
+  signal reaches the estimator ``tactile_latency`` later.
+* **Motion capture**: position and attitude at ``mocap_rate`` with Gaussian position noise
+  and a Gaussian rotation-vector attitude noise, ``mocap_latency`` late.
+* **IMU** at the control rate: gyroscope ``omega + noise`` (body) and accelerometer
+  ``R^T (f_thrust + f_contact) / m + noise`` (the specific force, contact included).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+_U64 = np.uint64
+
+
+@dataclass
+class SensorParams:
+    """Noise, rates and latencies of the sensors (SI units; fields in mT)."""
+
+    #: Vertices that carry a tactile sensor (all 12 by default; the prototype: [1, 3]).
+    tactile_vertices: tuple = tuple(range(12))
+    #: Field deviation per newton of contact force at a dome, mT/N.
+    tactile_gain: float = 1.0
+    #: Hall-sensor noise per axis, mT.
+    tactile_noise_std: float = 0.05
+    #: Contact when the deviation exceeds this, mT (0.5 mT ~ 0.5 N of contact force).
+    tactile_threshold: float = 0.5
+    #: Delay from contact to the estimator, s (0 idealised; a few ms for the prototype).
+    tactile_latency: float = 0.0
+    mocap_rate: float = 200.0
+    mocap_position_std: float = 0.001
+    mocap_attitude_std_deg: float = 0.5
+    mocap_latency: float = 0.0
+    gyro_noise_std: float = 0.01
+    accel_noise_std: float = 0.1
+
+    def __post_init__(self) -> None:
+        self.tactile_vertices = tuple(int(i) for i in self.tactile_vertices)
+        self.validate()
+
+    def validate(self, n_vertices: int = 12) -> None:
+        for key in ("tactile_gain", "tactile_threshold", "mocap_rate"):
+            v = getattr(self, key)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"sensors.{key}: must be a finite number > 0, got {v}")
+        for key in ("tactile_noise_std", "tactile_latency", "mocap_position_std",
+                    "mocap_attitude_std_deg", "mocap_latency", "gyro_noise_std",
+                    "accel_noise_std"):
+            v = getattr(self, key)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"sensors.{key}: must be a finite number >= 0, got {v}")
+        if len(set(self.tactile_vertices)) != len(self.tactile_vertices) or not all(
+            0 <= i < n_vertices for i in self.tactile_vertices
+        ):
+            raise ValueError(
+                f"sensors.tactile_vertices: must be distinct vertex indices in [0, {n_vertices - 1}]"
+            )
+
+    def false_positive_rate(self) -> float:
+        """Probability per sample that noise alone fires one tactile sensor."""
+        return tactile_false_positive_rate(self.tactile_threshold, self.tactile_noise_std)
+
+    def delay_steps(self, latency: float, dt: float, key: str) -> int:
+        steps = round(latency / dt)
+        if steps > MAX_DELAY_STEPS:
+            raise ValueError(f"sensors.{key}: at most {MAX_DELAY_STEPS} control steps "
+                             f"({MAX_DELAY_STEPS * dt:g} s), got {latency}")
+        return steps
+
+    def as_array(self, dt: float, n_vertices: int) -> np.ndarray:
+        """Packed for the kernel: see :data:`SENSOR_LAYOUT`."""
+        if max(self.tactile_vertices, default=0) >= n_vertices:
+            raise ValueError(f"sensors.tactile_vertices: the vehicle has {n_vertices} vertices")
+        if self.mocap_rate * dt > 1.0:
+            raise ValueError(f"sensors.mocap_rate: at most the control rate {1 / dt:g} Hz")
+        mask = np.zeros(n_vertices)
+        mask[list(self.tactile_vertices)] = 1.0
+        return np.concatenate([
+            [self.tactile_gain, self.tactile_noise_std, self.tactile_threshold,
+             self.delay_steps(self.tactile_latency, dt, "tactile_latency"),
+             self.mocap_rate * dt, self.mocap_position_std,
+             math.radians(self.mocap_attitude_std_deg),
+             self.delay_steps(self.mocap_latency, dt, "mocap_latency"),
+             self.gyro_noise_std, self.accel_noise_std, self.false_positive_rate()],
+            mask,
+        ])
+
+
+#: Index of each packed sensor parameter (then one 0/1 per vertex: instrumented or not).
+SENSOR_LAYOUT = ("gain", "noise", "threshold", "tactile_delay_steps", "mocap_per_step",
+                 "mocap_pos_std", "mocap_att_std", "mocap_delay_steps", "gyro_std", "accel_std",
+                 "false_positive_rate")
+N_SENSOR_SCALARS = len(SENSOR_LAYOUT)
+MAX_DELAY_STEPS = 63
+
+
+def tactile_false_positive_rate(threshold: float, noise_std: float) -> float:
+    """``P(|n| > threshold)`` for ``n ~ N(0, noise_std^2 I_3)`` (a chi distribution, 3 dof)."""
+    if noise_std == 0:
+        return 0.0
+    x = threshold / noise_std
+    return math.erfc(x / math.sqrt(2)) + math.sqrt(2 / math.pi) * x * math.exp(-x * x / 2)
+
+
+def trial_seeds(seed: int, first: int, n: int) -> np.ndarray:
+    """``(n, 2)`` uint64 xoroshiro states for trials ``first .. first + n - 1`` of ``seed``."""
+    out = np.empty((n, 2), dtype=np.uint64)
+    for k in range(n):
+        s = np.random.SeedSequence([int(seed), int(first + k), 0x7AC7]).generate_state(2, np.uint64)
+        if not s.any():
+            s[0] = 1
+        out[k] = s
+    return out
+
+
+# --- per-trial random stream (xoroshiro128+), numba ------------------------------------
+@njit(cache=True, error_model="numpy", inline="always")
+def _rotl(x, k):
+    return (x << _U64(k)) | (x >> _U64(64 - k))
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def rand_uniform(s):
+    """A float in [0, 1) from the stream ``s`` (uint64[2], updated in place)."""
+    s0 = s[0]
+    s1 = s[1]
+    result = s0 + s1
+    s1 ^= s0
+    s[0] = _rotl(s0, 24) ^ s1 ^ (s1 << _U64(16))
+    s[1] = _rotl(s1, 37)
+    return (result >> _U64(11)) * (1.0 / 9007199254740992.0)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def rand_normal(s):
+    """A standard normal draw (Box-Muller, one of the pair)."""
+    u1 = rand_uniform(s)
+    u2 = rand_uniform(s)
+    return math.sqrt(-2.0 * math.log(1.0 - u1)) * math.cos(2.0 * math.pi * u2)
+
+
+@njit(cache=True, error_model="numpy")
+def tactile_read(vforce, sp, rng, out):
+    """Eq. 27: ``out[i] = |gain f_i + noise| > threshold`` on instrumented vertices.
+
+    Without contact force only the noise can fire a sensor: that is drawn as one Bernoulli
+    trial with the false-positive rate (the same distribution, 6x fewer draws), and not at
+    all when the rate is below 1e-15.
+    """
+    gain, noise, thr, p_fp = sp[0], sp[1], sp[2], sp[10]
+    V = vforce.shape[0]
+    for i in range(V):
+        out[i] = False
+        if sp[N_SENSOR_SCALARS + i] == 0.0:
+            continue
+        if vforce[i, 0] == 0.0 and vforce[i, 1] == 0.0 and vforce[i, 2] == 0.0:
+            if p_fp > 1e-15:
+                out[i] = rand_uniform(rng) < p_fp
+            continue
+        b0 = gain * vforce[i, 0] + noise * rand_normal(rng)
+        b1 = gain * vforce[i, 1] + noise * rand_normal(rng)
+        b2 = gain * vforce[i, 2] + noise * rand_normal(rng)
+        out[i] = b0 * b0 + b1 * b1 + b2 * b2 > thr * thr
+
+
+
+@njit(cache=True, error_model="numpy")
+def mocap_read(x, sp, rng, z):
+    """Pose measurement ``z = [p (3), q (4)]`` of the true state row ``x`` with noise."""
+    ps, qs = sp[5], sp[6]
+    for i in range(3):
+        z[i] = x[i] + ps * rand_normal(rng)
+    # attitude: q (x) Exp(n), n ~ N(0, qs^2 I) a body-frame rotation vector
+    n0, n1, n2 = qs * rand_normal(rng), qs * rand_normal(rng), qs * rand_normal(rng)
+    ang = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+    if ang > 1e-12:
+        sh = math.sin(0.5 * ang) / ang
+        e0, e1, e2, e3 = math.cos(0.5 * ang), n0 * sh, n1 * sh, n2 * sh
+    else:
+        e0, e1, e2, e3 = 1.0, 0.5 * n0, 0.5 * n1, 0.5 * n2
+    w, a, b, c = x[6], x[7], x[8], x[9]
+    z[3] = w * e0 - a * e1 - b * e2 - c * e3
+    z[4] = w * e1 + a * e0 + b * e3 - c * e2
+    z[5] = w * e2 - a * e3 + b * e0 + c * e1
+    z[6] = w * e3 + a * e2 - b * e1 + c * e0
+
+
+@njit(cache=True, error_model="numpy")
+def imu_read(x, R, mass, contact_force, sp, rng, gyro, accel):
+    """Gyroscope (body rates) and accelerometer (body specific force, contact included)."""
+    gs, acs = sp[8], sp[9]
+    thrust = x[13] + x[14] + x[15] + x[16]
+    for i in range(3):
+        gyro[i] = x[10 + i] + gs * rand_normal(rng)
+        # R^T f_contact / m, plus the thrust along body z
+        fb = R[0, i] * contact_force[0] + R[1, i] * contact_force[1] + R[2, i] * contact_force[2]
+        accel[i] = fb / mass + acs * rand_normal(rng)
+    accel[2] += thrust / mass
