@@ -1,9 +1,10 @@
 """Closed-loop throughput of the batched simulator (physics, contact, controller).
 
 Each trial flies level at 2-6 m/s into a wall 1 m above the ground (contact against the
-wall and the ground plane, cascade controller on the true state) for 2 s of simulated
-time. One drone-step is one 2 ms control step with its 4 physics substeps. Prints a table
-and, last, one line of JSON: {"drone_steps_per_s": {"1": ..., "100": ..., ...}, ...}.
+wall and the ground plane, sensors, cascade controller on the true state -- and again on
+the collision-aware filter's estimate) for 2 s of simulated time. One drone-step is one
+2 ms control step with its 4 physics substeps. Prints a table and, last, one line of JSON:
+{"drone_steps_per_s": {"1": ..., "100": ..., ...}, "drone_steps_per_s_filter": ..., ...}.
 
     python benchmarks/bench_sim.py [--repeat 3] [--duration 2.0]
 """
@@ -19,6 +20,7 @@ import time
 import numpy as np
 
 from tactile_recovery import HalfSpace, SimOptions, VehicleParams, World, hover_state, simulate
+from tactile_recovery.estimation.kf import EstimatorParams
 
 BATCHES = (1, 100, 1000, 4800)
 
@@ -44,23 +46,33 @@ def main() -> None:
     veh, x0, ref, world = make_batch(1)
     simulate(x0, ref, veh, world, options=opts)  # compile (or load the cached kernel)
     warmup = time.perf_counter() - t0
+    simulate(x0, ref, veh, world, options=opts, estimator=EstimatorParams())
     rates = {}
-    contact_share = {}
-    print(f"{'trials':>7} {'wall [s]':>9} {'drone-steps/s':>14} {'trials hitting':>15}")
+    rates_filter = {}
+    filter_ns = {}
+    print("truth: the controller flies on the true state; filter: on the collision-aware")
+    print("filter's estimate (tactile, mocap and IMU simulated either way)")
+    print(f"{'trials':>7} {'truth [steps/s]':>16} {'filter [steps/s]':>17} {'filter ns/step':>15}")
     for B in BATCHES:
         veh, x0, ref, world = make_batch(B)
-        best = np.inf
-        for _ in range(args.repeat):
-            t = time.perf_counter()
-            log = simulate(x0, ref, veh, world, options=opts)
-            best = min(best, time.perf_counter() - t)
+        best = {}
+        for name, est in (("truth", None), ("filter", EstimatorParams())):
+            best[name] = np.inf
+            for _ in range(args.repeat):
+                t = time.perf_counter()
+                simulate(x0, ref, veh, world, options=opts, estimator=est)
+                best[name] = min(best[name], time.perf_counter() - t)
         steps = B * opts.n_steps
-        rates[str(B)] = round(steps / best)
-        contact_share[str(B)] = float(log.contact_flags.any(axis=(0, 2)).mean())
-        print(f"{B:>7} {best:>9.3f} {steps / best:>14,.0f} {contact_share[str(B)]:>15.0%}")
+        rates[str(B)] = round(steps / best["truth"])
+        rates_filter[str(B)] = round(steps / best["filter"])
+        # wall time per drone-step the filter adds, times the cores sharing the batch
+        cores = min(os.cpu_count() or 1, B)
+        filter_ns[str(B)] = round((best["filter"] - best["truth"]) / steps * 1e9 * cores)
+        print(f"{B:>7} {rates[str(B)]:>16,} {rates_filter[str(B)]:>17,} {filter_ns[str(B)]:>15,}")
     print(f"first call (compile or cache load): {warmup:.1f} s; "
           f"{os.cpu_count()} cores, {platform.processor() or platform.machine()}")
-    print(json.dumps({"drone_steps_per_s": rates, "warmup_s": round(warmup, 2),
+    print(json.dumps({"drone_steps_per_s": rates, "drone_steps_per_s_filter": rates_filter,
+                      "filter_core_ns_per_drone_step": filter_ns, "warmup_s": round(warmup, 2),
                       "substeps": opts.substeps, "dt": opts.dt}))
 
 

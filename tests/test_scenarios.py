@@ -95,6 +95,14 @@ BAD = [
     ("[[obstacles]]\ntype = \"compound\"\n[[obstacles.parts]]\ntype = \"compound\"",
      "obstacles[0].parts[0].type: 'compound' is not one of"),
     ("[world]\nground = 1", "world.ground: expected true or false"),
+    ("[sensors]\ntactile_vertices = [1, 12]",
+     "sensors.tactile_vertices: must be distinct vertex indices in [0, 11]"),
+    ("[sensors]\ntactile_threshold = 0.0", "sensors.tactile_threshold: 0.0 is out of range"),
+    ("[sensors]\nmocap_rate = 1000.0", "sensors.mocap_rate: at most the control rate 500 Hz"),
+    ("[sensors]\nsonar = true", "sensors: unknown key 'sonar'"),
+    ("[estimator]\nimpulse_model = \"guess\"", "estimator.impulse_model: 'guess' is not one of"),
+    ("[estimator]\nrestitution = 1.2", "estimator.restitution: 1.2 is out of range"),
+    ("[estimator]\nenabled = \"yes\"", "estimator.enabled: expected true or false"),
 ]
 
 

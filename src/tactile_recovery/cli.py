@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -61,7 +62,108 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--plot-trial", type=_int_at_least(0), default=0, metavar="K",
                      help="trial shown in the contact raster (default 0)")
     run.set_defaults(func=cmd_run)
+
+    col = sub.add_parser(
+        "collisions",
+        help="simulate unactuated wall impacts: a dataset for identify",
+        description="Simulate N randomised unactuated wall impacts and write their pre- and "
+        "post-collision states to a Parquet file (docs/identification.md).",
+    )
+    col.add_argument("--out", required=True, metavar="DATA.parquet", help="output file")
+    col.add_argument("--n", type=_int_at_least(1), default=500, metavar="N",
+                     help="number of trials (default 500)")
+    col.add_argument("--seed", type=_int_at_least(0), default=0, metavar="N", help="seed (default 0)")
+    col.add_argument("--speed-min", type=_positive_float, default=1.0, metavar="M/S",
+                     help="lowest impact speed (default 1)")
+    col.add_argument("--speed-max", type=_positive_float, default=8.0, metavar="M/S",
+                     help="highest impact speed (default 8)")
+    col.add_argument("--attitude-deg", type=_attitude, default=10.0, metavar="DEG",
+                     help="roll, pitch and yaw uniform in +-DEG, or 'uniform' for a uniform "
+                     "random rotation (default 10)")
+    col.set_defaults(func=cmd_collisions)
+
+    ident = sub.add_parser(
+        "identify",
+        help="fit restitution e and friction mu to a collision dataset",
+        description="Least-squares fit of the impulse model's e and mu to DATA.parquet.",
+    )
+    ident.add_argument("data", metavar="DATA.parquet", help="dataset (from 'collisions' or your logs)")
+    ident.add_argument("--model", choices=("simultaneous", "paper"), default="simultaneous",
+                       help="impulse model (default simultaneous)")
+    ident.add_argument("--json", metavar="OUT.json", help="also write the result as JSON")
+    ident.set_defaults(func=cmd_identify)
     return p
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return v
+
+
+def _attitude(text: str):
+    if text == "uniform":
+        return None
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and 0 <= v <= 180):
+        raise argparse.ArgumentTypeError(f"expected degrees in [0, 180] or 'uniform', got {text!r}")
+    return v
+
+
+def cmd_collisions(args) -> int:
+    from .estimation.identification import generate_collisions, write_parquet
+
+    if args.speed_min > args.speed_max:
+        raise ConfigError(f"--speed-min: {args.speed_min:g} is above --speed-max {args.speed_max:g}")
+    out = Path(args.out)
+    if not out.parent.is_dir():
+        raise ConfigError(f"--out: folder {out.parent} does not exist")
+    t0 = time.perf_counter()
+    cols = generate_collisions(args.n, seed=args.seed, speeds=(args.speed_min, args.speed_max),
+                               attitude_deg=args.attitude_deg)
+    wall = time.perf_counter() - t0
+    kept = len(cols["trial"])
+    meta = {"generator": "tactile-recovery collisions", "n": args.n, "seed": args.seed,
+            "speed_min": args.speed_min, "speed_max": args.speed_max,
+            "attitude_deg": "uniform" if args.attitude_deg is None else args.attitude_deg}
+    try:
+        write_parquet(cols, out, metadata=meta)
+    except OSError as exc:
+        raise ConfigError(f"--out: cannot write {out}: {exc.strerror or exc}") from None
+    print(f"collisions: {kept} of {args.n} trials kept ({args.n - kept} dropped: no contact, "
+          f"or contact not over in the window) in {wall:.2f} s")
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_identify(args) -> int:
+    from .estimation.identification import identify, read_collisions
+
+    cols = read_collisions(args.data)
+    try:
+        r = identify(cols, model=args.model)
+    except ValueError as exc:
+        raise ConfigError(f"{args.data}: {exc}") from None
+    print(f"identify: {r['n']} collisions, impulse model {r['model']}")
+    print(f"  e  = {r['e']:.4f} +- {r['e_sd']:.4f}")
+    print(f"  mu = {r['mu']:.4f} +- {r['mu_sd']:.4f}")
+    print(f"  RMS residual: v {r['rms_v']:.3f} m/s (no-impulse {r['rms_v_null']:.3f}), "
+          f"w {r['rms_w']:.2f} rad/s (no-impulse {r['rms_w_null']:.2f})")
+    if args.json:
+        path = Path(args.json)
+        try:
+            path.write_text(json.dumps({"data": str(args.data), **r}, indent=2) + "\n")
+        except OSError as exc:
+            raise ConfigError(f"--json: cannot write {path}: {exc.strerror or exc}") from None
+        print(f"wrote {path}")
+    return 0
 
 
 def cmd_run(args) -> int:

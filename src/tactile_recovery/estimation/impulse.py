@@ -12,7 +12,8 @@ that approaches (``n . v_i < 0``) takes an impulse:
 * normal impulse (Eq. 4, textbook denominator):
   ``j_n = -(1 + e) (n . v_i) / (1/m + n . ((I_w^-1 (r x n)) x r))``, ``I_w = R I R^T``;
 * friction (Eq. 4's ``mu t`` with ``t = -v_t / |v_t|``): ``j_t = mu j_n``, capped at the
-  impulse that would stop the slip (so friction never reverses it and energy never rises);
+  impulse that would stop the slip, and scaled down further if the friction of several
+  vertices together would add kinetic energy;
 
 and the two ways of combining several touched vertices:
 
@@ -113,8 +114,10 @@ def predict_impulse(v, w_world, R, active, vertices, rod_dirs, mass, inertia_inv
         for a in range(k):
             q0, q1, q2 = _response(Iw_inv, mass, r[a], n[a], r[a])
             lam[a] = -(1.0 + e) * vn[a] / (n[a, 0] * q0 + n[a, 1] * q1 + n[a, 2] * q2)  # Eq. 4
-    J = np.zeros(3)
-    L = np.zeros(3)
+    Jn = np.zeros(3)  # normal impulses and their moments
+    Ln = np.zeros(3)
+    Jt = np.zeros(3)  # friction impulses and their moments
+    Lt = np.zeros(3)
     t = np.empty(3)
     for a in range(k):
         # friction opposite the vertex's tangential (slip) velocity, capped to stop the slip
@@ -125,27 +128,50 @@ def predict_impulse(v, w_world, R, active, vertices, rod_dirs, mass, inertia_inv
         t2 = vi2 - vn[a] * n[a, 2]
         vt = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
         jt = 0.0
+        t[0], t[1], t[2] = 0.0, 0.0, 0.0
         if vt > 1e-9 and mu > 0.0:
             t[0], t[1], t[2] = -t0 / vt, -t1 / vt, -t2 / vt
             q0, q1, q2 = _response(Iw_inv, mass, r[a], t, r[a])
-            stop = vt / (t[0] * q0 + t[1] * q1 + t[2] * q2)
-            jt = min(mu * lam[a], stop)
-        else:
-            t[0], t[1], t[2] = 0.0, 0.0, 0.0
-        j0 = lam[a] * n[a, 0] + jt * t[0]
-        j1 = lam[a] * n[a, 1] + jt * t[1]
-        j2 = lam[a] * n[a, 2] + jt * t[2]
-        J[0] += j0
-        J[1] += j1
-        J[2] += j2
-        m0, m1, m2 = _cross(r[a, 0], r[a, 1], r[a, 2], j0, j1, j2)
-        L[0] += m0
-        L[1] += m1
-        L[2] += m2
+            jt = min(mu * lam[a], vt / (t[0] * q0 + t[1] * q1 + t[2] * q2))
+        for i in range(3):
+            Jn[i] += lam[a] * n[a, i]
+            Jt[i] += jt * t[i]
+        m0, m1, m2 = _cross(r[a, 0], r[a, 1], r[a, 2], lam[a] * n[a, 0], lam[a] * n[a, 1],
+                            lam[a] * n[a, 2])
+        Ln[0] += m0
+        Ln[1] += m1
+        Ln[2] += m2
+        m0, m1, m2 = _cross(r[a, 0], r[a, 1], r[a, 2], jt * t[0], jt * t[1], jt * t[2])
+        Lt[0] += m0
+        Lt[1] += m1
+        Lt[2] += m2
     scale = 1.0 if simultaneous else 1.0 / k  # Eq. 5's normalisation
-    u0, u1, u2 = _mat3(Iw_inv, L[0], L[1], L[2])
-    dv[0], dv[1], dv[2] = scale * J[0] / mass, scale * J[1] / mass, scale * J[2] / mass
-    dw[0], dw[1], dw[2] = scale * u0, scale * u1, scale * u2
+    dvn = np.empty(3)
+    dwn = np.empty(3)
+    dvt = np.empty(3)
+    dwt = np.empty(3)
+    u0, u1, u2 = _mat3(Iw_inv, Ln[0], Ln[1], Ln[2])
+    dwn[0], dwn[1], dwn[2] = scale * u0, scale * u1, scale * u2
+    u0, u1, u2 = _mat3(Iw_inv, Lt[0], Lt[1], Lt[2])
+    dwt[0], dwt[1], dwt[2] = scale * u0, scale * u1, scale * u2
+    for i in range(3):
+        dvn[i] = scale * Jn[i] / mass
+        dvt[i] = scale * Jt[i] / mass
+    # friction may only take energy away: the normal impulses alone never add any (e <= 1),
+    # and friction's share is scaled down where several capped slips together would
+    Iw = np.linalg.inv(Iw_inv)
+    lin = 0.0
+    quad = 0.0
+    for i in range(3):
+        hw_t = Iw[i, 0] * dwt[0] + Iw[i, 1] * dwt[1] + Iw[i, 2] * dwt[2]
+        lin += mass * (v[i] + dvn[i]) * dvt[i] + (w_world[i] + dwn[i]) * hw_t
+        quad += 0.5 * (mass * dvt[i] * dvt[i] + dwt[i] * hw_t)
+    f = 1.0
+    if quad > 0.0 and lin + quad > 0.0:
+        f = max(0.0, -lin / quad)
+    for i in range(3):
+        dv[i] = dvn[i] + f * dvt[i]
+        dw[i] = dwn[i] + f * dwt[i]
     return k
 
 

@@ -55,10 +55,10 @@ class EstimatorParams:
     omega_tau: float = 0.04
     #: Process noise densities: acceleration (m/s^2/sqrt(Hz)), attitude (rad/sqrt(s)),
     #: body-rate (rad/s/sqrt(s)), position (m/sqrt(s)).
-    accel_noise: float = 4.0
-    attitude_noise: float = 0.02
-    rate_noise: float = 20.0
-    position_noise: float = 0.01
+    accel_noise: float = 0.3
+    attitude_noise: float = 0.012
+    rate_noise: float = 1.4
+    position_noise: float = 0.0001
     #: Relative standard deviation of a predicted jump, added to P on a jump.
     jump_uncertainty: float = 0.1
     #: Spread the predicted jump evenly over this long, s: the shell's contact lasts about
@@ -196,7 +196,8 @@ def kf_predict(xe, P, a_cmd, w_cmd, kappa, dv, dw_body, ep, dt, F, T):
         P[6 + i, 6 + i] += ep[7]
         P[9 + i, 9 + i] += ep[8]
     if kappa:
-        # the jump's own uncertainty, (jump_uncertainty |jump|)^2 in all over its steps
+        # the jump's own uncertainty: (jump_uncertainty |share|)^2 / share-fraction, i.e.
+        # about (jump_uncertainty |jump|)^2 in all over its steps
         jr2 = ep[9] * ep[9] * ep[12]
         nv = jr2 * (dv[0] * dv[0] + dv[1] * dv[1] + dv[2] * dv[2])
         nw = jr2 * (dw_body[0] ** 2 + dw_body[1] ** 2 + dw_body[2] ** 2)

@@ -44,6 +44,7 @@ from ..estimation.impulse import predict_impulse
 from ..estimation.kf import EST_SIZE, N_ERR, kf_predict, kf_update_pose
 from ..math3d import quat_to_rotmat
 from ..sensing.sensors import imu_read, mocap_read, tactile_read
+from ..sensing.sensors import rand_normal as _normal
 from ..vehicle.dynamics import STATE_SIZE, heun_step, make_workspace
 
 STATUS_NAMES = ("running", "completed", "ground_contact", "out_of_bounds", "non_finite")
@@ -64,7 +65,8 @@ def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, c
     scal, inertia, inertia_inv, alloc, alloc_inv, fmin, fmax, vertices, rod_dirs = veh
     kinds, groups, prims, n_groups = world
     (L_state, L_acc, L_rate, L_thrust, L_fcmd, L_flags, L_vforce, L_force, L_status, L_est,
-     L_pdiag, L_tact, L_gyro, L_accel, L_events, L_jump) = logs
+     L_pdiag, L_tact, L_gyro, L_accel, L_events, L_jump, L_pfull) = logs
+    log_full_p = L_pfull.shape[0] == L_state.shape[0]
     V = vertices.shape[0]
     ws = make_workspace(V, kinds.shape[1], n_groups)
     xb = x[b]
@@ -95,12 +97,14 @@ def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, c
     accel = np.zeros(3)
     tact_now = np.zeros(V, dtype=np.bool_)
     tact_delay = int(sp[3])
+    # disturbance kicks per step (std of dv, domega); packed after the vertex mask
+    dist_v = sp[sp.shape[0] - 2]
+    dist_w = sp[sp.shape[0] - 1]
     tact_ring = np.zeros((tact_delay + 1, V), dtype=np.bool_)
     tact_seen = False  # any instrumented vertex on, as the estimator last saw it
     mocap_delay = int(sp[7])
     mocap_ring = np.zeros((mocap_delay + 1, 7))
     mocap_due = np.zeros(mocap_delay + 1, dtype=np.bool_)
-    z = np.empty(7)
     # estimator scratch
     F = np.empty((N_ERR, N_ERR))
     T12 = np.empty((N_ERR, N_ERR))
@@ -110,11 +114,14 @@ def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, c
     dv = np.zeros(3)
     dw_world = np.zeros(3)
     dw_body = np.zeros(3)
+    dv_step = np.zeros(3)
+    dw_step = np.zeros(3)
     w_world = np.empty(3)
     active = np.zeros(V, dtype=np.bool_)
     acc_prev = np.zeros(3)
     rate_prev = np.zeros(3)
     ramp_left = 0  # steps of the current jump still to apply
+    ramp_first = 0
     jump_steps = int(ep[12])
     quat_to_rotmat(q_b, Rm)
     imu_read(xb, Rm, scal[0], fstep, sp, rng_b, gyro, accel)  # at rest: thrust only
@@ -128,10 +135,6 @@ def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, c
             # a new log row: the state at its start and the commands issued then
             for i in range(STATE_SIZE):
                 L_state[k, b, i] = xb[i]
-            for i in range(EST_SIZE):
-                L_est[k, b, i] = xe_b[i]
-            for i in range(N_ERR):
-                L_pdiag[k, b, i] = P_b[i, i]
             L_status[k, b] = status[b]
             facc[:] = 0.0
             vfacc[:, :] = 0.0
@@ -175,18 +178,40 @@ def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, c
                                   + Re[2, i] * dw_world[2])
                     L_jump[k, b, i] += dv[i]
                     L_jump[k, b, 3 + i] += dw_body[i]
-                    dv[i] /= jump_steps
-                    dw_body[i] /= jump_steps
                 ramp_left = jump_steps
+                # the contact began about one step plus the tactile latency ago: the shares
+                # of those steps come at once
+                ramp_first = min(tact_delay + 1, jump_steps - 1)
             if s > 0:
-                kf_predict(xe_b, P_b, acc_prev, rate_prev, ramp_left > 0, dv, dw_body, ep, dt,
-                           F, T12)
+                if ramp_left > 0:
+                    # this step's share of the jump: a half-sine profile, like the contact
+                    # force of a spring-damper (shares sum to 1; one step: all of it)
+                    i0 = jump_steps - ramp_left
+                    i1 = i0 + 1
+                    if i0 == 0:
+                        i1 += ramp_first
+                        ramp_left -= ramp_first
+                    share = 0.5 * (np.cos(np.pi * i0 / jump_steps)
+                                   - np.cos(np.pi * i1 / jump_steps))
+                    for i in range(3):
+                        dv_step[i] = share * dv[i]
+                        dw_step[i] = share * dw_body[i]
+                kf_predict(xe_b, P_b, acc_prev, rate_prev, ramp_left > 0, dv_step, dw_step, ep,
+                           dt, F, T12)
                 if ramp_left > 0:
                     ramp_left -= 1
             if have_mocap:
                 kf_update_pose(xe_b, P_b, mocap_ring[mdel], ep, S6, K6, dx12)
         if event:
             events_in_row += 1
+        if new_row:  # the estimate at the row's time, after this step's update
+            for i in range(EST_SIZE):
+                L_est[k, b, i] = xe_b[i]
+            for i in range(N_ERR):
+                L_pdiag[k, b, i] = P_b[i, i]
+                if log_full_p:
+                    for j in range(N_ERR):
+                        L_pfull[k, b, i, j] = P_b[i, j]
         # 3. controller
         for i in range(3):
             p_ref[i] = ref[b, i] + ref[b, 3 + i] * t
@@ -213,7 +238,11 @@ def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, c
             L_thrust[k, b] = T
             for i in range(4):
                 L_fcmd[k, b, i] = fcmd[i]
-        # 4. physics
+        # 4. physics (after a random disturbance kick, when asked for)
+        if dist_v > 0.0 or dist_w > 0.0:
+            for i in range(3):
+                xb[3 + i] += dist_v * _normal(rng_b)
+                xb[10 + i] += dist_w * _normal(rng_b)
         x_prev[:] = xb
         ground = False
         fstep[:] = 0.0

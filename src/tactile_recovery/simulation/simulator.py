@@ -33,6 +33,13 @@ class SimOptions:
     log_rate: float = 500.0
     #: End a trial when a shell vertex touches the ground plane.
     end_on_ground_contact: bool = True
+    #: Also log the filter's full covariance (T, B, 12, 12) as ``SimLog.est_cov``.
+    log_covariance: bool = False
+    #: Random disturbances on the true vehicle (gusts, unmodelled forces): white noise of
+    #: this density on the linear acceleration, m/s^2/sqrt(Hz), and on the angular
+    #: acceleration, rad/s^2/sqrt(Hz); applied as a velocity kick each control step.
+    disturbance_accel: float = 0.0
+    disturbance_angular: float = 0.0
     #: Axis-aligned box ``[[xmin, ymin, zmin], [xmax, ymax, zmax]]`` the centre must stay in.
     bounds: np.ndarray = field(default_factory=lambda: np.array([[-100.0, -100.0, -10.0],
                                                                   [100.0, 100.0, 100.0]]))
@@ -64,6 +71,10 @@ class SimOptions:
             raise ValueError(
                 f"sim.log_rate: {self.log_rate:g} Hz must divide the control rate {rate:g} Hz"
             )
+        for key in ("disturbance_accel", "disturbance_angular"):
+            v = getattr(self, key)
+            if not (math.isfinite(v) and 0 <= v <= 1000):
+                raise ValueError(f"sim.{key}: must be in [0, 1000], got {v}")
         if self.bounds.shape != (2, 3) or not np.all(self.bounds[0] < self.bounds[1]):
             raise ValueError("sim.bounds: must be [[xmin, ymin, zmin], [xmax, ymax, zmax]] with min < max")
 
@@ -105,6 +116,8 @@ class SimLog:
     contact_events: np.ndarray  # (T, B) contact events (rising tactile signal) in the row
     jump: np.ndarray  # (T, B, 6) predicted dv (world) and domega (body) applied in the row
     meta: dict = field(default_factory=dict)
+    #: (T, B, 12, 12) full covariance, only with ``SimOptions.log_covariance`` (not saved).
+    est_cov: np.ndarray | None = None
 
     ARRAYS = ("time", "position", "velocity", "quaternion", "omega", "motor_thrust", "acc_cmd",
               "rate_cmd", "thrust_cmd", "motor_cmd", "contact_flags", "vertex_force",
@@ -213,7 +226,9 @@ def simulate(
     kinds, groups, prims = packed.broadcast(B)
     va = VehicleArrays(vehicle)
     n_steps, log_every = options.n_steps, options.log_every
-    sp = sensors.as_array(options.dt, vehicle.n_vertices)
+    sp = np.concatenate([sensors.as_array(options.dt, vehicle.n_vertices),
+                         [options.disturbance_accel * math.sqrt(options.dt),
+                          options.disturbance_angular * math.sqrt(options.dt)]])
     use_est = estimator is not None
     est = estimator or EstimatorParams()
     ep = est.as_array(options.dt, sensors)
@@ -228,7 +243,7 @@ def simulate(
     rng = trial_seeds(seed, first_trial, B)
     T = -(-n_steps // log_every)
     V = va.vertices.shape[0]
-    log_bytes = T * B * (8 * (STATE_SIZE + 14 + 40) + 3 + V * 26)
+    log_bytes = T * B * (8 * (STATE_SIZE + 14 + 40) + 3 + V * 26 + 1152 * options.log_covariance)
     if log_bytes > MAX_LOG_BYTES:
         raise ValueError(
             f"sim.log_rate: the log of {B} trials x {T} rows would take {log_bytes / 2**30:.1f} "
@@ -251,6 +266,7 @@ def simulate(
         accel=np.zeros((T, B, 3)),
         events=np.zeros((T, B), dtype=np.int16),
         jump=np.zeros((T, B, 6)),
+        pfull=np.zeros((T, B, 12, 12) if options.log_covariance else (0, 1, 12, 12)),
     )
     status = np.zeros(B, dtype=np.int8)
     t_end = np.zeros(B)
@@ -258,7 +274,7 @@ def simulate(
            va.thrust_max, va.vertices, va.rod_dirs)
     logs = (L["state"], L["acc"], L["rate"], L["thrust"], L["fcmd"], L["flags"], L["vforce"],
             L["force"], L["status"], L["est"], L["pdiag"], L["tact"], L["gyro"], L["accel"],
-            L["events"], L["jump"])
+            L["events"], L["jump"], L["pfull"])
     simulate_kernel(
         x, status, t_end, n_steps, options.dt, options.substeps, log_every, veh,
         (kinds, groups, prims, packed.n_groups), contact.as_array(), packed.ground_group,
@@ -296,4 +312,5 @@ def simulate(
         jump=L["jump"],
         meta={"dt": options.dt, "substeps": options.substeps, "log_rate": options.log_rate,
               "estimator": use_est, "seed": seed},
+        est_cov=L["pfull"] if options.log_covariance else None,
     )

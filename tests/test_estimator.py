@@ -1,0 +1,152 @@
+"""Sensors and the collision-aware filter: convergence, consistency, reset, jumps."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+from scipy.stats import binomtest, chi2
+
+from tactile_recovery import HalfSpace, SimOptions, VehicleParams, World, hover_state, simulate
+from tactile_recovery.estimation.kf import EstimatorParams
+from tactile_recovery.sensing import SensorParams, tactile_false_positive_rate
+
+VEH = VehicleParams()
+WALL = World([HalfSpace([0.0, 0.0, 0.0], [-1.0, 0.0, 0.0])])
+
+
+def error_state(log):
+    """[dp, dv, dtheta (body, R = R_hat Exp(dtheta)), domega], (T, B, 12)."""
+    q, qe = log.quaternion, log.est_quaternion
+    Rt = Rotation.from_quat(q[..., [1, 2, 3, 0]].reshape(-1, 4))
+    Re = Rotation.from_quat(qe[..., [1, 2, 3, 0]].reshape(-1, 4))
+    dth = (Re.inv() * Rt).as_rotvec().reshape(q.shape[:-1] + (3,))
+    return np.concatenate([log.position - log.est_position, log.velocity - log.est_velocity,
+                           dth, log.omega - log.est_omega], axis=-1)
+
+
+def wall_flight(estimator, n=1, speed=4.0, duration=0.5, sensors=None, seed=0):
+    x0 = np.array([hover_state(VEH, [-0.6, 0.0, 1.0], velocity=[speed, 0, 0])] * n)
+    ref = np.column_stack([x0[:, 0:3], x0[:, 3:6], np.zeros(n)])
+    return simulate(x0, ref, VEH, WALL, options=SimOptions(duration=duration),
+                    estimator=estimator, sensors=sensors, seed=seed)
+
+
+def test_filter_converges_from_a_wrong_initial_state():
+    x0 = hover_state(VEH, [0.0, 0.0, 1.5])
+    wrong = np.concatenate([[0.3, -0.2, 1.3], [0.5, 0.4, -0.3],
+                            Rotation.from_euler("xyz", [8, -6, 10], degrees=True).as_quat()[[3, 0, 1, 2]],
+                            [0.5, -0.5, 0.2]])
+    log = simulate(x0, [0, 0, 1.5, 0, 0, 0, 0], VEH, World(), options=SimOptions(duration=3.0),
+                   estimator=EstimatorParams(), initial_estimate=wrong, seed=3)
+    e = error_state(log)[:, 0]
+    assert np.linalg.norm(e[0, 3:6]) > 0.5  # one pose fix cannot tell the velocity
+    late = log.time > 2.0
+    assert np.abs(e[late, 0:3]).max() < 0.005
+    assert np.abs(e[late, 3:6]).max() < 0.1
+    assert np.degrees(np.abs(e[late, 6:9]).max()) < 1.0
+    assert log.status_names == ["completed"]  # and it flew on that estimate
+
+
+def test_filter_is_consistent_in_free_flight():
+    """NEES over 100 seeds, cruising at 0.5 m/s, with the truth disturbed by the white
+    noise the filter's process model assumes (SimOptions.disturbance_*)."""
+    B = 100
+    est = EstimatorParams()
+    x0 = np.array([hover_state(VEH, [0, 0, 1.5], velocity=[0.5, 0, 0])] * B)
+    ref = np.tile([0.0, 0.0, 1.5, 0.5, 0.0, 0.0, 0.0], (B, 1))
+    opts = SimOptions(duration=3.0, log_rate=50, log_covariance=True,
+                      disturbance_accel=est.accel_noise, disturbance_angular=1.0)
+    log = simulate(x0, ref, VEH, World(), options=opts, estimator=est, seed=5)
+    e = error_state(log)[10:]
+    P = log.est_cov[10:]
+    nees = np.einsum("tbi,tbij,tbj->tb", e, np.linalg.inv(P), e)
+    lo, hi = chi2.ppf([0.025, 0.975], 12 * B) / B
+    assert lo < nees.mean(axis=1).mean() < hi
+    for blk in (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)):
+        eb, Pb = e[..., blk], P[..., blk, blk]
+        per_dim = np.einsum("tbi,tbij,tbj->tb", eb, np.linalg.inv(Pb), eb).mean() / 3
+        assert 0.7 < per_dim < 1.3, (blk, per_dim)
+
+
+def test_reset_keeps_the_attitude_a_unit_quaternion():
+    log = wall_flight(EstimatorParams(), duration=1.0)
+    norms = np.linalg.norm(log.est_quaternion[:, 0], axis=1)
+    assert np.abs(norms - 1).max() < 1e-12
+
+
+def test_jump_is_applied_once_per_contact_event_and_never_by_the_agnostic_filter():
+    log = wall_flight(EstimatorParams(), duration=1.0)
+    events = np.flatnonzero(log.contact_events[:, 0])
+    assert len(events) >= 1
+    jumped = np.flatnonzero(np.abs(log.jump[:, 0]).sum(axis=1) > 0)
+    np.testing.assert_array_equal(jumped, events)  # one jump per event, none while it lasts
+    # the first event: one row, while the tactile signal stays on for several
+    k = events[0]
+    assert log.tactile[k:k + 5, 0].any(axis=1).all()
+    assert log.jump[k, 0, 0] < -5.0  # about -(1 + e) 4 m/s
+    agnostic = wall_flight(EstimatorParams(collision_jump=False), duration=1.0)
+    assert not agnostic.jump.any()
+    assert agnostic.contact_events.sum() >= 1  # it saw the contacts, and ignored them
+
+
+def test_velocity_error_after_an_impact_is_far_smaller_with_the_jump():
+    errs = {}
+    for name, est in (("incl", EstimatorParams()), ("agn", EstimatorParams(collision_jump=False))):
+        log = wall_flight(est, n=5, seed=1)
+        k = int(np.argmax((log.contact_flags[:, 0] == 1).any(axis=1)))
+        errs[name] = np.linalg.norm(log.est_velocity[k + 10] - log.velocity[k + 10], axis=1)
+    assert errs["incl"].max() < errs["agn"].min() / 3
+
+
+def test_prototype_sensors_only_report_their_vertices_and_arrive_late():
+    proto = SensorParams(tactile_vertices=(1, 3), tactile_latency=0.006)
+    log = wall_flight(None, sensors=proto)
+    on = log.tactile[:, 0].any(axis=0)
+    assert np.flatnonzero(on).tolist() == [1, 3]
+    ideal = wall_flight(None)  # the same truth (the controller flies on it): 3 steps later
+    first = lambda lg: int(np.argmax(lg.tactile[:, 0].any(axis=1)))  # noqa: E731
+    np.testing.assert_array_equal(ideal.position, log.position)
+    assert first(log) == first(ideal)  # the signal itself is not late ...
+    ev = lambda lg: int(np.flatnonzero(lg.contact_events[:, 0])[0])  # noqa: E731
+    assert ev(log) - ev(ideal) == 3  # ... the estimator sees it 6 ms later
+
+
+def test_tactile_false_positives_happen_at_the_predicted_rate():
+    sens = SensorParams(tactile_noise_std=0.2, tactile_threshold=0.8)
+    p = tactile_false_positive_rate(0.8, 0.2)
+    assert 1e-4 < p < 1e-2
+    x0 = hover_state(VEH, [0, 0, 2.0])
+    log = simulate(np.tile(x0, (20, 1)), [0, 0, 2.0, 0, 0, 0, 0], VEH, World(),
+                   options=SimOptions(duration=2.0), sensors=sens, seed=9)
+    fired = int(log.tactile.sum())
+    samples = log.tactile.size
+    assert binomtest(fired, samples, p).pvalue > 1e-3
+
+
+def test_accelerometer_feels_the_contact_and_gravity_not():
+    log = wall_flight(None)
+    hover = log.accel[: 5, 0]
+    np.testing.assert_allclose(hover[:, 2], 9.81, atol=0.5)  # thrust, no gravity
+    k = int(np.argmax((log.contact_flags[:, 0] == 1).any(axis=1)))
+    assert log.accel[k + 1: k + 8, 0, 0].min() < -100.0  # the wall's push, > 10 g
+
+
+def test_noise_of_a_trial_depends_on_seed_and_index_only():
+    x0 = np.tile(hover_state(VEH, [0, 0, 1.0]), (6, 1))
+    ref = [0, 0, 1.0, 0, 0, 0, 0]
+    opts = SimOptions(duration=0.3)
+    full = simulate(x0, ref, VEH, World(), options=opts, estimator=EstimatorParams(), seed=4)
+    tail = simulate(x0[4:], ref, VEH, World(), options=opts, estimator=EstimatorParams(),
+                    seed=4, first_trial=4)
+    np.testing.assert_array_equal(full.gyro[:, 4:], tail.gyro)
+    np.testing.assert_array_equal(full.est_position[:, 4:], tail.est_position)
+    assert not np.array_equal(full.gyro[:, 0], full.gyro[:, 1])
+
+
+@pytest.mark.parametrize("bad, match", [
+    (dict(restitution=1.5), "estimator.restitution"),
+    (dict(impulse_model="guess"), "estimator.impulse_model"),
+    (dict(jump_duration=-0.1), "estimator.jump_duration"),
+])
+def test_bad_estimator_parameters_are_rejected(bad, match):
+    with pytest.raises(ValueError, match=match):
+        EstimatorParams(**bad)
