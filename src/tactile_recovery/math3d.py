@@ -48,6 +48,24 @@ def quat_normalize(q):
         q[i] /= n
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def quat_mul_exp(q, a0, a1, a2, out):
+    """``out <- q (x) Exp(a)``, renormalised: ``q`` turned by the body-frame rotation vector
+    ``a``. ``out`` may be ``q`` itself."""
+    ang = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+    if ang > 1e-12:
+        sh = math.sin(0.5 * ang) / ang
+        e0, e1, e2, e3 = math.cos(0.5 * ang), a0 * sh, a1 * sh, a2 * sh
+    else:
+        e0, e1, e2, e3 = 1.0, 0.5 * a0, 0.5 * a1, 0.5 * a2
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    out[0] = w * e0 - x * e1 - y * e2 - z * e3
+    out[1] = w * e1 + x * e0 + y * e3 - z * e2
+    out[2] = w * e2 - x * e3 + y * e0 + z * e1
+    out[3] = w * e3 + x * e2 - y * e1 + z * e0
+    quat_normalize(out)
+
+
 def rotmat(q: np.ndarray) -> np.ndarray:
     """Rotation matrix of one quaternion or of a stack ``(..., 4)`` of them (numpy)."""
     q = np.asarray(q, dtype=float)

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ..math3d import quat_mul_exp
 from .impulse import IMPULSE_MODELS
 
 EST_SIZE = 13
@@ -116,27 +117,6 @@ EST_LAYOUT = ("jump", "e", "mu", "simultaneous", "omega_decay", "q_p", "q_v", "q
               "q_omega", "jump_rel", "r_p", "r_theta", "jump_steps")
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def _quat_mul_exp(q, a0, a1, a2):
-    """``q <- q (x) Exp(a)`` for a rotation vector ``a`` (body frame), renormalised."""
-    ang = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
-    if ang > 1e-12:
-        sh = math.sin(0.5 * ang) / ang
-        e0, e1, e2, e3 = math.cos(0.5 * ang), a0 * sh, a1 * sh, a2 * sh
-    else:
-        e0, e1, e2, e3 = 1.0, 0.5 * a0, 0.5 * a1, 0.5 * a2
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    q[0] = w * e0 - x * e1 - y * e2 - z * e3
-    q[1] = w * e1 + x * e0 + y * e3 - z * e2
-    q[2] = w * e2 - x * e3 + y * e0 + z * e1
-    q[3] = w * e3 + x * e2 - y * e1 + z * e0
-    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    if q[0] < 0.0:
-        n = -n
-    for i in range(4):
-        q[i] /= n
-
-
 @njit(cache=True, error_model="numpy")
 def kf_predict(xe, P, a_cmd, w_cmd, kappa, dv, dw_body, ep, dt, F, T):
     """One prediction step (Eqs. 6-10) of ``xe``, ``P`` in place. ``F``, ``T``: 12x12 scratch.
@@ -150,7 +130,8 @@ def kf_predict(xe, P, a_cmd, w_cmd, kappa, dv, dw_body, ep, dt, F, T):
             xe[3 + i] += dv[i]  # Eq. 7 on a contact step
         else:
             xe[3 + i] += a_cmd[i] * dt  # Eq. 7
-    _quat_mul_exp(xe[6:10], w0 * dt, w1 * dt, w2 * dt)  # Eq. 8
+    q = xe[6:10]
+    quat_mul_exp(q, w0 * dt, w1 * dt, w2 * dt, q)  # Eq. 8
     a = ep[4]
     for i in range(3):
         if kappa:
@@ -294,7 +275,8 @@ def kf_update_pose(xe, P, z, ep, S, K, dx):
         xe[i] += dx[i]
         xe[3 + i] += dx[3 + i]
         xe[10 + i] += dx[9 + i]
-    _quat_mul_exp(xe[6:10], dx[6], dx[7], dx[8])
+    q = xe[6:10]
+    quat_mul_exp(q, dx[6], dx[7], dx[8], q)
     # reset: P <- G P G^T, G's attitude block I - [dtheta / 2]x
     h0, h1, h2 = 0.5 * dx[6], 0.5 * dx[7], 0.5 * dx[8]
     G = np.zeros((3, 3))

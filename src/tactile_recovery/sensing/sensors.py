@@ -24,6 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ..math3d import quat_mul_exp
+
 _U64 = np.uint64
 
 
@@ -186,17 +188,7 @@ def mocap_read(x, sp, rng, z):
         z[i] = x[i] + ps * rand_normal(rng)
     # attitude: q (x) Exp(n), n ~ N(0, qs^2 I) a body-frame rotation vector
     n0, n1, n2 = qs * rand_normal(rng), qs * rand_normal(rng), qs * rand_normal(rng)
-    ang = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-    if ang > 1e-12:
-        sh = math.sin(0.5 * ang) / ang
-        e0, e1, e2, e3 = math.cos(0.5 * ang), n0 * sh, n1 * sh, n2 * sh
-    else:
-        e0, e1, e2, e3 = 1.0, 0.5 * n0, 0.5 * n1, 0.5 * n2
-    w, a, b, c = x[6], x[7], x[8], x[9]
-    z[3] = w * e0 - a * e1 - b * e2 - c * e3
-    z[4] = w * e1 + a * e0 + b * e3 - c * e2
-    z[5] = w * e2 - a * e3 + b * e0 + c * e1
-    z[6] = w * e3 + a * e2 - b * e1 + c * e0
+    quat_mul_exp(x[6:10], n0, n1, n2, z[3:7])
 
 
 @njit(cache=True, error_model="numpy")
