@@ -118,8 +118,8 @@ EST_LAYOUT = ("jump", "e", "mu", "simultaneous", "omega_decay", "q_p", "q_v", "q
 
 
 @njit(cache=True, error_model="numpy")
-def kf_predict(xe, P, a_cmd, w_cmd, kappa, dv, dw_body, ep, dt, F, T):
-    """One prediction step (Eqs. 6-10) of ``xe``, ``P`` in place. ``F``, ``T``: 12x12 scratch.
+def kf_predict(xe, P, a_cmd, w_cmd, kappa, dv, dw_body, ep, dt, T):
+    """One prediction step (Eqs. 6-10) of ``xe``, ``P`` in place. ``T``: 12x12 scratch.
 
     ``dv``, ``dw_body``: this step's share of the jump, used when ``kappa``.
     """
@@ -138,39 +138,36 @@ def kf_predict(xe, P, a_cmd, w_cmd, kappa, dv, dw_body, ep, dt, F, T):
             xe[10 + i] += dw_body[i]  # Eq. 9 on a contact step (SPEC)
         else:
             xe[10 + i] = a * xe[10 + i] + (1.0 - a) * w_cmd[i]  # Eq. 9
-    # error-state Jacobian
+    # P <- F P F^T with the error-state Jacobian's block structure
+    #   F = [[I, dt I, 0, 0], [0, I, 0, 0], [0, 0, A, dt I], [0, 0, 0, d I]],
+    #   A = I - [w dt]x, d = a (decay) or 1 on a contact step.  T = F P, then T F^T.
+    d = 1.0 if kappa else a
+    A00, A01, A02 = 1.0, w2 * dt, -w1 * dt
+    A10, A11, A12 = -w2 * dt, 1.0, w0 * dt
+    A20, A21, A22 = w1 * dt, -w0 * dt, 1.0
+    for j in range(N_ERR):
+        for i in range(3):
+            T[i, j] = P[i, j] + dt * P[3 + i, j]
+            T[3 + i, j] = P[3 + i, j]
+            T[9 + i, j] = d * P[9 + i, j]
+        t0, t1, t2 = P[6, j], P[7, j], P[8, j]
+        T[6, j] = A00 * t0 + A01 * t1 + A02 * t2 + dt * P[9, j]
+        T[7, j] = A10 * t0 + A11 * t1 + A12 * t2 + dt * P[10, j]
+        T[8, j] = A20 * t0 + A21 * t1 + A22 * t2 + dt * P[11, j]
     for i in range(N_ERR):
-        for j in range(N_ERR):
-            F[i, j] = 0.0
-        F[i, i] = 1.0
-    for i in range(3):
-        F[i, 3 + i] = dt
-        F[6 + i, 9 + i] = dt
-        if not kappa:
-            F[9 + i, 9 + i] = a
-    # attitude block: I - [w dt]x
-    F[6, 7] = w2 * dt
-    F[6, 8] = -w1 * dt
-    F[7, 6] = -w2 * dt
-    F[7, 8] = w0 * dt
-    F[8, 6] = w1 * dt
-    F[8, 7] = -w0 * dt
-    # P <- F P F^T + Q (T = F P)
+        for j in range(3):
+            P[i, j] = T[i, j] + dt * T[i, 3 + j]
+            P[i, 3 + j] = T[i, 3 + j]
+            P[i, 9 + j] = d * T[i, 9 + j]
+        t0, t1, t2 = T[i, 6], T[i, 7], T[i, 8]
+        P[i, 6] = A00 * t0 + A01 * t1 + A02 * t2 + dt * T[i, 9]
+        P[i, 7] = A10 * t0 + A11 * t1 + A12 * t2 + dt * T[i, 10]
+        P[i, 8] = A20 * t0 + A21 * t1 + A22 * t2 + dt * T[i, 11]
     for i in range(N_ERR):
-        for j in range(N_ERR):
-            s = 0.0
-            for k in range(N_ERR):
-                if F[i, k] != 0.0:
-                    s += F[i, k] * P[k, j]
-            T[i, j] = s
-    for i in range(N_ERR):
-        for j in range(i, N_ERR):
-            s = 0.0
-            for k in range(N_ERR):
-                if F[j, k] != 0.0:
-                    s += T[i, k] * F[j, k]
-            P[i, j] = s
-            P[j, i] = s
+        for j in range(i + 1, N_ERR):
+            m = 0.5 * (P[i, j] + P[j, i])
+            P[i, j] = m
+            P[j, i] = m
     for i in range(3):
         P[i, i] += ep[5]
         P[3 + i, 3 + i] += ep[6]

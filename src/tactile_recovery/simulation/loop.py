@@ -106,7 +106,6 @@ def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, c
     mocap_ring = np.zeros((mocap_delay + 1, 7))
     mocap_due = np.zeros(mocap_delay + 1, dtype=np.bool_)
     # estimator scratch
-    F = np.empty((N_ERR, N_ERR))
     T12 = np.empty((N_ERR, N_ERR))
     S6 = np.empty((6, 6))
     K6 = np.empty((N_ERR, 6))
@@ -197,7 +196,7 @@ def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, c
                         dv_step[i] = share * dv[i]
                         dw_step[i] = share * dw_body[i]
                 kf_predict(xe_b, P_b, acc_prev, rate_prev, ramp_left > 0, dv_step, dw_step, ep,
-                           dt, F, T12)
+                           dt, T12)
                 if ramp_left > 0:
                     ramp_left -= 1
             if have_mocap:
