@@ -59,3 +59,21 @@ def batch_summary(log, vertices: np.ndarray) -> dict:
     for t in trials:
         counts[t["status"]] = counts.get(t["status"], 0) + 1
     return {"n_trials": log.n_trials, "status_counts": counts, "trials": trials}
+
+
+def campaign_records(log, scenario) -> list[dict]:
+    """Flat per-trial records (scalars only) for a campaign's Parquet files.
+
+    One dict per trial of ``log`` (run from ``scenario``); lists become counts or are
+    dropped so every value is a bool, int, float or str.
+    """
+    out = []
+    for rec in trial_summaries(log, scenario.vehicle.vertices):
+        flat = {k: v for k, v in rec.items() if not isinstance(v, list)}
+        flat["first_contact_vertices"] = ",".join(str(i) for i in rec["first_contact_vertices"])
+        flat["final_x"], flat["final_y"], flat["final_z"] = rec["final_position"]
+        flat["first_contact_time"] = (np.nan if rec["first_contact_time"] is None
+                                      else rec["first_contact_time"])
+        flat["impact_speed"] = np.nan if rec["impact_speed"] is None else rec["impact_speed"]
+        out.append(flat)
+    return out
