@@ -15,12 +15,17 @@ The format, every key optional unless marked (README "Scenario format" lists the
     [sensors]    tactile_vertices, tactile_gain, tactile_noise_std, tactile_threshold,
                  tactile_latency, mocap_rate, mocap_position_std, mocap_attitude_std_deg,
                  mocap_latency, gyro_noise_std, accel_noise_std
+    preset = "agnostic" | "accelerometer" | "tactile"   (sets estimator.collision_jump and
+                 reflex.trigger; keys given in [estimator] / [reflex] still win)
+    [reflex]     trigger, accel_threshold, alpha_gain, settle_speed, settle_tilt_deg,
+                 settle_time, timeout, after
     [estimator]  enabled, collision_jump, restitution, friction, impulse_model, omega_tau,
                  accel_noise, attitude_noise, rate_noise, position_noise, jump_uncertainty,
                  jump_duration, initial_std
-    [initial]    position, velocity, attitude_rpy_deg, omega, position_jitter,
+    [initial]    position, velocity, speed, attitude_rpy_deg, omega, position_jitter,
                  velocity_jitter, yaw_jitter_deg
-    [reference]  type = "hover" (position, yaw_deg) or "line" (start, velocity, yaw_deg)
+    [reference]  type = "hover" (position, yaw_deg) or "line" (start, velocity, speed, yaw_deg)
+                 (speed: the velocity's direction at this magnitude)
     [world]      ground = true, ground_height = 0.0
     [[obstacles]] type = "wall" | "halfspace" | "box" | "cylinder" | "sphere" | "compound",
                  its geometry, and jitter = [dx, dy, dz] (uniform per-trial offset)
@@ -39,6 +44,7 @@ import numpy as np
 
 from ..contact.model import DAMPING_MODELS, ContactParams
 from ..control.cascade import ControllerParams
+from ..control.reflex import AFTER, PRESETS, TRIGGERS, ReflexParams
 from ..estimation.impulse import IMPULSE_MODELS
 from ..estimation.kf import EstimatorParams
 from ..sensing.sensors import SensorParams
@@ -54,8 +60,9 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-TOP_KEYS = ("name", "description", "trials", "seed", "sim", "vehicle", "contact", "controller",
-            "sensors", "estimator", "initial", "reference", "world", "obstacles")
+TOP_KEYS = ("name", "description", "trials", "seed", "preset", "sim", "vehicle", "contact",
+            "controller", "sensors", "estimator", "reflex", "initial", "reference", "world",
+            "obstacles")
 MAX_TRIALS = 1_000_000
 
 
@@ -162,6 +169,16 @@ ESTIMATOR_SPEC = {
         V.number(x, f"{w}[{i}]", 0, 100, lo_open=True) for i, x in enumerate(V.vector(v, w, 4))
     ),
 }
+REFLEX_SPEC = {
+    "trigger": lambda v, w: V.choice(v, w, TRIGGERS),
+    "accel_threshold": _num(lo=0, hi=1e4, lo_open=True),
+    "alpha_gain": _num(lo=0, hi=100, lo_open=True),
+    "settle_speed": _num(lo=0, hi=100, lo_open=True),
+    "settle_tilt_deg": _num(lo=0, hi=89.9, lo_open=True),
+    "settle_time": _num(lo=0, hi=100, lo_open=True),
+    "timeout": _num(lo=0, hi=3600, lo_open=True),
+    "after": lambda v, w: V.choice(v, w, AFTER),
+}
 SIM_SPEC = {
     "duration": _num(lo=0, hi=3600, lo_open=True),
     "dt": _num(lo=0, hi=0.1, lo_open=True),
@@ -174,6 +191,7 @@ SIM_SPEC = {
 INITIAL_SPEC = {
     "position": V.vector,
     "velocity": V.vector,
+    "speed": _num(lo=0, hi=1000),
     "attitude_rpy_deg": V.vector,
     "omega": V.vector,
     "position_jitter": lambda v, w: [V.number(x, f"{w}[{i}]", 0) for i, x in
@@ -282,6 +300,7 @@ class Scenario:
     sensors: SensorParams = field(default_factory=SensorParams)
     #: ``None``: the controller flies on the true state.
     estimator: EstimatorParams | None = field(default_factory=EstimatorParams)
+    reflex: ReflexParams = field(default_factory=ReflexParams)
     actuated: bool = True
     initial: dict = field(default_factory=dict)
     reference: dict = field(default_factory=lambda: {"type": "hover"})
@@ -337,9 +356,18 @@ class Scenario:
         x0, refs, worlds = self.build(trials, first)
         log = simulate(x0, refs, self.vehicle, worlds, self.controller, self.contact, self.sim,
                        actuated=self.actuated, sensors=self.sensors, estimator=self.estimator,
-                       seed=self.seed, first_trial=first)
+                       seed=self.seed, first_trial=first, reflex=self.reflex)
         log.meta.update(scenario=self.name, seed=self.seed)
         return log
+
+
+def _scaled(velocity, speed: float, where: str) -> list[float]:
+    """``velocity``'s direction at magnitude ``speed``."""
+    if velocity is None or np.linalg.norm(velocity) < 1e-12:
+        raise ConfigError(f"{where}.speed: needs a non-zero {where.split(': ')[-1]}.velocity "
+                          "for its direction")
+    v = np.asarray(velocity, dtype=float)
+    return (v / np.linalg.norm(v) * speed).tolist()
 
 
 def scenario_from_dict(d: dict, where: str = "scenario") -> Scenario:
@@ -373,27 +401,41 @@ def scenario_from_dict(d: dict, where: str = "scenario") -> Scenario:
         sensors.validate(vehicle.n_vertices)
     except ValueError as exc:
         raise ConfigError(f"{p}{exc}") from None
-    estkw = _read_fields(V.get_table(d, "estimator", p), f"{p}estimator", ESTIMATOR_SPEC)
+    preset = d.get("preset")
+    if preset is not None:
+        preset = V.choice(preset, f"{p}preset", PRESETS)
+    jump, trig = PRESETS[preset] if preset else (True, "none")
+    estkw = {"collision_jump": jump,
+             **_read_fields(V.get_table(d, "estimator", p), f"{p}estimator", ESTIMATOR_SPEC)}
     enabled = estkw.pop("enabled", True)
+    reflex = _build(ReflexParams, {"trigger": trig, **_read_fields(
+        V.get_table(d, "reflex", p), f"{p}reflex", REFLEX_SPEC)}, p)
     estimator = _build(EstimatorParams, estkw, p) if enabled else None
     simkw = _read_fields(V.get_table(d, "sim", p), f"{p}sim", SIM_SPEC)
     actuated = simkw.pop("actuated", True)
     sim = _build(SimOptions, simkw, p)
 
     initial = _read_fields(V.get_table(d, "initial", p), f"{p}initial", INITIAL_SPEC)
+    if "speed" in initial:
+        initial["velocity"] = _scaled(initial.get("velocity"), initial.pop("speed"),
+                                      f"{p}initial")
 
     rt = V.get_table(d, "reference", p)
     rtype = V.choice(rt.get("type", "hover"), f"{p}reference.type", ["hover", "line"])
     if rtype == "hover":
         V.check_keys(rt, ("type", "position", "yaw_deg"), f"{p}reference")
     else:
-        V.check_keys(rt, ("type", "start", "velocity", "yaw_deg"), f"{p}reference")
+        V.check_keys(rt, ("type", "start", "velocity", "speed", "yaw_deg"), f"{p}reference")
         if "velocity" not in rt:
             raise ConfigError(f"{p}reference.velocity: missing (a line needs its velocity)")
     reference = {"type": rtype}
     for key in ("position", "start", "velocity"):
         if key in rt:
             reference[key] = V.vector(rt[key], f"{p}reference.{key}")
+    if "speed" in rt:
+        reference["velocity"] = _scaled(reference["velocity"],
+                                        V.number(rt["speed"], f"{p}reference.speed", 0, 1000),
+                                        f"{p}reference")
     if "yaw_deg" in rt:
         reference["yaw_deg"] = V.number(rt["yaw_deg"], f"{p}reference.yaw_deg", -360, 360)
 
@@ -415,7 +457,7 @@ def scenario_from_dict(d: dict, where: str = "scenario") -> Scenario:
 
     return Scenario(name=name, description=desc, trials=trials, seed=seed, vehicle=vehicle,
                     contact=contact, controller=controller, sim=sim, sensors=sensors,
-                    estimator=estimator, actuated=actuated,
+                    estimator=estimator, reflex=reflex, actuated=actuated,
                     initial=initial, reference=reference, ground=ground,
                     ground_height=ground_height, obstacles=obstacles)
 

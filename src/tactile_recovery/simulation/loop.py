@@ -61,11 +61,12 @@ def _finite(x):
 
 @njit(cache=True, error_model="numpy")
 def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, cp, ground_group,
-               cpar, ref, bounds, end_on_ground, actuated, use_est, sp, ep, rng, xe, P, logs):
+               cpar, ref, bounds, end_on_ground, actuated, use_est, sp, ep, rp, rng, xe, P, logs,
+               events, n_events):
     scal, inertia, inertia_inv, alloc, alloc_inv, fmin, fmax, vertices, rod_dirs = veh
     kinds, groups, prims, n_groups = world
     (L_state, L_acc, L_rate, L_thrust, L_fcmd, L_flags, L_vforce, L_force, L_status, L_est,
-     L_pdiag, L_tact, L_gyro, L_accel, L_events, L_jump, L_pfull) = logs
+     L_pdiag, L_tact, L_gyro, L_accel, L_events, L_jump, L_pfull, L_reflex) = logs
     log_full_p = L_pfull.shape[0] == L_state.shape[0]
     V = vertices.shape[0]
     ws = make_workspace(V, kinds.shape[1], n_groups)
@@ -121,6 +122,16 @@ def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, c
     rate_prev = np.zeros(3)
     ramp_left = 0  # steps of the current jump still to apply
     ramp_first = 0
+    # reflex (Eq. 11)
+    trigger = int(rp[0])
+    reflex_on = False
+    holding = False
+    settle_count = 0
+    reflex_steps = 0
+    p_rec = np.zeros(3)
+    n_c = np.zeros(3)
+    T_prev = 0.0
+    max_ev = events.shape[1]
     jump_steps = int(ep[12])
     quat_to_rotmat(q_b, Rm)
     imu_read(xb, Rm, scal[0], fstep, sp, rng_b, gyro, accel)  # at rest: thrust only
@@ -162,6 +173,11 @@ def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, c
             mocap_due[mslot] = True
         mdel = (s - mocap_delay) % (mocap_delay + 1)
         have_mocap = s >= mocap_delay and mocap_due[mdel]
+        # the speed the controller believed before this step's news (Eq. 11's |v|)
+        if use_est:
+            speed_before = np.sqrt(ve_b[0] ** 2 + ve_b[1] ** 2 + ve_b[2] ** 2)
+        else:
+            speed_before = np.sqrt(v_b[0] ** 2 + v_b[1] ** 2 + v_b[2] ** 2)
         # 2. estimator
         if use_est:
             if event and ep[0] != 0.0:
@@ -211,20 +227,96 @@ def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, c
                 if log_full_p:
                     for j in range(N_ERR):
                         L_pfull[k, b, i, j] = P_b[i, j]
+        # the controller's view of the vehicle: the estimate, or the truth without a filter
+        if use_est:
+            quat_to_rotmat(qe_b, Re)
+            pc, vc, wc = pe_b, ve_b, gyro
+        else:
+            quat_to_rotmat(q_b, Re)
+            pc, vc, wc = p_b, v_b, w_b
+        # 2b. reflex trigger (Eq. 11)
+        if trigger != 0 and not reflex_on and actuated:
+            fire = False
+            if trigger == 1 and event:
+                for i in range(3):
+                    n_c[i] = 0.0
+                for j in range(V):
+                    if active[j]:
+                        for i in range(3):
+                            n_c[i] += (Re[i, 0] * rod_dirs[j, 0] + Re[i, 1] * rod_dirs[j, 1]
+                                       + Re[i, 2] * rod_dirs[j, 2])
+                fire = True
+            elif trigger == 2:
+                e0, e1, e2 = accel[0], accel[1], accel[2] - T_prev / scal[0]
+                if e0 * e0 + e1 * e1 + e2 * e2 > rp[1] * rp[1]:
+                    for i in range(3):  # opposite the excess, in the world frame
+                        n_c[i] = -(Re[i, 0] * e0 + Re[i, 1] * e1 + Re[i, 2] * e2)
+                    fire = True
+            nn = np.sqrt(n_c[0] * n_c[0] + n_c[1] * n_c[1] + n_c[2] * n_c[2])
+            if fire and nn > 1e-9:
+                alpha = rp[2] * np.sqrt(speed_before)
+                for i in range(3):
+                    n_c[i] /= nn
+                    p_rec[i] = pc[i] - alpha * n_c[i]
+                reflex_on = True
+                holding = rp[7] == 0.0
+                settle_count = 0
+                reflex_steps = 0
+                e = n_events[b]
+                if e < max_ev:
+                    events[b, e, 0] = t
+                    bits = 0
+                    for j in range(V):
+                        if active[j] and trigger == 1:
+                            bits += 1 << j
+                    events[b, e, 10] = bits
+                    for i in range(3):
+                        events[b, e, 1 + i] = n_c[i]
+                        events[b, e, 4 + i] = p_rec[i]
+                        # where the contact is: the touched vertices, or the shell's edge
+                        loc = 0.0
+                        cnt = 0
+                        for j in range(V):
+                            if active[j] and trigger == 1:
+                                loc += (Re[i, 0] * vertices[j, 0] + Re[i, 1] * vertices[j, 1]
+                                        + Re[i, 2] * vertices[j, 2])
+                                cnt += 1
+                        if cnt > 0:
+                            events[b, e, 7 + i] = pc[i] + loc / cnt
+                        else:
+                            events[b, e, 7 + i] = pc[i] + scal[1] * n_c[i]
+                    events[b, e, 11] = np.nan
+                    events[b, e, 12] = 0.0
+                n_events[b] = e + 1
+        if reflex_on:
+            reflex_steps += 1
+            speed = np.sqrt(vc[0] * vc[0] + vc[1] * vc[1] + vc[2] * vc[2])
+            if speed < rp[3] and Re[2, 2] > rp[4]:
+                settle_count += 1
+            else:
+                settle_count = 0
+            done = settle_count >= int(rp[5])
+            if done or reflex_steps >= int(rp[6]):
+                reflex_on = False
+                e = n_events[b] - 1
+                if e < max_ev:
+                    events[b, e, 11] = t
+                    events[b, e, 12] = 1.0 if done else 2.0
+        if new_row:
+            L_reflex[k, b] = 1 if reflex_on else 0
         # 3. controller
         for i in range(3):
-            p_ref[i] = ref[b, i] + ref[b, 3 + i] * t
-            v_ref[i] = ref[b, 3 + i]
+            if reflex_on or holding:
+                p_ref[i] = p_rec[i]
+                v_ref[i] = 0.0
+            else:
+                p_ref[i] = ref[b, i] + ref[b, 3 + i] * t
+                v_ref[i] = ref[b, 3 + i]
         T = 0.0
         if actuated:
-            if use_est:
-                quat_to_rotmat(qe_b, Re)
-                T = cascade_control(pe_b, ve_b, Re, gyro, p_ref, v_ref, a_ff, ref[b, 6], cpar,
-                                    scal[0], inertia, alloc_inv, fmin, fmax, acc, rate, fcmd)
-            else:
-                quat_to_rotmat(q_b, Rm)
-                T = cascade_control(p_b, v_b, Rm, w_b, p_ref, v_ref, a_ff, ref[b, 6], cpar,
-                                    scal[0], inertia, alloc_inv, fmin, fmax, acc, rate, fcmd)
+            T = cascade_control(pc, vc, Re, wc, p_ref, v_ref, a_ff, ref[b, 6], cpar, scal[0],
+                                inertia, alloc_inv, fmin, fmax, acc, rate, fcmd)
+        T_prev = T
         for i in range(3):
             acc_prev[i] = acc[i]
             rate_prev[i] = rate[i]
@@ -297,9 +389,9 @@ def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, c
 @njit(parallel=True, cache=True, error_model="numpy")
 def simulate_kernel(x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, cp,
                     ground_group, cpar, ref, bounds, end_on_ground, actuated, use_est, sp, ep,
-                    rng, xe, P, logs):
+                    rp, rng, xe, P, logs, events, n_events):
     """Run every trial of the batch ``x (B, 17)`` for ``n_steps`` control steps, in place."""
     for b in prange(x.shape[0]):
         _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, cp,
                    ground_group, cpar, ref, bounds, end_on_ground, actuated, use_est, sp, ep,
-                   rng, xe, P, logs)
+                   rp, rng, xe, P, logs, events, n_events)

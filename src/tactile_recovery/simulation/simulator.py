@@ -9,6 +9,7 @@ import numpy as np
 
 from ..contact.model import ContactParams
 from ..control.cascade import ControllerParams
+from ..control.reflex import MAX_EVENTS, ReflexParams
 from ..estimation.kf import EST_SIZE, EstimatorParams
 from ..sensing.sensors import SensorParams, trial_seeds
 from ..vehicle.dynamics import STATE_SIZE, VehicleArrays
@@ -115,6 +116,9 @@ class SimLog:
     accel: np.ndarray  # (T, B, 3) specific force, m/s^2, body
     contact_events: np.ndarray  # (T, B) contact events (rising tactile signal) in the row
     jump: np.ndarray  # (T, B, 6) predicted dv (world) and domega (body) applied in the row
+    reflex_active: np.ndarray  # (T, B) uint8: the reflex holds the reference at the row's start
+    reflex_events: np.ndarray  # (B, E, 13) per reflex: t, n_c, p_rec, location, vertices, t_end, outcome
+    n_reflex_events: np.ndarray  # (B,) reflexes triggered (the first E = 16 are kept)
     meta: dict = field(default_factory=dict)
     #: (T, B, 12, 12) full covariance, only with ``SimOptions.log_covariance`` (not saved).
     est_cov: np.ndarray | None = None
@@ -123,7 +127,8 @@ class SimLog:
               "rate_cmd", "thrust_cmd", "motor_cmd", "contact_flags", "vertex_force",
               "contact_force", "row_status", "status", "t_end", "final_state", "est_position",
               "est_velocity", "est_quaternion", "est_omega", "est_cov_diag", "tactile", "gyro",
-              "accel", "contact_events", "jump")
+              "accel", "contact_events", "jump", "reflex_active", "reflex_events",
+              "n_reflex_events")
 
     @property
     def n_trials(self) -> int:
@@ -140,7 +145,7 @@ class SimLog:
             a = getattr(self, name)
             if name == "time":
                 kw[name] = a
-            elif name in ("status", "t_end", "final_state"):
+            elif name in ("status", "t_end", "final_state", "reflex_events", "n_reflex_events"):
                 kw[name] = a[b : b + 1]
             else:
                 kw[name] = a[:, b : b + 1]
@@ -183,6 +188,7 @@ def simulate(
     seed: int = 0,
     first_trial: int = 0,
     initial_estimate=None,
+    reflex: ReflexParams | None = None,
 ) -> SimLog:
     """Run a batch of closed-loop trials.
 
@@ -199,12 +205,14 @@ def simulate(
     ``sensors`` (default :class:`SensorParams`) are simulated either way and logged. Noise of
     trial ``k`` comes from ``(seed, first_trial + k)`` only. ``initial_estimate``: ``(B, 13)``
     rows ``[p, v, q, omega]`` to start the filter from (default: the true initial state).
+    ``reflex``: the recovery reflex (Eq. 11; default none).
     """
     vehicle = vehicle or VehicleParams()
     controller = controller or ControllerParams()
     contact = contact or ContactParams()
     options = options or SimOptions()
     sensors = sensors or SensorParams()
+    reflex = reflex or ReflexParams()
     world = World() if world is None else world
     x = np.array(np.atleast_2d(initial_state), dtype=float)
     if x.shape[1] != STATE_SIZE:
@@ -267,19 +275,23 @@ def simulate(
         events=np.zeros((T, B), dtype=np.int16),
         jump=np.zeros((T, B, 6)),
         pfull=np.zeros((T, B, 12, 12) if options.log_covariance else (0, 1, 12, 12)),
+        reflex=np.zeros((T, B), dtype=np.uint8),
     )
+    events = np.full((B, MAX_EVENTS, 13), np.nan)
+    n_events = np.zeros(B, dtype=np.int64)
     status = np.zeros(B, dtype=np.int8)
     t_end = np.zeros(B)
     veh = (va.scalars(), va.inertia, va.inertia_inv, va.alloc, va.alloc_inv, va.thrust_min,
            va.thrust_max, va.vertices, va.rod_dirs)
     logs = (L["state"], L["acc"], L["rate"], L["thrust"], L["fcmd"], L["flags"], L["vforce"],
             L["force"], L["status"], L["est"], L["pdiag"], L["tact"], L["gyro"], L["accel"],
-            L["events"], L["jump"], L["pfull"])
+            L["events"], L["jump"], L["pfull"], L["reflex"])
     simulate_kernel(
         x, status, t_end, n_steps, options.dt, options.substeps, log_every, veh,
         (kinds, groups, prims, packed.n_groups), contact.as_array(), packed.ground_group,
         controller.as_array(), ref, options.bounds.copy(), options.end_on_ground_contact,
-        actuated, use_est, sp, ep, rng, xe, P, logs,
+        actuated, use_est, sp, ep, reflex.as_array(options.dt), rng, xe, P, logs, events,
+        n_events,
     )
     S = L["state"]
     return SimLog(
@@ -310,6 +322,9 @@ def simulate(
         accel=L["accel"],
         contact_events=L["events"],
         jump=L["jump"],
+        reflex_active=L["reflex"],
+        reflex_events=events,
+        n_reflex_events=n_events,
         meta={"dt": options.dt, "substeps": options.substeps, "log_rate": options.log_rate,
               "estimator": use_est, "seed": seed},
         est_cov=L["pfull"] if options.log_covariance else None,

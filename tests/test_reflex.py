@@ -1,0 +1,87 @@
+"""The recovery reflex (Eq. 11): triggers, back-off point, settling, presets."""
+
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tactile_recovery.control.reflex import PRESETS, ReflexParams
+from tactile_recovery.experiments.scenario import ConfigError, scenario_from_dict
+
+SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "table2-wall.toml"
+
+
+def wall_run(preset, speed=3.0, trials=4, **reflex):
+    d = tomllib.loads(SCENARIO.read_text())
+    d.update(preset=preset, trials=trials)
+    d["initial"]["speed"] = speed
+    d["reference"]["speed"] = speed
+    d["reflex"].update(reflex)
+    d["sim"]["log_rate"] = 500  # every control step: the trigger's row is exact
+    sc = scenario_from_dict(d)
+    return sc, sc.run()
+
+
+def test_tactile_reflex_backs_off_by_sqrt_speed_from_the_touch_and_settles():
+    sc, log = wall_run("tactile", speed=3.0)
+    assert (log.n_reflex_events >= 1).all()
+    for b in range(log.n_trials):
+        ev = log.reflex_events[b, 0]
+        t_trig, n_c, p_rec, loc, bits, t_done, outcome = (ev[0], ev[1:4], ev[4:7], ev[7:10],
+                                                          int(ev[10]), ev[11], ev[12])
+        k_contact = int(np.argmax((log.contact_flags[:, b] == 1).any(axis=1)))
+        # triggered within a few ms of the first touch, by the front vertices
+        assert 0 <= t_trig - log.time[k_contact] <= 0.01
+        assert bits & (1 << 1) or bits & (1 << 3)
+        assert n_c[0] > 0.9  # toward the wall (+x)
+        # Eq. 11: p_rec = p - sqrt(|v|) n_c; p the estimate at the trigger, |v| the speed
+        # estimate of the step before (the collision speed)
+        k = int(np.argmin(np.abs(log.time - t_trig)))
+        p, v = log.est_position[k, b], log.est_velocity[k - 1, b]
+        np.testing.assert_allclose(p_rec, p - np.sqrt(np.linalg.norm(v)) * n_c, atol=1e-9)
+        assert np.linalg.norm(v) == pytest.approx(3.0, abs=0.2)
+        assert 0.1 < np.linalg.norm(loc - p) < 0.13  # the touched vertices, on the shell
+        assert outcome == 1.0 and t_done > t_trig  # settled
+        assert log.reflex_active[k + 1, b] == 1
+        # and it hovers at p_rec at the end (after = "hold")
+        np.testing.assert_allclose(log.final_state[b, 0:3], p_rec, atol=0.05)
+    assert set(log.status_names) == {"completed"}
+
+
+def test_accelerometer_reflex_fires_on_the_impact_and_agnostic_never():
+    _, log = wall_run("accelerometer", speed=3.0)
+    assert (log.n_reflex_events >= 1).all()
+    assert (log.reflex_events[:, 0, 1] > 0.7).all()  # n_c opposite the excess: toward the wall
+    _, log = wall_run("agnostic", speed=3.0)
+    assert (log.n_reflex_events == 0).all() and not log.reflex_active.any()
+
+
+def test_accelerometer_reflex_does_not_fire_in_free_flight():
+    d = tomllib.loads(SCENARIO.read_text())
+    d.update(preset="accelerometer", trials=3, obstacles=[])
+    d["sim"]["duration"] = 1.0
+    log = scenario_from_dict(d).run()
+    assert (log.n_reflex_events == 0).all()
+
+
+def test_presets_set_filter_and_trigger_and_explicit_keys_win():
+    for name, (jump, trig) in PRESETS.items():
+        d = tomllib.loads(SCENARIO.read_text())
+        d["preset"] = name
+        sc = scenario_from_dict(d)
+        assert sc.estimator.collision_jump is jump and sc.reflex.trigger == trig
+    d = tomllib.loads(SCENARIO.read_text())
+    d["preset"] = "tactile"
+    d["reflex"]["trigger"] = "accelerometer"
+    assert scenario_from_dict(d).reflex.trigger == "accelerometer"
+    d["preset"] = "fearless"
+    with pytest.raises(ConfigError, match="preset: 'fearless' is not one of"):
+        scenario_from_dict(d)
+
+
+def test_bad_reflex_parameters_are_rejected():
+    with pytest.raises(ValueError, match="reflex.trigger"):
+        ReflexParams(trigger="sonar")
+    with pytest.raises(ValueError, match="reflex.settle_tilt_deg"):
+        ReflexParams(settle_tilt_deg=95.0)
