@@ -11,7 +11,9 @@ tracked by a rate controller"), with SPEC section 3's gains:
    collective range.
 3. Reduced attitude: body rates that turn the body z axis onto ``t`` with time constant
    ``attitude_tau``; yaw separately with ``yaw_tau``. Rates limited to ``max_rate``.
-4. Rates: ``tau = I (w_des - w) / T_rate + w x I w`` (time constants per axis).
+4. Rates: ``tau = I ((w_des - w) / T_rate - w x w_tilt) + w x I w`` (time constants per
+   axis; ``- w x w_tilt`` feeds forward how the tilt-rate command turns in a spinning body,
+   which keeps the attitude after impacts that leave the vehicle spinning in yaw).
 5. Mixer: motor thrusts from the vehicle's allocation matrix with priorities roll/pitch,
    then collective thrust, then yaw: roll/pitch torque is scaled down only when no
    collective thrust fits it; the collective is shifted as little as possible to make
@@ -170,10 +172,12 @@ def cascade_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inertia
     r2 = _wrap_pi(yaw_ref - yaw) / yaw_tau
     r2 = min(max(r2, -max_rate), max_rate)
     rate_cmd[0], rate_cmd[1], rate_cmd[2] = r0, r1, r2
-    # 4. rate loop: tau = I (w_des - w) / T_rate + w x I w
-    e0 = (r0 - w[0]) / cpar[4]
-    e1 = (r1 - w[1]) / cpar[5]
-    e2 = (r2 - w[2]) / cpar[6]
+    # 4. rate loop: tau = I (w_des - w) / T_rate + w x I w, plus I dw_des/dt for a tilt-rate
+    # command fixed in the world while the body turns under it: dw_des/dt = -w x w_des
+    # (the tilt part (r0, r1, 0) only; it matters when an impact sets the body spinning)
+    e0 = (r0 - w[0]) / cpar[4] + w[2] * r1
+    e1 = (r1 - w[1]) / cpar[5] - w[2] * r0
+    e2 = (r2 - w[2]) / cpar[6] - (w[0] * r1 - w[1] * r0)
     h0 = inertia[0, 0] * w[0] + inertia[0, 1] * w[1] + inertia[0, 2] * w[2]
     h1 = inertia[1, 0] * w[0] + inertia[1, 1] * w[1] + inertia[1, 2] * w[2]
     h2 = inertia[2, 0] * w[0] + inertia[2, 1] * w[1] + inertia[2, 2] * w[2]
