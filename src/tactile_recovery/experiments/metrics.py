@@ -19,10 +19,20 @@ def _first(mask: np.ndarray) -> int | None:
     return int(idx[0]) if idx.size else None
 
 
+#: "Hovering again" (our stricter success criterion): final speed and tilt below these.
+HOVER_SPEED = 0.3
+HOVER_TILT_DEG = 10.0
+#: The velocity-estimate error is read this long after the first obstacle contact, s.
+ESTIMATE_ERROR_DELAY = 0.020
+
+
 def trial_summaries(log, vertices: np.ndarray) -> list[dict]:
-    """One dict per trial: status, end time, first obstacle contact, impact speed and
-    rebound, peak contact force, lowest centre and vertex height, peak tilt and speed."""
+    """One dict per trial: status, end time, first obstacle contact, impact speed, peak
+    contact force, lowest centre and vertex height, peak tilt and speed, the two success
+    criteria (the paper's: no ground contact; ours: hovering again at the end), the first
+    reflex's recovery time and the velocity-estimate error 20 ms after the impact."""
     out = []
+    dt_log = log.time[1] - log.time[0] if log.time.size > 1 else 0.0
     heights = vertex_heights(log, vertices)
     tilt = np.degrees(tilt_angle(log.quaternion))
     speed = np.linalg.norm(log.velocity, axis=-1)
@@ -48,7 +58,21 @@ def trial_summaries(log, vertices: np.ndarray) -> list[dict]:
             "max_speed": float(speed[alive, b].max()),
             "final_position": log.final_state[b, 0:3].tolist(),
             "final_speed": float(np.linalg.norm(log.final_state[b, 3:6])),
+            "final_tilt_deg": float(np.degrees(tilt_angle(log.final_state[b, 6:10]))),
         }
+        # the paper's criterion: no vertex touched the ground (and the trial ran to its end)
+        rec["success_paper"] = bool(rec["status"] == "completed"
+                                    and not (log.contact_flags[alive, b] == 2).any())
+        rec["success_hover"] = bool(rec["success_paper"] and rec["final_speed"] < HOVER_SPEED
+                                    and rec["final_tilt_deg"] < HOVER_TILT_DEG)
+        n_ev = int(log.n_reflex_events[b])
+        ev = log.reflex_events[b, 0]
+        rec["n_reflex"] = n_ev
+        rec["recovery_time"] = float(ev[11] - ev[0]) if n_ev and np.isfinite(ev[11]) else None
+        j = None if k is None or dt_log == 0 else k + int(round(ESTIMATE_ERROR_DELAY / dt_log))
+        rec["velocity_error_after_impact"] = (
+            float(np.linalg.norm(log.est_velocity[j, b] - log.velocity[j, b]))
+            if j is not None and j < len(log.time) and alive[j] else None)
         out.append(rec)
     return out
 
@@ -74,6 +98,7 @@ def campaign_records(log, scenario) -> list[dict]:
         flat["final_x"], flat["final_y"], flat["final_z"] = rec["final_position"]
         flat["first_contact_time"] = (np.nan if rec["first_contact_time"] is None
                                       else rec["first_contact_time"])
-        flat["impact_speed"] = np.nan if rec["impact_speed"] is None else rec["impact_speed"]
+        for key in ("impact_speed", "recovery_time", "velocity_error_after_impact"):
+            flat[key] = np.nan if rec[key] is None else rec[key]
         out.append(flat)
     return out
