@@ -85,3 +85,19 @@ def test_bad_reflex_parameters_are_rejected():
         ReflexParams(trigger="sonar")
     with pytest.raises(ValueError, match="reflex.settle_tilt_deg"):
         ReflexParams(settle_tilt_deg=95.0)
+
+
+def test_trial_records_carry_both_success_criteria():
+    from tactile_recovery.experiments.metrics import campaign_records
+
+    sc, log = wall_run("tactile", speed=3.0, trials=3)
+    recs = campaign_records(log, sc)
+    assert all(r["success_paper"] and r["success_hover"] for r in recs)
+    assert all(0.2 <= r["recovery_time"] < 3.0 for r in recs)  # at least settle_time
+    assert all(r["velocity_error_after_impact"] < 1.0 for r in recs)
+    sc, log = wall_run("agnostic", speed=3.0, trials=3)
+    recs = campaign_records(log, sc)
+    assert not any(r["success_hover"] for r in recs)  # it never stops at the wall
+    assert all(np.isnan(r["recovery_time"]) for r in recs)
+    for r, status in zip(recs, log.status_names):
+        assert r["success_paper"] == (status == "completed")
