@@ -92,6 +92,24 @@ def build_parser() -> argparse.ArgumentParser:
                        help="impulse model (default simultaneous)")
     ident.add_argument("--json", metavar="OUT.json", help="also write the result as JSON")
     ident.set_defaults(func=cmd_identify)
+
+    sweep = sub.add_parser(
+        "sweep",
+        help="run a campaign: a scenario over a grid of values, many trials per cell",
+        description="Run CAMPAIGN.toml (docs/campaigns.md): one Parquet file per chunk in "
+        "DIR/parts, all trials combined in DIR/trials.parquet. Rerun the same command to resume.",
+    )
+    sweep.add_argument("campaign", metavar="CAMPAIGN.toml", help="campaign file (TOML)")
+    sweep.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
+    sweep.add_argument("--trials", type=_int_at_least(1), metavar="N",
+                       help="override the campaign's trials per cell")
+    where = sweep.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=_int_at_least(1), metavar="N",
+                       help="local worker processes (default: the CPU count; 1: in this process)")
+    where.add_argument("--dask", metavar="ADDR",
+                       help="run on a Dask cluster, e.g. tcp://host:8786 (needs the dask extra)")
+    sweep.add_argument("--quiet", action="store_true", help="no progress line")
+    sweep.set_defaults(func=cmd_sweep)
     return p
 
 
@@ -201,6 +219,22 @@ def cmd_run(args) -> int:
         paths = plot_log(log, out, trial=args.plot_trial)
         print(f"plots: {', '.join(p.name for p in paths)}")
     print(f"wrote {out / 'log.npz'} and {out / 'summary.json'}")
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    from .experiments.campaign import execute, load_campaign
+
+    campaign = load_campaign(args.campaign)
+    r = execute(campaign, args.out, trials=args.trials, workers=args.workers, dask=args.dask,
+                progress=not args.quiet)
+    counts = {}
+    for status in r.table.column("status").to_pylist():
+        counts[status] = counts.get(status, 0) + 1
+    done = f" ({r.skipped} of {r.units} chunks were already done)" if r.skipped else ""
+    print(f"{campaign.name}: {r.cells} cell(s) x {r.trials} trial(s) = {r.table.num_rows} trials "
+          f"in {r.wall_s:.2f} s{done}: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
+    print(f"wrote {r.path} (parts in {Path(args.out) / 'parts'})")
     return 0
 
 
