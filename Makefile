@@ -13,7 +13,7 @@ $(BIN)/python:
 
 reproduce: $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e .
-	$(BIN)/tactile-recovery run scenarios/wall-4ms.toml --out results/wall-4ms --plot
+	$(BIN)/tactile-recovery reproduce table2 --out results/table2
 
 test: $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e '.[test]'

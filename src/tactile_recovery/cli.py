@@ -110,6 +110,22 @@ def build_parser() -> argparse.ArgumentParser:
                        help="run on a Dask cluster, e.g. tcp://host:8786 (needs the dask extra)")
     sweep.add_argument("--quiet", action="store_true", help="no progress line")
     sweep.set_defaults(func=cmd_sweep)
+
+    rep = sub.add_parser(
+        "reproduce",
+        help="reproduce one of the paper's experiments (table2)",
+        description="Run an experiment of the paper and write its table, figure and "
+        "summary.json. table2: campaigns/table2.toml -> DIR/trials.parquet, table2.csv, "
+        "table2.md, table2.png, summary.json.",
+    )
+    rep.add_argument("experiment", choices=("table2",), help="which experiment")
+    rep.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    rep.add_argument("--trials", type=_int_at_least(1), metavar="N",
+                     help="trials per cell (default: the campaign's 100)")
+    rep.add_argument("--workers", type=_int_at_least(1), metavar="N",
+                     help="worker processes (default: all cores)")
+    rep.add_argument("--quiet", action="store_true", help="no progress line")
+    rep.set_defaults(func=cmd_reproduce)
     return p
 
 
@@ -235,6 +251,18 @@ def cmd_sweep(args) -> int:
     print(f"{campaign.name}: {r.cells} cell(s) x {r.trials} trial(s) = {r.table.num_rows} trials "
           f"in {r.wall_s:.2f} s{done}: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
     print(f"wrote {r.path} (parts in {Path(args.out) / 'parts'})")
+    return 0
+
+
+def cmd_reproduce(args) -> int:
+    from .experiments.table2 import reproduce_table2
+
+    summary = reproduce_table2(args.out, trials=args.trials, workers=args.workers,
+                               progress=not args.quiet)
+    out = Path(args.out)
+    print((out / "table2.md").read_text())
+    print(f"wrote {out / 'table2.csv'}, table2.md, table2.png, summary.json "
+          f"({summary['wall_s']:.1f} s)")
     return 0
 
 

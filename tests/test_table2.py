@@ -1,0 +1,45 @@
+"""A small Table 2: the outputs it promises, and tactile beating agnostic at 4 m/s."""
+
+import json
+from pathlib import Path
+
+from tactile_recovery.cli import main
+from tactile_recovery.experiments.table2 import reproduce_table2
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_small_table2_shows_tactile_beating_agnostic_at_4_ms(tmp_path):
+    camp = tmp_path / "small.toml"
+    camp.write_text(f'''
+name = "small"
+scenario = "{(ROOT / 'scenarios' / 'table2-wall.toml').as_posix()}"
+seed = 3
+trials = 6
+chunk = 6
+[grid]
+preset = ["agnostic", "accelerometer", "tactile"]
+speed = {{ paths = ["initial.speed", "reference.speed"], values = [1.0, 4.0] }}
+''')
+    out = tmp_path / "t2"
+    summary = reproduce_table2(out, campaign=camp, workers=1, progress=False)
+    for name in ("trials.parquet", "table2.csv", "table2.md", "table2.png", "summary.json"):
+        assert (out / name).stat().st_size > 0, name
+    assert json.loads((out / "summary.json").read_text()) == summary
+    assert set(summary) >= {"success_rate", "hover_rate", "max_speed_all_recovered",
+                            "trials_per_cell", "wall_s"}
+    assert summary["trials_per_cell"] == 6
+    assert set(summary["success_rate"]["tactile"]) == {"1.0", "4.0"}
+    assert summary["hover_rate"]["tactile"]["4.0"] == 1.0
+    assert summary["hover_rate"]["agnostic"]["4.0"] == 0.0
+    assert summary["hover_rate"]["tactile"]["4.0"] > summary["hover_rate"]["agnostic"]["4.0"]
+    md = (out / "table2.md").read_text()
+    assert "| 4.0 |" in md and "paper" in md
+
+
+def test_reproduce_rejects_unknown_experiments(tmp_path, capsys):
+    import pytest
+
+    with pytest.raises(SystemExit) as exc:
+        main(["reproduce", "fig99", "--out", str(tmp_path)])
+    assert exc.value.code == 2
