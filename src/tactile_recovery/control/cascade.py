@@ -12,8 +12,10 @@ tracked by a rate controller"), with SPEC section 3's gains:
 3. Reduced attitude: body rates that turn the body z axis onto ``t`` with time constant
    ``attitude_tau``; yaw separately with ``yaw_tau``. Rates limited to ``max_rate``.
 4. Rates: ``tau = I ((w_des - w) / T_rate - w x w_tilt) + w x I w`` (time constants per
-   axis; ``- w x w_tilt`` feeds forward how the tilt-rate command turns in a spinning body,
-   which keeps the attitude after impacts that leave the vehicle spinning in yaw).
+   axis; ``- w x w_tilt`` feeds forward how the tilt-rate command turns in a spinning body),
+   the roll/pitch part turned by ``-w_z torque_lead`` about z (the motors deliver it a lag
+   later, when a spinning body has turned on). Both keep the attitude after impacts that
+   leave the vehicle spinning in yaw at tens of rad/s; without them it nutates and falls.
 5. Mixer: motor thrusts from the vehicle's allocation matrix with priorities roll/pitch,
    then collective thrust, then yaw: roll/pitch torque is scaled down only when no
    collective thrust fits it; the collective is shifted as little as possible to make
@@ -45,6 +47,9 @@ class ControllerParams:
     max_rate: float = 20.0
     #: Lowest vertical part of the thrust direction, m/s^2 (keeps the direction defined).
     min_vertical_accel: float = 1.0
+    #: How far ahead (s) the roll/pitch torque is turned for a body spinning in yaw; None:
+    #: the vehicle's motor time constant plus half a control step (the command's delay).
+    torque_lead: float | None = None
 
     def __post_init__(self) -> None:
         self.rate_tau = tuple(float(t) for t in np.broadcast_to(self.rate_tau, (3,)))
@@ -59,15 +64,20 @@ class ControllerParams:
                 raise ValueError(f"controller.{key}: must be a finite number > 0, got {value}")
         if not all(math.isfinite(t) and t > 0 for t in self.rate_tau):
             raise ValueError(f"controller.rate_tau: must be 3 numbers > 0, got {list(self.rate_tau)}")
+        if self.torque_lead is not None and not (math.isfinite(self.torque_lead)
+                                                 and 0 <= self.torque_lead <= 1):
+            raise ValueError(f"controller.torque_lead: must be in [0, 1] s, got {self.torque_lead}")
         if not 0 < self.max_tilt_deg < 90:
             raise ValueError(f"controller.max_tilt_deg: must be in (0, 90), got {self.max_tilt_deg}")
 
-    def as_array(self) -> np.ndarray:
-        """``[wn, zeta, att_tau, yaw_tau, rate_tau x3, max_tilt (rad), max_rate, min_vert]``."""
+    def as_array(self, default_lead: float = 0.0) -> np.ndarray:
+        """``[wn, zeta, att_tau, yaw_tau, rate_tau x3, max_tilt (rad), max_rate, min_vert,
+        torque_lead]`` (``default_lead`` when ``torque_lead`` is None)."""
+        lead = default_lead if self.torque_lead is None else self.torque_lead
         return np.array(
             [self.position_wn, self.position_zeta, self.attitude_tau, self.yaw_tau,
              *self.rate_tau, math.radians(self.max_tilt_deg), self.max_rate,
-             self.min_vertical_accel]
+             self.min_vertical_accel, lead]
         )
 
 
@@ -184,6 +194,11 @@ def cascade_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inertia
     tx = inertia[0, 0] * e0 + inertia[0, 1] * e1 + inertia[0, 2] * e2 + (w[1] * h2 - w[2] * h1)
     ty = inertia[1, 0] * e0 + inertia[1, 1] * e1 + inertia[1, 2] * e2 + (w[2] * h0 - w[0] * h2)
     tz = inertia[2, 0] * e0 + inertia[2, 1] * e1 + inertia[2, 2] * e2 + (w[0] * h1 - w[1] * h0)
+    # lead the roll/pitch torque by the motors' lag while the body spins in yaw: the torque
+    # asked for now acts about torque_lead later, when the body has turned by w_z lead
+    phi = -w[2] * cpar[10]
+    c, sn = math.cos(phi), math.sin(phi)
+    tx, ty = c * tx - sn * ty, sn * tx + c * ty
     # 5. mixer
     mix(T, tx, ty, tz, alloc_inv, fmin, fmax, f_cmd)
     return T

@@ -132,6 +132,7 @@ CONTROLLER_SPEC = {
     "max_tilt_deg": _num(lo=0, hi=89.9, lo_open=True),
     "max_rate": _num(lo=0, hi=1000, lo_open=True),
     "min_vertical_accel": _num(lo=0, hi=100, lo_open=True),
+    "torque_lead": _num(lo=0, hi=1),
 }
 def _vertex_list(v, w):
     if not isinstance(v, list):

@@ -289,7 +289,8 @@ def simulate(
     simulate_kernel(
         x, status, t_end, n_steps, options.dt, options.substeps, log_every, veh,
         (kinds, groups, prims, packed.n_groups), contact.as_array(), packed.ground_group,
-        controller.as_array(), ref, options.bounds.copy(), options.end_on_ground_contact,
+        controller.as_array(vehicle.motor_time_constant + options.dt / 2), ref,
+        options.bounds.copy(), options.end_on_ground_contact,
         actuated, use_est, sp, ep, reflex.as_array(options.dt), rng, xe, P, logs, events,
         n_events,
     )
