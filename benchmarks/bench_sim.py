@@ -20,6 +20,7 @@ import time
 import numpy as np
 
 from tactile_recovery import HalfSpace, SimOptions, VehicleParams, World, hover_state, simulate
+from tactile_recovery.control.reflex import ReflexParams
 from tactile_recovery.estimation.kf import EstimatorParams
 
 BATCHES = (1, 100, 1000, 4800)
@@ -49,29 +50,37 @@ def main() -> None:
     simulate(x0, ref, veh, world, options=opts, estimator=EstimatorParams())
     rates = {}
     rates_filter = {}
+    rates_reflex = {}
     filter_ns = {}
     print("truth: the controller flies on the true state; filter: on the collision-aware")
-    print("filter's estimate (tactile, mocap and IMU simulated either way)")
-    print(f"{'trials':>7} {'truth [steps/s]':>16} {'filter [steps/s]':>17} {'filter ns/step':>15}")
+    print("filter's estimate; +reflex: and the tactile reflex (the paper's method); tactile,")
+    print("mocap and IMU simulated in all three")
+    print(f"{'trials':>7} {'truth [steps/s]':>16} {'filter [steps/s]':>17} "
+          f"{'+reflex [steps/s]':>18} {'filter ns/step':>15}")
+    configs = (("truth", None, None), ("filter", EstimatorParams(), None),
+               ("reflex", EstimatorParams(), ReflexParams(trigger="tactile")))
     for B in BATCHES:
         veh, x0, ref, world = make_batch(B)
         best = {}
-        for name, est in (("truth", None), ("filter", EstimatorParams())):
+        for name, est, reflex in configs:
             best[name] = np.inf
             for _ in range(args.repeat):
                 t = time.perf_counter()
-                simulate(x0, ref, veh, world, options=opts, estimator=est)
+                simulate(x0, ref, veh, world, options=opts, estimator=est, reflex=reflex)
                 best[name] = min(best[name], time.perf_counter() - t)
         steps = B * opts.n_steps
         rates[str(B)] = round(steps / best["truth"])
         rates_filter[str(B)] = round(steps / best["filter"])
+        rates_reflex[str(B)] = round(steps / best["reflex"])
         # wall time per drone-step the filter adds, times the cores sharing the batch
         cores = min(os.cpu_count() or 1, B)
         filter_ns[str(B)] = round((best["filter"] - best["truth"]) / steps * 1e9 * cores)
-        print(f"{B:>7} {rates[str(B)]:>16,} {rates_filter[str(B)]:>17,} {filter_ns[str(B)]:>15,}")
+        print(f"{B:>7} {rates[str(B)]:>16,} {rates_filter[str(B)]:>17,} "
+              f"{rates_reflex[str(B)]:>18,} {filter_ns[str(B)]:>15,}")
     print(f"first call (compile or cache load): {warmup:.1f} s; "
           f"{os.cpu_count()} cores, {platform.processor() or platform.machine()}")
     print(json.dumps({"drone_steps_per_s": rates, "drone_steps_per_s_filter": rates_filter,
+                      "drone_steps_per_s_filter_reflex": rates_reflex,
                       "filter_core_ns_per_drone_step": filter_ns, "warmup_s": round(warmup, 2),
                       "substeps": opts.substeps, "dt": opts.dt}))
 
