@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .._checks import require_finite
 from ..world.sdf import KIND_NONE, primitive_sdf
 
 DAMPING_MODELS = ("kelvin-voigt", "printed")
@@ -49,17 +50,8 @@ class ContactParams:
         self.validate()
 
     def validate(self) -> None:
-        checks = {
-            "stiffness": self.stiffness > 0,
-            "damping": self.damping >= 0,
-            "friction": self.friction >= 0,
-            "slip_velocity": self.slip_velocity > 0,
-        }
-        for key, ok in checks.items():
-            value = getattr(self, key)
-            if not (ok and math.isfinite(value)):
-                bound = ">= 0" if key in ("damping", "friction") else "> 0"
-                raise ValueError(f"contact.{key}: must be a finite number {bound}, got {value}")
+        require_finite(self, "contact", positive=("stiffness", "slip_velocity"),
+                       non_negative=("damping", "friction"))
         if self.damping_model not in DAMPING_MODELS:
             raise ValueError(
                 f"contact.damping_model: {self.damping_model!r} is not one of {list(DAMPING_MODELS)}"

@@ -32,6 +32,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .._checks import require_finite
+
 
 @dataclass
 class ControllerParams:
@@ -56,12 +58,9 @@ class ControllerParams:
         self.validate()
 
     def validate(self) -> None:
-        positive = ["position_wn", "position_zeta", "attitude_tau", "yaw_tau", "max_rate",
-                    "min_vertical_accel"]
-        for key in positive:
-            value = getattr(self, key)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"controller.{key}: must be a finite number > 0, got {value}")
+        require_finite(self, "controller", positive=("position_wn", "position_zeta",
+                                                     "attitude_tau", "yaw_tau", "max_rate",
+                                                     "min_vertical_accel"))
         if not all(math.isfinite(t) and t > 0 for t in self.rate_tau):
             raise ValueError(f"controller.rate_tau: must be 3 numbers > 0, got {list(self.rate_tau)}")
         if self.torque_lead is not None and not (math.isfinite(self.torque_lead)

@@ -31,6 +31,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._checks import require_finite
+
 TRIGGERS = ("none", "tactile", "accelerometer")
 AFTER = ("hold", "resume")
 #: preset -> (estimator.collision_jump, reflex.trigger)
@@ -65,10 +67,8 @@ class ReflexParams:
             raise ValueError(f"reflex.trigger: {self.trigger!r} is not one of {list(TRIGGERS)}")
         if self.after not in AFTER:
             raise ValueError(f"reflex.after: {self.after!r} is not one of {list(AFTER)}")
-        for key in ("accel_threshold", "alpha_gain", "settle_speed", "settle_time", "timeout"):
-            v = getattr(self, key)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"reflex.{key}: must be a finite number > 0, got {v}")
+        require_finite(self, "reflex", positive=("accel_threshold", "alpha_gain", "settle_speed",
+                                                 "settle_time", "timeout"))
         if not 0 < self.settle_tilt_deg < 90:
             raise ValueError(f"reflex.settle_tilt_deg: must be in (0, 90), got {self.settle_tilt_deg}")
 

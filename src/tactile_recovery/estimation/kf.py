@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .._checks import require_finite
 from ..math3d import quat_mul_exp
 from .impulse import IMPULSE_MODELS
 
@@ -84,12 +85,9 @@ class EstimatorParams:
             raise ValueError(
                 f"estimator.impulse_model: {self.impulse_model!r} is not one of {list(IMPULSE_MODELS)}"
             )
-        for key in ("omega_tau", "accel_noise", "attitude_noise", "rate_noise", "position_noise"):
-            v = getattr(self, key)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"estimator.{key}: must be a finite number > 0, got {v}")
-        if not (math.isfinite(self.jump_uncertainty) and self.jump_uncertainty >= 0):
-            raise ValueError("estimator.jump_uncertainty: must be >= 0")
+        require_finite(self, "estimator", positive=("omega_tau", "accel_noise", "attitude_noise",
+                                                    "rate_noise", "position_noise"),
+                       non_negative=("jump_uncertainty",))
         if not (math.isfinite(self.jump_duration) and 0 <= self.jump_duration <= 0.5):
             raise ValueError(f"estimator.jump_duration: must be in [0, 0.5] s, got {self.jump_duration}")
         if len(self.initial_std) != 4 or not all(math.isfinite(s) and s > 0 for s in self.initial_std):
@@ -115,6 +113,16 @@ class EstimatorParams:
 
 EST_LAYOUT = ("jump", "e", "mu", "simultaneous", "omega_decay", "q_p", "q_v", "q_theta",
               "q_omega", "jump_rel", "r_p", "r_theta", "jump_steps")
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _symmetrize(P):
+    n = P.shape[0]
+    for i in range(n):
+        for j in range(i + 1, n):
+            m = 0.5 * (P[i, j] + P[j, i])
+            P[i, j] = m
+            P[j, i] = m
 
 
 @njit(cache=True, error_model="numpy")
@@ -163,11 +171,7 @@ def kf_predict(xe, P, a_cmd, w_cmd, kappa, dv, dw_body, ep, dt, T):
         P[i, 6] = A00 * t0 + A01 * t1 + A02 * t2 + dt * T[i, 9]
         P[i, 7] = A10 * t0 + A11 * t1 + A12 * t2 + dt * T[i, 10]
         P[i, 8] = A20 * t0 + A21 * t1 + A22 * t2 + dt * T[i, 11]
-    for i in range(N_ERR):
-        for j in range(i + 1, N_ERR):
-            m = 0.5 * (P[i, j] + P[j, i])
-            P[i, j] = m
-            P[j, i] = m
+    _symmetrize(P)
     for i in range(3):
         P[i, i] += ep[5]
         P[3 + i, 3 + i] += ep[6]
@@ -262,11 +266,7 @@ def kf_update_pose(xe, P, z, ep, S, K, dx):
             for a in range(6):
                 s += K[i, a] * Psel[a, j]
             P[i, j] -= s
-    for i in range(N_ERR):
-        for j in range(i + 1, N_ERR):
-            m = 0.5 * (P[i, j] + P[j, i])
-            P[i, j] = m
-            P[j, i] = m
+    _symmetrize(P)
     # inject the error into the nominal state
     for i in range(3):
         xe[i] += dx[i]

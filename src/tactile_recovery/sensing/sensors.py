@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .._checks import require_finite
 from ..math3d import quat_mul_exp
 
 _U64 = np.uint64
@@ -55,16 +56,10 @@ class SensorParams:
         self.validate()
 
     def validate(self, n_vertices: int = 12) -> None:
-        for key in ("tactile_gain", "tactile_threshold", "mocap_rate"):
-            v = getattr(self, key)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"sensors.{key}: must be a finite number > 0, got {v}")
-        for key in ("tactile_noise_std", "tactile_latency", "mocap_position_std",
-                    "mocap_attitude_std_deg", "mocap_latency", "gyro_noise_std",
-                    "accel_noise_std"):
-            v = getattr(self, key)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"sensors.{key}: must be a finite number >= 0, got {v}")
+        require_finite(self, "sensors", positive=("tactile_gain", "tactile_threshold", "mocap_rate"),
+                       non_negative=("tactile_noise_std", "tactile_latency", "mocap_position_std",
+                                     "mocap_attitude_std_deg", "mocap_latency", "gyro_noise_std",
+                                     "accel_noise_std"))
         if len(set(self.tactile_vertices)) != len(self.tactile_vertices) or not all(
             0 <= i < n_vertices for i in self.tactile_vertices
         ):
