@@ -295,6 +295,7 @@ def simulate(
         n_events,
     )
     S = L["state"]
+    E = L["est"] if use_est else S[..., 0:EST_SIZE]  # without a filter: the truth
     return SimLog(
         time=np.arange(T) * log_every * options.dt,
         position=S[..., 0:3],
@@ -313,10 +314,10 @@ def simulate(
         status=status,
         t_end=t_end,
         final_state=x,
-        est_position=L["est"][..., 0:3] if use_est else S[..., 0:3],
-        est_velocity=L["est"][..., 3:6] if use_est else S[..., 3:6],
-        est_quaternion=L["est"][..., 6:10] if use_est else S[..., 6:10],
-        est_omega=L["est"][..., 10:13] if use_est else S[..., 10:13],
+        est_position=E[..., 0:3],
+        est_velocity=E[..., 3:6],
+        est_quaternion=E[..., 6:10],
+        est_omega=E[..., 10:13],
         est_cov_diag=L["pdiag"] if use_est else np.zeros((T, B, 12)),
         tactile=L["tact"],
         gyro=L["gyro"],
