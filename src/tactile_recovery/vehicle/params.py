@@ -7,7 +7,7 @@ points forward (toward the two front vertices, 1 and 3), z up.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -163,5 +163,3 @@ def vehicle_preset(name: str) -> VehicleParams:
         return VehicleParams()
     raise ValueError(f"vehicle.preset: unknown preset {name!r} (allowed: 'tensegrity')")
 
-
-VEHICLE_FIELDS = tuple(f.name for f in fields(VehicleParams))
