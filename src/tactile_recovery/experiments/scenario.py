@@ -25,7 +25,13 @@ The format, every key optional unless marked (README "Scenario format" lists the
     [initial]    position, velocity, speed, attitude_rpy_deg, omega, position_jitter,
                  velocity_jitter, yaw_jitter_deg
     [reference]  type = "hover" (position, yaw_deg) or "line" (start, velocity, speed, yaw_deg)
-                 (speed: the velocity's direction at this magnitude)
+                 (speed: the velocity's direction at this magnitude) or "path" (laps,
+                 max_known: the path of [path] flown as the vector field of [field])
+    [path]       type = "line" (start, end) | "ellipse" (center, semi_axes, yaw_deg) |
+                 "spline" (waypoints, closed) | "polynomial" (coefficients) |
+                 "lissajous" (center, amplitude, frequency, phase)
+    [field]      speed, kp, kv, kc, samples, newton_steps, integrator, stop_distance,
+                 ramp_accel, tie_fraction, max_accel
     [world]      ground = true, ground_height = 0.0
     [[obstacles]] type = "wall" | "halfspace" | "box" | "cylinder" | "sphere" | "compound",
                  its geometry, and jitter = [dx, dy, dz] (uniform per-trial offset)
@@ -47,6 +53,8 @@ from ..control.cascade import ControllerParams
 from ..control.reflex import AFTER, PRESETS, TRIGGERS, ReflexParams
 from ..estimation.impulse import IMPULSE_MODELS
 from ..estimation.kf import EstimatorParams
+from ..planning.field import INTEGRATORS, FieldParams
+from ..planning.paths import PATH_TYPES
 from ..sensing.sensors import SensorParams
 from ..math3d import quat_from_euler
 from ..simulation.simulator import SimLog, SimOptions, hover_state, simulate
@@ -61,8 +69,8 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 TOP_KEYS = ("name", "description", "trials", "seed", "preset", "sim", "vehicle", "contact",
-            "controller", "sensors", "estimator", "reflex", "initial", "reference", "world",
-            "obstacles")
+            "controller", "sensors", "estimator", "reflex", "initial", "reference", "path",
+            "field", "world", "obstacles")
 MAX_TRIALS = 1_000_000
 
 
@@ -179,6 +187,28 @@ REFLEX_SPEC = {
     "settle_time": _num(lo=0, hi=100, lo_open=True),
     "timeout": _num(lo=0, hi=3600, lo_open=True),
     "after": lambda v, w: V.choice(v, w, AFTER),
+}
+FIELD_SPEC = {
+    "speed": _num(lo=0, hi=100, lo_open=True),
+    "kp": _num(lo=0, hi=1e6, lo_open=True),
+    "kv": _num(lo=0, hi=1e6, lo_open=True),
+    "kc": _num(lo=0, hi=1e6),
+    "samples": lambda v, w: V.number(v, w, 2, 100_000, integer=True),
+    "newton_steps": lambda v, w: V.number(v, w, 0, 100, integer=True),
+    "integrator": lambda v, w: V.choice(v, w, INTEGRATORS),
+    "stop_distance": _num(lo=0, hi=1e4, lo_open=True),
+    "ramp_accel": _num(lo=0, hi=1e4, lo_open=True),
+    "tie_fraction": _num(lo=0, hi=0.99),
+    "max_accel": _num(lo=0, hi=1e4),
+}
+PATH_SPEC = {
+    "line": {"start": V.vector, "end": V.vector},
+    "ellipse": {"center": V.vector, "semi_axes": lambda v, w: V.vector(v, w, 2),
+                "yaw_deg": _num(lo=-360, hi=360)},
+    "spline": {"waypoints": lambda v, w: V.matrix(v, w, 3), "closed": V.boolean},
+    "polynomial": {"coefficients": lambda v, w: V.matrix(v, w, 3)},
+    "lissajous": {"center": V.vector, "amplitude": V.vector, "frequency": V.vector,
+                  "phase": V.vector},
 }
 SIM_SPEC = {
     "duration": _num(lo=0, hi=3600, lo_open=True),
@@ -305,6 +335,9 @@ class Scenario:
     actuated: bool = True
     initial: dict = field(default_factory=dict)
     reference: dict = field(default_factory=lambda: {"type": "hover"})
+    #: The path of a ``reference.type = "path"`` scenario, and its field.
+    path: object = None
+    field_params: FieldParams = field(default_factory=FieldParams)
     ground: bool = True
     ground_height: float = 0.0
     obstacles: list = field(default_factory=list)  # (obstacle, jitter) pairs
@@ -340,14 +373,16 @@ class Scenario:
             x[6:10] = quat_from_euler(rpy[0], rpy[1], rpy[2] + dyaw)
             x[10:13] = omega0
             x0[b] = x
-            if ref["type"] == "hover":
-                p_ref = np.array(ref.get("position", pos0))
+            if ref["type"] in ("hover", "path"):
+                p_ref = np.array(ref.get("position", pos0 if ref["type"] == "hover" else x[0:3]))
                 v_ref = np.zeros(3)
             else:
                 p_ref = np.array(ref["start"]) if "start" in ref else x[0:3]
                 v_ref = np.array(ref["velocity"])
             refs[b, 0:3], refs[b, 3:6] = p_ref, v_ref
             refs[b, 6] = math.radians(ref.get("yaw_deg", 0.0))
+            if ref["type"] == "path":
+                refs[b, 6] = rpy[2] + dyaw  # the initial heading; then along the field
             obs = [_shift(o, off) if np.any(off) else o for (o, _), off in zip(self.obstacles, offsets)]
             worlds.append(World(obs, ground=self.ground, ground_height=self.ground_height))
         return x0, refs, worlds
@@ -357,7 +392,8 @@ class Scenario:
         x0, refs, worlds = self.build(trials, first)
         log = simulate(x0, refs, self.vehicle, worlds, self.controller, self.contact, self.sim,
                        actuated=self.actuated, sensors=self.sensors, estimator=self.estimator,
-                       seed=self.seed, first_trial=first, reflex=self.reflex)
+                       seed=self.seed, first_trial=first, reflex=self.reflex, path=self.path,
+                       field_params=self.field_params, max_known=self.reference.get("max_known", 32))
         log.meta.update(scenario=self.name, seed=self.seed)
         return log
 
@@ -422,14 +458,26 @@ def scenario_from_dict(d: dict, where: str = "scenario") -> Scenario:
                                       f"{p}initial")
 
     rt = V.get_table(d, "reference", p)
-    rtype = V.choice(rt.get("type", "hover"), f"{p}reference.type", ["hover", "line"])
+    rtype = V.choice(rt.get("type", "hover"), f"{p}reference.type", ["hover", "line", "path"])
+    path, fieldp = None, _build(FieldParams, _read_fields(V.get_table(d, "field", p),
+                                                          f"{p}field", FIELD_SPEC), p)
+    if rtype != "path" and "path" in d:
+        raise ConfigError(f"{p}path: only with reference.type = \"path\"")
     if rtype == "hover":
         V.check_keys(rt, ("type", "position", "yaw_deg"), f"{p}reference")
+    elif rtype == "path":
+        V.check_keys(rt, ("type", "laps", "max_known"), f"{p}reference")
+        path = _read_path(V.get_table(d, "path", p), p)
     else:
         V.check_keys(rt, ("type", "start", "velocity", "speed", "yaw_deg"), f"{p}reference")
         if "velocity" not in rt:
             raise ConfigError(f"{p}reference.velocity: missing (a line needs its velocity)")
     reference = {"type": rtype}
+    if rtype == "path":
+        reference["laps"] = V.number(rt.get("laps", 1), f"{p}reference.laps", 1, 10_000,
+                                     integer=True)
+        reference["max_known"] = V.number(rt.get("max_known", 32), f"{p}reference.max_known",
+                                          1, 10_000, integer=True)
     for key in ("position", "start", "velocity"):
         if key in rt:
             reference[key] = V.vector(rt[key], f"{p}reference.{key}")
@@ -459,8 +507,23 @@ def scenario_from_dict(d: dict, where: str = "scenario") -> Scenario:
     return Scenario(name=name, description=desc, trials=trials, seed=seed, vehicle=vehicle,
                     contact=contact, controller=controller, sim=sim, sensors=sensors,
                     estimator=estimator, reflex=reflex, actuated=actuated,
-                    initial=initial, reference=reference, ground=ground,
+                    initial=initial, reference=reference, path=path, field_params=fieldp, ground=ground,
                     ground_height=ground_height, obstacles=obstacles)
+
+
+def _read_path(t: dict, p: str):
+    """The [path] table -> a :class:`~tactile_recovery.planning.paths.Path`."""
+    where = f"{p}path"
+    if "type" not in t:
+        raise ConfigError(f"{where}.type: missing (one of {list(PATH_SPEC)})")
+    kind = V.choice(t["type"], f"{where}.type", PATH_SPEC)
+    kw = _read_fields({k: v for k, v in t.items() if k != "type"}, where, PATH_SPEC[kind])
+    try:
+        path = PATH_TYPES[kind](**kw)
+        path.pack()  # validates the geometry
+    except ValueError as exc:
+        raise ConfigError(f"{p}{exc}") from None
+    return path
 
 
 def load_scenario(path) -> Scenario:

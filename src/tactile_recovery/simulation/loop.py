@@ -43,6 +43,7 @@ from ..control.cascade import cascade_control
 from ..estimation.impulse import predict_impulse
 from ..estimation.kf import EST_SIZE, N_ERR, kf_predict, kf_update_pose
 from ..math3d import quat_to_rotmat
+from ..planning.field import reference_step
 from ..sensing.sensors import imu_read, mocap_read, tactile_read
 from ..sensing.sensors import rand_normal as _normal
 from ..vehicle.dynamics import STATE_SIZE, heun_step, make_workspace
@@ -62,11 +63,23 @@ def _finite(x):
 @njit(cache=True, error_model="numpy")
 def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, cp, ground_group,
                cpar, ref, bounds, end_on_ground, actuated, use_est, sp, ep, rp, rng, xe, P, logs,
-               events, n_events):
+               events, n_events, route):
     scal, inertia, inertia_inv, alloc, alloc_inv, fmin, fmax, vertices, rod_dirs = veh
     kinds, groups, prims, n_groups = world
     (L_state, L_acc, L_rate, L_thrust, L_fcmd, L_flags, L_vforce, L_force, L_status, L_est,
-     L_pdiag, L_tact, L_gyro, L_accel, L_events, L_jump, L_pfull, L_reflex) = logs
+     L_pdiag, L_tact, L_gyro, L_accel, L_events, L_jump, L_pfull, L_reflex, L_ref) = logs
+    # the reference: a line (ref rows) or a path flown as a vector field (Eqs. 12-18)
+    on_path, paths, fp, known, n_known = route
+    path_b = paths[b]
+    known_b = known[b]
+    p_des = np.zeros(3)
+    v_des = np.zeros(3)
+    yaw_tau = np.zeros(2)
+    yaw_tau[0] = ref[b, 6]
+    speed_cap = 0.0
+    g1 = np.zeros(3)
+    g2 = np.zeros(3)
+    gm = np.zeros(3)
     log_full_p = L_pfull.shape[0] == L_state.shape[0]
     V = vertices.shape[0]
     ws = make_workspace(V, kinds.shape[1], n_groups)
@@ -136,6 +149,8 @@ def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, c
     quat_to_rotmat(q_b, Rm)
     imu_read(xb, Rm, scal[0], fstep, sp, rng_b, gyro, accel)  # at rest: thrust only
     h = dt / n_sub
+    for i in range(3):
+        p_des[i] = pe_b[i] if use_est else p_b[i]
     steps_in_row = 0
     events_in_row = 0
     for s in range(n_steps):
@@ -302,19 +317,45 @@ def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, c
                 if e < max_ev:
                     events[b, e, 11] = t
                     events[b, e, 12] = 1.0 if done else 2.0
+                if on_path:
+                    # section 4.2.2: a reflex that succeeded adds its contact location to
+                    # the field; either way the reference restarts here, at rest
+                    if done and e < max_ev and n_known[b] < known_b.shape[0]:
+                        for i in range(3):
+                            known_b[n_known[b], i] = events[b, e, 7 + i]
+                        n_known[b] += 1
+                    for i in range(3):
+                        p_des[i] = pc[i]
+                        v_des[i] = 0.0
+                    speed_cap = 0.0
         if new_row:
             L_reflex[k, b] = 1 if reflex_on else 0
         # 3. controller
-        for i in range(3):
-            if reflex_on or holding:
+        if reflex_on or holding:
+            for i in range(3):
                 p_ref[i] = p_rec[i]
                 v_ref[i] = 0.0
-            else:
+                a_ff[i] = 0.0
+        elif on_path:
+            speed_cap = reference_step(path_b, known_b, n_known[b], fp, dt, p_des, v_des,
+                                       yaw_tau, speed_cap, a_ff, g1, g2, gm)
+            for i in range(3):
+                p_ref[i] = p_des[i]
+                v_ref[i] = v_des[i]
+        else:
+            for i in range(3):
                 p_ref[i] = ref[b, i] + ref[b, 3 + i] * t
                 v_ref[i] = ref[b, 3 + i]
+        yaw_ref = yaw_tau[0] if on_path else ref[b, 6]
+        if new_row:
+            for i in range(3):
+                L_ref[k, b, i] = p_ref[i]
+                L_ref[k, b, 3 + i] = v_ref[i]
+            L_ref[k, b, 6] = yaw_ref
+            L_ref[k, b, 7] = yaw_tau[1]
         T = 0.0
         if actuated:
-            T = cascade_control(pc, vc, Re, wc, p_ref, v_ref, a_ff, ref[b, 6], cpar, scal[0],
+            T = cascade_control(pc, vc, Re, wc, p_ref, v_ref, a_ff, yaw_ref, cpar, scal[0],
                                 inertia, alloc_inv, fmin, fmax, acc, rate, fcmd)
         T_prev = T
         for i in range(3):
@@ -389,9 +430,9 @@ def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, c
 @njit(parallel=True, cache=True, error_model="numpy")
 def simulate_kernel(x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, cp,
                     ground_group, cpar, ref, bounds, end_on_ground, actuated, use_est, sp, ep,
-                    rp, rng, xe, P, logs, events, n_events):
+                    rp, rng, xe, P, logs, events, n_events, route):
     """Run every trial of the batch ``x (B, 17)`` for ``n_steps`` control steps, in place."""
     for b in prange(x.shape[0]):
         _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, cp,
                    ground_group, cpar, ref, bounds, end_on_ground, actuated, use_est, sp, ep,
-                   rp, rng, xe, P, logs, events, n_events)
+                   rp, rng, xe, P, logs, events, n_events, route)

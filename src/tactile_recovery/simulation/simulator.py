@@ -11,6 +11,8 @@ from ..contact.model import ContactParams
 from ..control.cascade import ControllerParams
 from ..control.reflex import MAX_EVENTS, ReflexParams
 from ..estimation.kf import EST_SIZE, EstimatorParams
+from ..planning.field import FieldParams
+from ..planning.paths import pack_paths
 from ..sensing.sensors import SensorParams, trial_seeds
 from ..vehicle.dynamics import STATE_SIZE, VehicleArrays
 from ..vehicle.params import VehicleParams
@@ -119,6 +121,13 @@ class SimLog:
     reflex_active: np.ndarray  # (T, B) uint8: the reflex holds the reference at the row's start
     reflex_events: np.ndarray  # (B, E, 13) per reflex: t, n_c, p_rec, location, vertices, t_end, outcome
     n_reflex_events: np.ndarray  # (B,) reflexes triggered (the first E = 16 are kept)
+    ref_position: np.ndarray  # (T, B, 3) the position reference the controller was given
+    ref_velocity: np.ndarray  # (T, B, 3)
+    ref_yaw: np.ndarray  # (T, B) rad
+    ref_tau: np.ndarray  # (T, B) tau_min of the path reference (path references only)
+    path: np.ndarray  # (B, L) packed path per trial (planning.paths); (B, 0) without a path
+    known_points: np.ndarray  # (B, K, 3) contact points known to the field at the end
+    n_known: np.ndarray  # (B,) how many rows of known_points are used
     meta: dict = field(default_factory=dict)
     #: (T, B, 12, 12) full covariance, only with ``SimOptions.log_covariance`` (not saved).
     est_cov: np.ndarray | None = None
@@ -128,7 +137,11 @@ class SimLog:
               "contact_force", "row_status", "status", "t_end", "final_state", "est_position",
               "est_velocity", "est_quaternion", "est_omega", "est_cov_diag", "tactile", "gyro",
               "accel", "contact_events", "jump", "reflex_active", "reflex_events",
-              "n_reflex_events")
+              "n_reflex_events", "ref_position", "ref_velocity", "ref_yaw", "ref_tau", "path",
+              "known_points", "n_known")
+    #: per-trial arrays without a time axis
+    PER_TRIAL = ("status", "t_end", "final_state", "reflex_events", "n_reflex_events", "path",
+                 "known_points", "n_known")
 
     @property
     def n_trials(self) -> int:
@@ -145,7 +158,7 @@ class SimLog:
             a = getattr(self, name)
             if name == "time":
                 kw[name] = a
-            elif name in ("status", "t_end", "final_state", "reflex_events", "n_reflex_events"):
+            elif name in self.PER_TRIAL:
                 kw[name] = a[b : b + 1]
             else:
                 kw[name] = a[:, b : b + 1]
@@ -189,6 +202,10 @@ def simulate(
     first_trial: int = 0,
     initial_estimate=None,
     reflex: ReflexParams | None = None,
+    path=None,
+    field_params: FieldParams | None = None,
+    known_points=None,
+    max_known: int = 32,
 ) -> SimLog:
     """Run a batch of closed-loop trials.
 
@@ -206,6 +223,14 @@ def simulate(
     trial ``k`` comes from ``(seed, first_trial + k)`` only. ``initial_estimate``: ``(B, 13)``
     rows ``[p, v, q, omega]`` to start the filter from (default: the true initial state).
     ``reflex``: the recovery reflex (Eq. 11; default none).
+
+    ``path``: fly a path as a vector field instead (Eqs. 12-18): one
+    :class:`~tactile_recovery.planning.paths.Path` (or packed array) for all trials or a list
+    with one per trial; ``reference`` then only gives the initial yaw (column 6).
+    ``field_params``: the field's gains and speed (default :class:`FieldParams`).
+    ``known_points``: contact points known before the flight, ``(K, 3)`` for all trials or a
+    list of ``(K_b, 3)``; after each reflex that succeeded its contact location joins its
+    trial's points, up to ``max_known``.
     """
     vehicle = vehicle or VehicleParams()
     controller = controller or ControllerParams()
@@ -230,6 +255,29 @@ def simulate(
     x[:, 6:10] /= q_norm[:, None]
     if not actuated:
         x[:, 13:17] = 0.0
+    on_path = path is not None
+    if on_path:
+        plist = path if isinstance(path, (list, tuple)) else [path] * B
+        if len(plist) != B:
+            raise ValueError(f"path: one per trial expected ({B}), got {len(plist)}")
+        paths = pack_paths(plist)
+    else:
+        paths = np.zeros((B, 1))
+    fparams = field_params or FieldParams()
+    if not (isinstance(max_known, (int, np.integer)) and 1 <= max_known <= 10_000):
+        raise ValueError(f"max_known: must be an integer in [1, 10000], got {max_known!r}")
+    known = np.zeros((B, max_known, 3))
+    n_known = np.zeros(B, dtype=np.int64)
+    if known_points is not None:
+        klist = known_points if isinstance(known_points, list) else [known_points] * B
+        if len(klist) != B:
+            raise ValueError(f"known_points: one array per trial expected ({B}), got {len(klist)}")
+        for b, kp in enumerate(klist):
+            a = np.asarray(kp, dtype=float).reshape(-1, 3)
+            if a.shape[0] > max_known or not np.isfinite(a).all():
+                raise ValueError(f"known_points: at most {max_known} finite points per trial")
+            known[b, : a.shape[0]] = a
+            n_known[b] = a.shape[0]
     packed = world if isinstance(world, PackedWorld) else pack(world)
     kinds, groups, prims = packed.broadcast(B)
     va = VehicleArrays(vehicle)
@@ -251,7 +299,7 @@ def simulate(
     rng = trial_seeds(seed, first_trial, B)
     T = -(-n_steps // log_every)
     V = va.vertices.shape[0]
-    log_bytes = T * B * (8 * (STATE_SIZE + 14 + 40) + 3 + V * 26 + 1152 * options.log_covariance)
+    log_bytes = T * B * (8 * (STATE_SIZE + 14 + 48) + 3 + V * 26 + 1152 * options.log_covariance)
     if log_bytes > MAX_LOG_BYTES:
         raise ValueError(
             f"sim.log_rate: the log of {B} trials x {T} rows would take {log_bytes / 2**30:.1f} "
@@ -276,6 +324,7 @@ def simulate(
         jump=np.zeros((T, B, 6)),
         pfull=np.zeros((T, B, 12, 12) if options.log_covariance else (0, 1, 12, 12)),
         reflex=np.zeros((T, B), dtype=np.uint8),
+        ref=np.zeros((T, B, 8)),
     )
     events = np.full((B, MAX_EVENTS, 13), np.nan)
     n_events = np.zeros(B, dtype=np.int64)
@@ -285,14 +334,14 @@ def simulate(
            va.thrust_max, va.vertices, va.rod_dirs)
     logs = (L["state"], L["acc"], L["rate"], L["thrust"], L["fcmd"], L["flags"], L["vforce"],
             L["force"], L["status"], L["est"], L["pdiag"], L["tact"], L["gyro"], L["accel"],
-            L["events"], L["jump"], L["pfull"], L["reflex"])
+            L["events"], L["jump"], L["pfull"], L["reflex"], L["ref"])
     simulate_kernel(
         x, status, t_end, n_steps, options.dt, options.substeps, log_every, veh,
         (kinds, groups, prims, packed.n_groups), contact.as_array(), packed.ground_group,
         controller.as_array(vehicle.motor_time_constant + options.dt / 2), ref,
         options.bounds.copy(), options.end_on_ground_contact,
         actuated, use_est, sp, ep, reflex.as_array(options.dt), rng, xe, P, logs, events,
-        n_events,
+        n_events, (on_path, paths, fparams.as_array(), known, n_known),
     )
     S = L["state"]
     E = L["est"] if use_est else S[..., 0:EST_SIZE]  # without a filter: the truth
@@ -327,6 +376,13 @@ def simulate(
         reflex_active=L["reflex"],
         reflex_events=events,
         n_reflex_events=n_events,
+        ref_position=L["ref"][..., 0:3],
+        ref_velocity=L["ref"][..., 3:6],
+        ref_yaw=L["ref"][..., 6],
+        ref_tau=L["ref"][..., 7],
+        path=paths if on_path else np.zeros((B, 0)),
+        known_points=known,
+        n_known=n_known,
         meta={"dt": options.dt, "substeps": options.substeps, "log_rate": options.log_rate,
               "estimator": use_est, "seed": seed},
         est_cov=L["pfull"] if options.log_covariance else None,

@@ -1,0 +1,357 @@
+"""The path as a vector field (paper section 4.2.2, Eqs. 12-18), compiled.
+
+* :func:`nearest_tau` (Eqs. 12-13): ``n`` uniform samples, the nearest by brute force, then
+  ``i`` Newton steps on ``tau`` (clamped on open paths, wrapped on closed ones).
+* :func:`field_eval` (Eqs. 14-15): ``g(x) = v_GF [kp (h - x) + kv / d h' + sum_j
+  g_collision,j]_norm`` with ``d = |h - x|`` and the repulsion of each known contact point
+  ``kc (x - c_j) / |x - c_j|^3`` projected onto the plane normal to the field's direction
+  without repulsion (Eq. 14).
+* :func:`reference_step` (Eqs. 16-18): the reference ``p_des`` integrated along the field at
+  the control rate, ``v_des = g``, yaw along ``v_des``.
+
+The singular cases (SPEC section 2), never NaN:
+
+* on the path (``d -> 0``): the bracket is evaluated multiplied by ``d`` (same direction),
+  ``kp (h - x) d + kv h' + d sum_j g_j``, whose limit is the tangent ``kv h'``;
+* the end of an open path: once the nearest point is ``h(1)`` the tangent term is dropped
+  (no spurious equilibrium past the end) and the speed falls linearly over the last
+  ``stop_distance`` of path (remaining arc ``(1 - tau) |h'|`` plus the distance to the path),
+  so the vehicle arrives at ``h(1)`` and hovers there;
+* a contact point straight ahead (``x - c_j`` along the direction, so the projection
+  vanishes): a push up (the paper escapes concave traps "using its vertical mobility"),
+  blended in smoothly as the projection falls below ``tie_fraction`` of the repulsion; if
+  the direction itself is vertical, the push is along world x projected likewise;
+* a zero-norm sum: the field without repulsion; if that is zero too (a degenerate path), a
+  zero field;
+* ``x`` exactly at a contact point: that point is skipped.
+
+Deviations from the print, documented in docs/field.md: the reference is integrated with
+Heun's method by default (``integrator = "euler"`` is Eq. 16 as printed: forward Euler drifts
+outward on curved paths, about a centimetre at 4 m/s on a 2 m radius), its speed ramps up at
+``ramp_accel`` after take-off and after each reflex (instead of jumping from 0 to
+``v_GF``), and the cascade gets the reference's acceleration as feed-forward.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from .._checks import require_finite
+from .paths import path_eval, wrap_tau
+
+INTEGRATORS = ("heun", "euler")
+# packed field parameters
+FP_KP, FP_KV, FP_KC, FP_SPEED, FP_SAMPLES, FP_NEWTON, FP_HEUN, FP_STOP, FP_RAMP, FP_TIE, FP_AMAX = range(11)
+FP_SIZE = 11
+
+
+@dataclass
+class FieldParams:
+    """Vector-field gains (Eqs. 12-15; SPEC section 3 values) and the reference's details."""
+
+    #: v_GF, the field's speed, m/s.
+    speed: float = 1.0
+    kp: float = 10.0
+    kv: float = 0.1
+    kc: float = 2.5
+    #: n, uniform samples of the brute-force nearest-point search (Eq. 12).
+    samples: int = 10
+    #: i, Newton steps after it (Eq. 13).
+    newton_steps: int = 3
+    integrator: str = "heun"
+    #: Open paths: the reference slows down linearly over this much of the last path, m.
+    stop_distance: float = 1.0
+    #: The reference's speed rises at most this fast after take-off and after a reflex, m/s^2.
+    ramp_accel: float = 4.0
+    #: Below this share of the repulsion left by the projection, the push-up tie-break blends in.
+    tie_fraction: float = 0.1
+    #: The reference's velocity turns toward the field at most this fast, m/s^2 (its
+    #: acceleration is fed forward to the cascade); 0 = at once, Eq. 17 as printed.
+    max_accel: float = 8.0
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        require_finite(self, "field", positive=("speed", "kp", "kv", "stop_distance", "ramp_accel"),
+                       non_negative=("kc", "tie_fraction", "max_accel"))
+        for key, lo, hi in (("samples", 2, 100_000), ("newton_steps", 0, 100)):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not lo <= v <= hi:
+                raise ValueError(f"field.{key}: must be an integer in [{lo}, {hi}], got {v!r}")
+        if self.integrator not in INTEGRATORS:
+            raise ValueError(f"field.integrator: must be one of {list(INTEGRATORS)}, got {self.integrator!r}")
+        if self.tie_fraction >= 1:
+            raise ValueError(f"field.tie_fraction: must be in [0, 1), got {self.tie_fraction}")
+
+    def as_array(self) -> np.ndarray:
+        a = np.zeros(FP_SIZE)
+        a[FP_KP], a[FP_KV], a[FP_KC], a[FP_SPEED] = self.kp, self.kv, self.kc, self.speed
+        a[FP_SAMPLES], a[FP_NEWTON] = self.samples, self.newton_steps
+        a[FP_HEUN] = 1.0 if self.integrator == "heun" else 0.0
+        a[FP_STOP], a[FP_RAMP], a[FP_TIE], a[FP_AMAX] = (self.stop_distance, self.ramp_accel,
+                                                         self.tie_fraction, self.max_accel)
+        return a
+
+    def beta(self, h_max: float) -> float:
+        """Eq. 26's rate ``v_GF sqrt(kp / (kv h'_max))`` (see docs/field.md for what it bounds)."""
+        return self.speed * math.sqrt(self.kp / (self.kv * h_max))
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _dist2(path, tau, x, h, d1, d2):
+    path_eval(path, tau, h, d1, d2)
+    return (h[0] - x[0]) ** 2 + (h[1] - x[1]) ** 2 + (h[2] - x[2]) ** 2
+
+
+@njit(cache=True, error_model="numpy")
+def nearest_tau(path, x, n_samples, n_newton, h, d1, d2):
+    """``tau_min`` of Eq. 12 for the point ``x``: brute force over ``n_samples`` then
+    ``n_newton`` steps of Eq. 13 (``h, d1, d2`` are scratch 3-vectors, left at tau_min)."""
+    closed = path[1] != 0.0
+    span = n_samples if closed else n_samples - 1  # closed: tau = 1 is tau = 0
+    best, best_tau = np.inf, 0.0
+    for i in range(n_samples):
+        tau = i / span
+        e = _dist2(path, tau, x, h, d1, d2)
+        if e < best:
+            best, best_tau = e, tau
+    tau = best_tau
+    step_max = 1.0 / span  # never leave the sample's neighbourhood
+    for _ in range(n_newton):
+        path_eval(path, tau, h, d1, d2)
+        g = 0.0
+        hh = 0.0
+        curv = 0.0
+        for i in range(3):
+            r = h[i] - x[i]
+            g += r * d1[i]
+            hh += d1[i] * d1[i]
+            curv += r * d2[i]
+        den = hh + curv
+        if den <= 1e-12 * (hh + 1e-300):
+            den = hh  # not convex here: a Gauss-Newton step instead of Eq. 13's
+        if den <= 0.0:
+            break
+        step = min(max(-g / den, -step_max), step_max)
+        new = wrap_tau(path, tau + step)
+        e = _dist2(path, new, x, h, d1, d2)
+        if e > best:
+            break  # Newton would go uphill: keep the better point
+        best = e
+        tau = new
+    path_eval(path, tau, h, d1, d2)
+    return tau
+
+
+@njit(cache=True, error_model="numpy")
+def field_eval(path, x, known, n_known, fp, out):
+    """``g(x)`` (Eq. 15) into ``out``; returns ``tau_min``. ``known`` (K, 3), the first
+    ``n_known`` rows used."""
+    h = np.empty(3)
+    d1 = np.empty(3)
+    d2 = np.empty(3)
+    tau = nearest_tau(path, x, int(fp[FP_SAMPLES]), int(fp[FP_NEWTON]), h, d1, d2)
+    kp, kv, kc, tie = fp[FP_KP], fp[FP_KV], fp[FP_KC], fp[FP_TIE]
+    r0, r1, r2 = h[0] - x[0], h[1] - x[1], h[2] - x[2]
+    d = np.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+    at_end = path[1] == 0.0 and tau >= 1.0
+    tangent = 0.0 if at_end else kv
+    # Eq. 15's bracket times d: the same direction, finite on the path
+    b0 = kp * d * r0 + tangent * d1[0]
+    b1 = kp * d * r1 + tangent * d1[1]
+    b2 = kp * d * r2 + tangent * d1[2]
+    bn = np.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
+    scale = fp[FP_SPEED]
+    if path[1] == 0.0:  # open: slow down over the last stop_distance of path
+        speed_d1 = np.sqrt(d1[0] ** 2 + d1[1] ** 2 + d1[2] ** 2)
+        remaining = (1.0 - tau) * speed_d1 + (d if at_end else 0.0)
+        if remaining < fp[FP_STOP]:
+            scale *= remaining / fp[FP_STOP]
+    if bn <= 1e-300:
+        out[0] = 0.0
+        out[1] = 0.0
+        out[2] = 0.0
+        return tau
+    u0, u1, u2 = b0 / bn, b1 / bn, b2 / bn
+    s0, s1, s2 = b0, b1, b2
+    for j in range(n_known):
+        q0, q1, q2 = x[0] - known[j, 0], x[1] - known[j, 1], x[2] - known[j, 2]
+        qn = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
+        if qn < 1e-12:
+            continue
+        c = kc / (qn * qn * qn)
+        q0, q1, q2 = c * q0, c * q1, c * q2  # point-source repulsion
+        along = q0 * u0 + q1 * u1 + q2 * u2
+        g0, g1, g2 = q0 - along * u0, q1 - along * u1, q2 - along * u2  # Eq. 14
+        gn = np.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+        qmag = c * qn
+        if gn < tie * qmag:
+            # straight ahead: blend in a push up (or along x if the direction is vertical)
+            e0, e1, e2 = -u2 * u0, -u2 * u1, 1.0 - u2 * u2
+            en = np.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+            if en < 1e-6:
+                e0, e1, e2 = 1.0 - u0 * u0, -u0 * u1, -u0 * u2
+                en = np.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+            w = qmag * (1.0 - gn / (tie * qmag)) / en
+            g0 += w * e0
+            g1 += w * e1
+            g2 += w * e2
+        s0 += d * g0
+        s1 += d * g1
+        s2 += d * g2
+    sn = np.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+    if sn <= 1e-12 * bn:  # the repulsion cancels the rest: keep the repulsion-free direction
+        s0, s1, s2, sn = b0, b1, b2, bn
+    out[0] = scale * s0 / sn
+    out[1] = scale * s1 / sn
+    out[2] = scale * s2 / sn
+    return tau
+
+
+@njit(cache=True, error_model="numpy")
+def reference_step(path, known, n_known, fp, dt, p_des, v_des, yaw, speed_cap, a_ff, g1, g2, xm):
+    """Advance the reference one control step (Eqs. 16-18), in place.
+
+    ``p_des`` moves along the field (Heun or Euler), ``v_des`` becomes the step's mean field
+    velocity, its magnitude capped at ``speed_cap`` (the ramp after a start; returned raised
+    by ``ramp_accel dt``); ``a_ff`` the change of ``v_des`` over the step (clipped);
+    ``yaw[0]`` turns along ``v_des`` when it has a horizontal component. Returns the new
+    speed cap and writes ``tau_min`` of the old ``p_des`` into ``yaw[1]``.
+    """
+    tau = field_eval(path, p_des, known, n_known, fp, g1)
+    if fp[FP_HEUN] != 0.0:
+        for i in range(3):
+            xm[i] = p_des[i] + dt * g1[i]
+        field_eval(path, xm, known, n_known, fp, g2)
+        for i in range(3):
+            g1[i] = 0.5 * (g1[i] + g2[i])
+    gn = np.sqrt(g1[0] ** 2 + g1[1] ** 2 + g1[2] ** 2)
+    f = 1.0
+    if gn > speed_cap:
+        f = speed_cap / gn
+    # v_des turns toward the field at most max_accel (0: at once, Eq. 17 as printed)
+    amax = fp[FP_AMAX]
+    an = 0.0
+    for i in range(3):
+        a_ff[i] = (f * g1[i] - v_des[i]) / dt
+        an += a_ff[i] * a_ff[i]
+    an = np.sqrt(an)
+    if amax > 0.0 and an > amax:
+        for i in range(3):
+            a_ff[i] *= amax / an
+    for i in range(3):
+        v_des[i] += dt * a_ff[i]
+        p_des[i] += dt * v_des[i]  # Eq. 16 (Eq. 17: v_des = g)
+    if v_des[0] * v_des[0] + v_des[1] * v_des[1] > 1e-6:
+        yaw[0] = np.arctan2(v_des[1], v_des[0])  # Eq. 18
+    yaw[1] = tau
+    return min(speed_cap + fp[FP_RAMP] * dt, fp[FP_SPEED])
+
+
+@njit(cache=True, error_model="numpy")
+def nearest_many(path, points, n_samples, n_newton, taus, dists):
+    """Batch of :func:`nearest_tau`: ``points (N, 3)`` -> ``taus (N,)`` and distances."""
+    h = np.empty(3)
+    d1 = np.empty(3)
+    d2 = np.empty(3)
+    for n in range(points.shape[0]):
+        taus[n] = nearest_tau(path, points[n], n_samples, n_newton, h, d1, d2)
+        dists[n] = np.sqrt((h[0] - points[n, 0]) ** 2 + (h[1] - points[n, 1]) ** 2
+                           + (h[2] - points[n, 2]) ** 2)
+
+
+@njit(cache=True, error_model="numpy")
+def field_many(path, points, known, n_known, fp, out, taus):
+    """Batch of :func:`field_eval` over ``points (N, 3)`` (for plots and tests)."""
+    g = np.empty(3)
+    for n in range(points.shape[0]):
+        taus[n] = field_eval(path, points[n], known, n_known, fp, g)
+        out[n] = g
+
+
+def nearest(path, points, samples: int = 10, newton_steps: int = 3):
+    """``(tau_min, distance)`` for each of ``points (N, 3)`` on a packed path or a Path."""
+    arr = path.pack() if hasattr(path, "pack") else np.asarray(path, dtype=float)
+    pts = np.ascontiguousarray(np.atleast_2d(np.asarray(points, dtype=float)))
+    taus = np.empty(pts.shape[0])
+    dists = np.empty(pts.shape[0])
+    nearest_many(arr, pts, int(samples), int(newton_steps), taus, dists)
+    return taus, dists
+
+
+def field(path, points, known=None, params: FieldParams | None = None):
+    """The field ``g`` (N, 3) at ``points (N, 3)`` with known contact points ``known (K, 3)``."""
+    params = params or FieldParams()
+    arr = path.pack() if hasattr(path, "pack") else np.asarray(path, dtype=float)
+    pts = np.ascontiguousarray(np.atleast_2d(np.asarray(points, dtype=float)))
+    kn = np.zeros((1, 3)) if known is None or len(known) == 0 else np.ascontiguousarray(
+        np.asarray(known, dtype=float).reshape(-1, 3))
+    n_known = 0 if known is None or len(known) == 0 else kn.shape[0]
+    out = np.empty_like(pts)
+    taus = np.empty(pts.shape[0])
+    field_many(arr, pts, kn, n_known, params.as_array(), out, taus)
+    return out
+
+
+class FieldReference:
+    """Eqs. 16-18 for one vehicle, for use in one's own control loop.
+
+    >>> ref = FieldReference(Ellipse(), FieldParams(speed=2.0))
+    >>> ref.reset(position)              # take-off, or after a reflex
+    >>> p_des, v_des, a_ff, yaw = ref.step(0.002)
+    >>> ref.add_contact(location)        # after a reflex that succeeded (section 4.2.2)
+    """
+
+    def __init__(self, path, params: FieldParams | None = None, max_known: int = 64):
+        self.params = params or FieldParams()
+        self.path = path.pack() if hasattr(path, "pack") else np.asarray(path, dtype=float)
+        self._fp = self.params.as_array()
+        self.known = np.zeros((max_known, 3))
+        self.n_known = 0
+        self.p_des = np.zeros(3)
+        self.v_des = np.zeros(3)
+        self.a_ff = np.zeros(3)
+        self._yaw = np.zeros(2)
+        self._cap = 0.0
+        self._s = np.zeros((3, 3))
+
+    @property
+    def yaw(self) -> float:
+        return float(self._yaw[0])
+
+    @property
+    def tau(self) -> float:
+        """``tau_min`` of the reference before the last step."""
+        return float(self._yaw[1])
+
+    def reset(self, position, yaw: float | None = None) -> None:
+        """Start the reference at ``position`` at rest (its speed ramps up again)."""
+        self.p_des[:] = np.asarray(position, dtype=float)
+        self.v_des[:] = 0.0
+        self.a_ff[:] = 0.0
+        self._cap = 0.0
+        if yaw is not None:
+            self._yaw[0] = yaw
+
+    def add_contact(self, location) -> None:
+        """A known contact point joins the field (Eq. 14)."""
+        if self.n_known >= self.known.shape[0]:
+            raise ValueError(f"FieldReference: at most {self.known.shape[0]} known points")
+        c = np.asarray(location, dtype=float).reshape(3)
+        if not np.isfinite(c).all():
+            raise ValueError("FieldReference.add_contact: location must be finite")
+        self.known[self.n_known] = c
+        self.n_known += 1
+
+    def step(self, dt: float):
+        """One control step: ``(p_des, v_des, a_ff, yaw)`` (copies)."""
+        g1, g2, xm = self._s
+        self._cap = reference_step(self.path, self.known, self.n_known, self._fp, float(dt),
+                                   self.p_des, self.v_des, self._yaw, self._cap, self.a_ff,
+                                   g1, g2, xm)
+        return self.p_des.copy(), self.v_des.copy(), self.a_ff.copy(), self.yaw
