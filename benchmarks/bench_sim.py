@@ -1,10 +1,16 @@
 """Closed-loop throughput of the batched simulator (physics, contact, controller).
 
+Also: the cost of one full control cycle of one drone (filter predict and motion-capture
+update, the contact jump, the reflex trigger check, nearest point, field and reference
+step, cascade), compiled, without the physics -- what an onboard computer would run.
+
 Each trial flies level at 2-6 m/s into a wall 1 m above the ground (contact against the
 wall and the ground plane, sensors, cascade controller on the true state -- and again on
 the collision-aware filter's estimate) for 2 s of simulated time. One drone-step is one
 2 ms control step with its 4 physics substeps. Prints a table and, last, one line of JSON:
-{"drone_steps_per_s": {"1": ..., "100": ..., ...}, "drone_steps_per_s_filter": ..., ...}.
+{"drone_steps_per_s": {"1": ..., "100": ..., ...}, "drone_steps_per_s_filter": ..., ...,
+"drone_steps_per_s_field": ... (filter + reflex + the path as a vector field),
+"control_cycle_us": ...}.
 
     python benchmarks/bench_sim.py [--repeat 3] [--duration 2.0]
 """
@@ -22,6 +28,7 @@ import numpy as np
 from tactile_recovery import HalfSpace, SimOptions, VehicleParams, World, hover_state, simulate
 from tactile_recovery.control.reflex import ReflexParams
 from tactile_recovery.estimation.kf import EstimatorParams
+from tactile_recovery.planning import FieldParams, Line
 
 BATCHES = (1, 100, 1000, 4800)
 
@@ -35,6 +42,83 @@ def make_batch(B: int, seed: int = 0):
     ref = np.column_stack([x0[:, 0:3], x0[:, 3:6], np.zeros(B)])
     world = World([HalfSpace([0.0, 0.0, 0.0], [-1.0, 0.0, 0.0])], ground=True)
     return veh, x0, ref, world
+
+
+def make_paths(x0):
+    """A straight path through the wall for each trial (the reflex, then the field)."""
+    return [Line(p, p + np.array([6.0, 0.0, 0.0])) for p in x0[:, 0:3]]
+
+
+def control_cycle_us(n: int = 200_000) -> float:
+    """Mean time of one compiled control cycle of one drone, in microseconds."""
+    from numba import njit
+
+    from tactile_recovery.control.cascade import ControllerParams, cascade_control
+    from tactile_recovery.estimation.impulse import predict_impulse
+    from tactile_recovery.estimation.kf import EST_SIZE, N_ERR, kf_predict, kf_update_pose
+    from tactile_recovery.math3d import quat_to_rotmat
+    from tactile_recovery.planning.field import reference_step
+    from tactile_recovery.sensing.sensors import SensorParams
+    from tactile_recovery.vehicle.dynamics import VehicleArrays
+
+    @njit(cache=False, error_model="numpy")
+    def cycles(n, xe, P, ep, cpar, veh, path, known, fp, dt, z):
+        scal, inertia, inertia_inv, alloc_inv, fmin, fmax, vertices, rod_dirs = veh
+        T12 = np.empty((N_ERR, N_ERR))
+        S6 = np.empty((6, 6))
+        K6 = np.empty((N_ERR, 6))
+        dx = np.empty(N_ERR)
+        R = np.empty((3, 3))
+        acc = np.zeros(3)
+        rate = np.zeros(3)
+        fcmd = np.zeros(4)
+        p_des = xe[0:3].copy()
+        v_des = np.zeros(3)
+        a_ff = np.zeros(3)
+        yaw = np.zeros(2)
+        g1, g2, gm = np.zeros(3), np.zeros(3), np.zeros(3)
+        dv, dw = np.zeros(3), np.zeros(3)
+        active = np.zeros(vertices.shape[0], dtype=np.bool_)
+        cap = 0.0
+        accel = np.array([0.0, 0.0, 9.81])
+        fired = 0
+        for k in range(n):
+            contact = k % 500 == 0  # a contact event once a second
+            active[1] = contact
+            if contact:
+                quat_to_rotmat(xe[6:10], R)
+                predict_impulse(xe[3:6], xe[10:13], R, active, vertices, rod_dirs, scal[0],
+                                inertia_inv, ep[1], ep[2], ep[3] != 0.0, dv, dw)
+            kf_predict(xe, P, acc, rate, contact, dv, dw, ep, dt, T12)
+            kf_update_pose(xe, P, z, ep, S6, K6, dx)
+            e2 = accel[0] ** 2 + accel[1] ** 2 + (accel[2] - 9.81) ** 2  # trigger checks
+            if contact or e2 > 225.0:
+                fired += 1
+            cap = reference_step(path, known, 2, fp, dt, p_des, v_des, yaw, cap, a_ff, g1, g2, gm)
+            quat_to_rotmat(xe[6:10], R)
+            cascade_control(xe[0:3], xe[3:6], R, xe[10:13], p_des, v_des, a_ff, yaw[0], cpar,
+                            scal[0], inertia, alloc_inv, fmin, fmax, acc, rate, fcmd)
+        return fired
+
+    veh = VehicleParams()
+    va = VehicleArrays(veh)
+    est = EstimatorParams()
+    dt = 0.002
+    xe = np.zeros(EST_SIZE)
+    xe[0:3] = (0.0, 0.1, 1.0)
+    xe[6] = 1.0
+    P = est.initial_covariance()
+    args = (xe, P, est.as_array(dt, SensorParams()),
+            ControllerParams().as_array(veh.motor_time_constant + dt / 2),
+            (va.scalars(), va.inertia, va.inertia_inv, va.alloc_inv, va.thrust_min, va.thrust_max,
+             va.vertices, va.rod_dirs),
+            Line((0.0, 0.0, 1.0), (20.0, 0.0, 1.0)).pack(),
+            np.array([[3.0, 0.1, 1.0], [6.0, -0.1, 1.2]]), FieldParams(speed=4.0).as_array(), dt,
+            np.array([0.0, 0.1, 1.0, 1.0, 0.0, 0.0, 0.0]))
+    cycles(10, *[a.copy() if isinstance(a, np.ndarray) else a for a in args])  # compile
+    t = time.perf_counter()
+    cycles(n, *args)
+    return (time.perf_counter() - t) / n * 1e6
 
 
 def main() -> None:
@@ -51,36 +135,46 @@ def main() -> None:
     rates = {}
     rates_filter = {}
     rates_reflex = {}
+    rates_field = {}
     filter_ns = {}
     print("truth: the controller flies on the true state; filter: on the collision-aware")
     print("filter's estimate; +reflex: and the tactile reflex (the paper's method); tactile,")
     print("mocap and IMU simulated in all three")
+    print("mocap and IMU simulated in all; +field: the same on a path flown as the vector")
+    print("field (the reflex resumes it; each contact joins the field)")
     print(f"{'trials':>7} {'truth [steps/s]':>16} {'filter [steps/s]':>17} "
-          f"{'+reflex [steps/s]':>18} {'filter ns/step':>15}")
+          f"{'+reflex [steps/s]':>18} {'+field [steps/s]':>17} {'filter ns/step':>15}")
     configs = (("truth", None, None), ("filter", EstimatorParams(), None),
-               ("reflex", EstimatorParams(), ReflexParams(trigger="tactile")))
+               ("reflex", EstimatorParams(), ReflexParams(trigger="tactile")),
+               ("field", EstimatorParams(), ReflexParams(trigger="tactile", after="resume")))
     for B in BATCHES:
         veh, x0, ref, world = make_batch(B)
         best = {}
         for name, est, reflex in configs:
             best[name] = np.inf
+            kw = {"path": make_paths(x0), "field_params": FieldParams(speed=4.0)} if name == "field" else {}
             for _ in range(args.repeat):
                 t = time.perf_counter()
-                simulate(x0, ref, veh, world, options=opts, estimator=est, reflex=reflex)
+                simulate(x0, ref, veh, world, options=opts, estimator=est, reflex=reflex, **kw)
                 best[name] = min(best[name], time.perf_counter() - t)
         steps = B * opts.n_steps
         rates[str(B)] = round(steps / best["truth"])
         rates_filter[str(B)] = round(steps / best["filter"])
         rates_reflex[str(B)] = round(steps / best["reflex"])
+        rates_field[str(B)] = round(steps / best["field"])
         # wall time per drone-step the filter adds, times the cores sharing the batch
         cores = min(os.cpu_count() or 1, B)
         filter_ns[str(B)] = round((best["filter"] - best["truth"]) / steps * 1e9 * cores)
         print(f"{B:>7} {rates[str(B)]:>16,} {rates_filter[str(B)]:>17,} "
-              f"{rates_reflex[str(B)]:>18,} {filter_ns[str(B)]:>15,}")
+              f"{rates_reflex[str(B)]:>18,} {rates_field[str(B)]:>17,} {filter_ns[str(B)]:>15,}")
+    cycle = control_cycle_us()
+    print(f"one control cycle of one drone (filter, jump, trigger, nearest point, field, "
+          f"cascade; no physics): {cycle:.2f} us")
     print(f"first call (compile or cache load): {warmup:.1f} s; "
           f"{os.cpu_count()} cores, {platform.processor() or platform.machine()}")
     print(json.dumps({"drone_steps_per_s": rates, "drone_steps_per_s_filter": rates_filter,
                       "drone_steps_per_s_filter_reflex": rates_reflex,
+                      "drone_steps_per_s_field": rates_field, "control_cycle_us": round(cycle, 3),
                       "filter_core_ns_per_drone_step": filter_ns, "warmup_s": round(warmup, 2),
                       "substeps": opts.substeps, "dt": opts.dt}))
 

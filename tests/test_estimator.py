@@ -150,3 +150,31 @@ def test_noise_of_a_trial_depends_on_seed_and_index_only():
 def test_bad_estimator_parameters_are_rejected(bad, match):
     with pytest.raises(ValueError, match=match):
         EstimatorParams(**bad)
+
+
+def test_mocap_gate_rejects_position_outliers_only_when_on():
+    """estimator.mocap_gate: a pose whose position innovation NIS exceeds the gate leaves the
+    estimate and covariance untouched; the same pose is used without the gate or when its
+    innovation is ordinary."""
+    from tactile_recovery.estimation.kf import EST_SIZE, N_ERR, kf_update_pose
+
+    def update(gate, offset):
+        est = EstimatorParams(mocap_gate=gate)
+        ep = est.as_array(0.002, SensorParams())
+        xe = np.zeros(EST_SIZE)
+        xe[6] = 1.0
+        P = est.initial_covariance()
+        z = np.array([offset, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+        x0, P0 = xe.copy(), P.copy()
+        nis = kf_update_pose(xe, P, z, ep, np.empty((6, 6)), np.empty((N_ERR, 6)),
+                             np.empty(N_ERR))
+        return xe, P, x0, P0, nis
+
+    # 0.5 m off with a 5 cm prior: position NIS = 0.5^2 / (0.05^2 + 0.001^2) ~ 100
+    xe, P, x0, P0, nis = update(50.0, 0.5)
+    assert nis > 50.0
+    assert np.array_equal(xe, x0) and np.array_equal(P, P0)
+    for gate, offset in ((0.0, 0.5), (500.0, 0.5), (50.0, 0.05)):
+        xe, P, x0, P0, _ = update(gate, offset)
+        assert xe[0] > 0.9 * offset  # the pose was used: the estimate moved to it
+        assert P[0, 0] < P0[0, 0]

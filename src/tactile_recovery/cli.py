@@ -113,17 +113,20 @@ def build_parser() -> argparse.ArgumentParser:
 
     rep = sub.add_parser(
         "reproduce",
-        help="reproduce one of the paper's experiments (table2)",
-        description="Run an experiment of the paper and write its table, figure and "
+        help="reproduce one of the paper's experiments (table2, fig6)",
+        description="Run an experiment of the paper and write its table, figures and "
         "summary.json. table2: campaigns/table2.toml -> DIR/trials.parquet, table2.csv, "
-        "table2.md, table2.png, summary.json.",
+        "table2.md, table2.png, summary.json. fig6: scenarios fig6-ellipse, fig6-concave and "
+        "fig8-prototype -> DIR/trials.parquet, fig6.md, <scenario>_flights.png, "
+        "<scenario>_field.png, <scenario>/log.npz, summary.json.",
     )
-    rep.add_argument("experiment", choices=("table2",), help="which experiment")
+    rep.add_argument("experiment", choices=("table2", "fig6"), help="which experiment")
     rep.add_argument("--out", required=True, metavar="DIR", help="output folder")
     rep.add_argument("--trials", type=_int_at_least(1), metavar="N",
-                     help="trials per cell (default: the campaign's 100)")
+                     help="trials per cell or scenario (default 100)")
     rep.add_argument("--workers", type=_int_at_least(1), metavar="N",
-                     help="worker processes (default: all cores)")
+                     help="worker processes for table2 (default: all cores; fig6 runs "
+                     "in this process on all cores)")
     rep.add_argument("--quiet", action="store_true", help="no progress line")
     rep.set_defaults(func=cmd_reproduce)
     return p
@@ -255,6 +258,15 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
+    if args.experiment == "fig6":
+        from .experiments.fig6 import reproduce_fig6
+
+        summary = reproduce_fig6(args.out, trials=args.trials)
+        out = Path(args.out)
+        print((out / "fig6.md").read_text())
+        print(f"wrote {out / 'trials.parquet'}, fig6.md, the plots and summary.json "
+              f"({summary['wall_s']:.1f} s)")
+        return 0
     from .experiments.table2 import reproduce_table2
 
     summary = reproduce_table2(args.out, trials=args.trials, workers=args.workers,

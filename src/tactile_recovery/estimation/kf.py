@@ -69,6 +69,10 @@ class EstimatorParams:
     jump_duration: float = 0.016
     #: Initial standard deviations: position m, velocity m/s, attitude rad, rates rad/s.
     initial_std: tuple = (0.05, 0.2, 0.05, 0.5)
+    #: Reject a motion-capture pose whose position innovation is an outlier: normalised
+    #: innovation squared (3 dof) above this; 0 = accept every pose (the default). A
+    #: rejected pose is never re-accepted later by special rule (see docs/estimator.md).
+    mocap_gate: float = 0.0
 
     def __post_init__(self) -> None:
         self.initial_std = tuple(float(s) for s in self.initial_std)
@@ -87,7 +91,7 @@ class EstimatorParams:
             )
         require_finite(self, "estimator", positive=("omega_tau", "accel_noise", "attitude_noise",
                                                     "rate_noise", "position_noise"),
-                       non_negative=("jump_uncertainty",))
+                       non_negative=("jump_uncertainty", "mocap_gate"))
         if not (math.isfinite(self.jump_duration) and 0 <= self.jump_duration <= 0.5):
             raise ValueError(f"estimator.jump_duration: must be in [0, 0.5] s, got {self.jump_duration}")
         if len(self.initial_std) != 4 or not all(math.isfinite(s) and s > 0 for s in self.initial_std):
@@ -104,6 +108,7 @@ class EstimatorParams:
             max(sensors.mocap_position_std, 1e-6) ** 2,
             max(math.radians(sensors.mocap_attitude_std_deg), 1e-6) ** 2,
             max(1, round(self.jump_duration / dt)),
+            self.mocap_gate,
         ])
 
     def initial_covariance(self) -> np.ndarray:
@@ -112,7 +117,7 @@ class EstimatorParams:
 
 
 EST_LAYOUT = ("jump", "e", "mu", "simultaneous", "omega_decay", "q_p", "q_v", "q_theta",
-              "q_omega", "jump_rel", "r_p", "r_theta", "jump_steps")
+              "q_omega", "jump_rel", "r_p", "r_theta", "jump_steps", "mocap_gate")
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -244,12 +249,17 @@ def kf_update_pose(xe, P, z, ep, S, K, dx):
     # normalised innovation squared r^T S^-1 r (via the same factor)
     u = np.empty(6)
     nis = 0.0
+    nis_p = 0.0
     for i in range(6):
         s = r[i]
         for k in range(i):
             s -= S[i, k] * u[k]
         u[i] = s / S[i, i]
         nis += u[i] * u[i]
+        if i == 2:
+            nis_p = nis  # the position block comes first in the Cholesky order
+    if ep[13] > 0.0 and nis_p > ep[13]:
+        return nis  # a position outlier: rejected (the pose is not used)
     for i in range(N_ERR):
         s = 0.0
         for a in range(6):

@@ -91,14 +91,160 @@ def campaign_records(log, scenario) -> list[dict]:
     One dict per trial of ``log`` (run from ``scenario``); lists become counts or are
     dropped so every value is a bool, int, float or str.
     """
+    if scenario.reference.get("type") == "path":
+        return path_records(log, scenario)
+    return [_flatten(rec) for rec in trial_summaries(log, scenario.vehicle.vertices)]
+
+
+def _flatten(rec: dict) -> dict:
+    flat = {k: v for k, v in rec.items() if not isinstance(v, list)}
+    flat["first_contact_vertices"] = ",".join(str(i) for i in rec["first_contact_vertices"])
+    flat["final_x"], flat["final_y"], flat["final_z"] = rec["final_position"]
+    flat["first_contact_time"] = (np.nan if rec["first_contact_time"] is None
+                                  else rec["first_contact_time"])
+    for key in ("impact_speed", "recovery_time", "velocity_error_after_impact"):
+        flat[key] = np.nan if rec[key] is None else rec[key]
+    return flat
+
+
+# --- path-recovery trials (paper section 6.1.2, Figure 6) --------------------------------
+#: Obstacle contacts closer together than this are one collision (bounces of one impact), s.
+COLLISION_MERGE = 0.3
+#: An open path is completed when the vehicle comes this close to its end, m.
+ARRIVE_RADIUS = 0.25
+#: Without any collision, the path deviation is measured after this settling time, s.
+SETTLE_TIME = 3.0
+
+
+def collision_onsets(log, b: int) -> np.ndarray:
+    """Rows where trial ``b``'s collisions begin: runs of obstacle contact (any vertex),
+    runs less than :data:`COLLISION_MERGE` apart merged into one."""
+    alive = log.time < log.t_end[b] - 1e-12
+    on = (log.contact_flags[:, b] == 1).any(axis=1) & alive
+    starts = np.flatnonzero(on & ~np.concatenate([[False], on[:-1]]))
+    ends = np.flatnonzero(on & ~np.concatenate([on[1:], [False]]))
+    dt = log.time[1] - log.time[0] if log.time.size > 1 else 1.0
+    keep = []
+    last_end = -np.inf
+    for s, e in zip(starts, ends):
+        if (s - last_end) * dt >= COLLISION_MERGE:
+            keep.append(s)
+        last_end = e
+    return np.asarray(keep, dtype=int)
+
+
+def _obstacle_touched(log, b: int, row: int, vertices: np.ndarray, packed) -> int:
+    """Index (into the world's obstacle groups) of the obstacle trial ``b`` touches at ``row``."""
+    from ..world.sdf import query
+
+    R = rotmat(log.quaternion[row, b])
+    pts = log.position[row, b] + vertices @ R.T
+    touching = log.contact_flags[row, b] == 1
+    d, _, _ = query(packed, pts[touching] if touching.any() else pts)
+    d = d[b] if d.shape[0] > 1 else d[0]
+    if packed.ground_group >= 0:
+        d[:, packed.ground_group] = np.inf
+    return int(np.argmin(d.min(axis=0)))
+
+
+def path_progress(log, b: int) -> np.ndarray:
+    """Laps (closed) or tau (open) of trial ``b``'s true position along its path, per row,
+    unwrapped and counted from the start."""
+    from ..planning.field import nearest
+
+    taus, _ = nearest(log.path[b], log.position[:, b], samples=64, newton_steps=4)
+    if log.path[b][1] != 0.0:  # closed: unwrap
+        step = np.diff(taus)
+        step -= np.round(step)
+        return np.concatenate([[0.0], np.cumsum(step)])
+    return taus
+
+
+def path_summaries(log, vertices: np.ndarray, laps: int = 1) -> list[dict]:
+    """One dict per trial of a path scenario: success (no ground contact, the trial ran to
+    its end, the path completed: ``laps`` laps of a closed path, the end of an open one),
+    collisions (in all, per lap, and with obstacles already known to the field at the
+    time), time to complete, RMS deviation from the path after the last collision."""
+    from ..planning.field import nearest
+
+    packed = log.packed_world()
+    dt_log = log.time[1] - log.time[0] if log.time.size > 1 else 0.0
+    base = trial_summaries(log, vertices)
     out = []
-    for rec in trial_summaries(log, scenario.vehicle.vertices):
-        flat = {k: v for k, v in rec.items() if not isinstance(v, list)}
-        flat["first_contact_vertices"] = ",".join(str(i) for i in rec["first_contact_vertices"])
-        flat["final_x"], flat["final_y"], flat["final_z"] = rec["final_position"]
-        flat["first_contact_time"] = (np.nan if rec["first_contact_time"] is None
-                                      else rec["first_contact_time"])
-        for key in ("impact_speed", "recovery_time", "velocity_error_after_impact"):
+    for b in range(log.n_trials):
+        rec = base[b]
+        alive = log.time < log.t_end[b] - 1e-12
+        alive[0] = True
+        prog = path_progress(log, b)
+        closed = log.path[b][1] != 0.0
+        _, dist = nearest(log.path[b], log.position[:, b], samples=64, newton_steps=4)
+        if closed:
+            done = np.flatnonzero((prog >= laps) & alive)
+        else:
+            end = log.path[b]
+            from ..planning.paths import _eval_many
+
+            hh = np.empty((1, 3, 3))
+            _eval_many(end, np.array([1.0]), hh)
+            done = np.flatnonzero((np.linalg.norm(log.position[:, b] - hh[0, 0], axis=1)
+                                   < ARRIVE_RADIUS) & alive)
+        rec["path_completed"] = bool(done.size)
+        rec["time_to_complete"] = float(log.time[done[0]]) if done.size else None
+        rec["laps_flown"] = float(prog[alive].max()) if closed else float(prog[alive].max())
+        rec["success"] = bool(rec["success_paper"] and rec["path_completed"])
+        # collisions, which obstacle, and whether the field knew it already
+        onsets = collision_onsets(log, b)
+        ev = log.reflex_events[b]
+        n_ev = min(int(log.n_reflex_events[b]), ev.shape[0])
+        learned = []  # (time the point joined the field, obstacle)
+        for e in range(n_ev):
+            if ev[e, 12] == 1.0:
+                row = min(int(round(ev[e, 0] / dt_log)) if dt_log else 0, len(log.time) - 1)
+                from ..world.sdf import query
+
+                d, _, _ = query(packed, ev[e, 7:10])
+                d = d[b] if d.shape[0] > 1 else d[0]
+                if packed.ground_group >= 0:
+                    d[:, packed.ground_group] = np.inf
+                learned.append((ev[e, 11], int(np.argmin(d[0]))))
+        per_lap = [0] * laps
+        known_hits = 0
+        for row in onsets:
+            t = log.time[row]
+            ob = _obstacle_touched(log, b, row, vertices, packed)
+            if any(tl < t and o == ob for tl, o in learned):
+                known_hits += 1
+            lap = int(np.floor(prog[row])) if closed else 0
+            if 0 <= lap < laps:
+                per_lap[lap] += 1
+        rec["collisions"] = int(onsets.size)
+        rec["collisions_per_lap"] = per_lap
+        rec["collisions_known"] = known_hits
+        rec["recollision_free"] = known_hits == 0
+        # RMS deviation after the last collision (its reflex's end), or after settling
+        if onsets.size:
+            t0 = log.time[onsets[-1]]
+            ends = [ev[e, 11] for e in range(n_ev) if np.isfinite(ev[e, 11]) and ev[e, 0] >= t0 - 0.5]
+            t0 = max(ends) if ends else t0
+        else:
+            t0 = SETTLE_TIME
+        sel = alive & (log.time >= t0)
+        rec["rms_deviation_after_last_collision"] = (
+            float(np.sqrt(np.mean(dist[sel] ** 2))) if sel.any() else None)
+        rec["max_deviation"] = float(dist[alive].max())
+        out.append(rec)
+    return out
+
+
+def path_records(log, scenario) -> list[dict]:
+    """Flat records of :func:`path_summaries` for a campaign's Parquet files."""
+    laps = int(scenario.reference.get("laps", 1))
+    out = []
+    for rec in path_summaries(log, scenario.vehicle.vertices, laps):
+        flat = _flatten(rec)
+        for i, n in enumerate(rec["collisions_per_lap"]):
+            flat[f"collisions_lap{i + 1}"] = n
+        for key in ("time_to_complete", "rms_deviation_after_last_collision"):
             flat[key] = np.nan if rec[key] is None else rec[key]
         out.append(flat)
     return out

@@ -21,7 +21,7 @@ The format, every key optional unless marked (README "Scenario format" lists the
                  settle_time, timeout, after
     [estimator]  enabled, collision_jump, restitution, friction, impulse_model, omega_tau,
                  accel_noise, attitude_noise, rate_noise, position_noise, jump_uncertainty,
-                 jump_duration, initial_std
+                 jump_duration, initial_std, mocap_gate
     [initial]    position, velocity, speed, attitude_rpy_deg, omega, position_jitter,
                  velocity_jitter, yaw_jitter_deg
     [reference]  type = "hover" (position, yaw_deg) or "line" (start, velocity, speed, yaw_deg)
@@ -174,6 +174,7 @@ ESTIMATOR_SPEC = {
     "position_noise": _num(lo=0, hi=100, lo_open=True),
     "jump_uncertainty": _num(lo=0, hi=10),
     "jump_duration": _num(lo=0, hi=0.5),
+    "mocap_gate": _num(lo=0, hi=1e12),
     "initial_std": lambda v, w: tuple(
         V.number(x, f"{w}[{i}]", 0, 100, lo_open=True) for i, x in enumerate(V.vector(v, w, 4))
     ),

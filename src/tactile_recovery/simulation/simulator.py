@@ -128,6 +128,9 @@ class SimLog:
     path: np.ndarray  # (B, L) packed path per trial (planning.paths); (B, 0) without a path
     known_points: np.ndarray  # (B, K, 3) contact points known to the field at the end
     n_known: np.ndarray  # (B,) how many rows of known_points are used
+    world_kinds: np.ndarray  # (B, P) the packed obstacles (world.obstacles.PackedWorld)
+    world_groups: np.ndarray  # (B, P) obstacle index of each primitive (0: the ground, if any)
+    world_prims: np.ndarray  # (B, P, 15)
     meta: dict = field(default_factory=dict)
     #: (T, B, 12, 12) full covariance, only with ``SimOptions.log_covariance`` (not saved).
     est_cov: np.ndarray | None = None
@@ -138,14 +141,21 @@ class SimLog:
               "est_velocity", "est_quaternion", "est_omega", "est_cov_diag", "tactile", "gyro",
               "accel", "contact_events", "jump", "reflex_active", "reflex_events",
               "n_reflex_events", "ref_position", "ref_velocity", "ref_yaw", "ref_tau", "path",
-              "known_points", "n_known")
+              "known_points", "n_known", "world_kinds", "world_groups", "world_prims")
     #: per-trial arrays without a time axis
     PER_TRIAL = ("status", "t_end", "final_state", "reflex_events", "n_reflex_events", "path",
-                 "known_points", "n_known")
+                 "known_points", "n_known", "world_kinds", "world_groups", "world_prims")
 
     @property
     def n_trials(self) -> int:
         return int(self.status.shape[0])
+
+    def packed_world(self) -> PackedWorld:
+        """The trials' obstacles as a :class:`PackedWorld` (for SDF queries and plots)."""
+        n_groups = int(self.world_groups.max()) + 1 if self.world_groups.size else 1
+        ground = bool(self.meta.get("ground", True))
+        return PackedWorld(self.world_kinds, self.world_groups, self.world_prims, n_groups,
+                           0 if ground else -1)
 
     @property
     def status_names(self) -> list[str]:
@@ -383,7 +393,11 @@ def simulate(
         path=paths if on_path else np.zeros((B, 0)),
         known_points=known,
         n_known=n_known,
+        world_kinds=kinds,
+        world_groups=groups,
+        world_prims=prims,
         meta={"dt": options.dt, "substeps": options.substeps, "log_rate": options.log_rate,
-              "estimator": use_est, "seed": seed},
+              "estimator": use_est, "seed": seed,
+              "ground": packed.ground_group >= 0},
         est_cov=L["pfull"] if options.log_covariance else None,
     )
