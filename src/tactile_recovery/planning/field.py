@@ -138,10 +138,17 @@ def nearest_tau(path, x, n_samples, n_newton, h, d1, d2):
         if den <= 0.0:
             break
         step = min(max(-g / den, -step_max), step_max)
-        new = wrap_tau(path, tau + step)
-        e = _dist2(path, new, x, h, d1, d2)
-        if e > best:
-            break  # Newton would go uphill: keep the better point
+        # a step that goes uphill is halved (at most 8 times) rather than taken
+        improved = False
+        for _ in range(9):
+            new = wrap_tau(path, tau + step)
+            e = _dist2(path, new, x, h, d1, d2)
+            if e <= best:
+                improved = True
+                break
+            step *= 0.5
+        if not improved:
+            break
         best = e
         tau = new
     path_eval(path, tau, h, d1, d2)
