@@ -109,7 +109,6 @@ def reproduce_fig6(out_dir, trials: int | None = None, scenarios=SCENARIOS) -> d
     _write_parquet(rows, out / "trials.parquet")
     wall = time.perf_counter() - t0
     summary = {"scenarios": per, "wall_s": round(wall, 2)}
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     lines = ["# Figure 6 / Figure 8: path recovery", "",
              "| scenario | trials | success | no ground contact | path completed | "
              "recollision-free | collisions per lap | time to complete [s] | RMS deviation "
@@ -129,4 +128,16 @@ def reproduce_fig6(out_dir, trials: int | None = None, scenarios=SCENARIOS) -> d
               "already knew. Means over trials; time to complete over the trials that "
               "completed.", "", f"Wall time {wall:.1f} s."]
     (out / "fig6.md").write_text("\n".join(lines) + "\n")
+    summary = _json_safe(summary)  # NaN (no trial completed) -> null: strict JSON
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
     return summary
+
+
+def _json_safe(x):
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_json_safe(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x

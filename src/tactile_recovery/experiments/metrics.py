@@ -133,18 +133,24 @@ def collision_onsets(log, b: int) -> np.ndarray:
     return np.asarray(keep, dtype=int)
 
 
-def _obstacle_touched(log, b: int, row: int, vertices: np.ndarray, packed) -> int:
-    """Index (into the world's obstacle groups) of the obstacle trial ``b`` touches at ``row``."""
+def _nearest_obstacle(packed, b: int, points: np.ndarray) -> int:
+    """Index of trial ``b``'s obstacle (group) nearest to any of ``points (N, 3)``, ground
+    excluded."""
     from ..world.sdf import query
 
-    R = rotmat(log.quaternion[row, b])
-    pts = log.position[row, b] + vertices @ R.T
-    touching = log.contact_flags[row, b] == 1
-    d, _, _ = query(packed, pts[touching] if touching.any() else pts)
+    d, _, _ = query(packed, np.atleast_2d(points))
     d = d[b] if d.shape[0] > 1 else d[0]
     if packed.ground_group >= 0:
         d[:, packed.ground_group] = np.inf
     return int(np.argmin(d.min(axis=0)))
+
+
+def _obstacle_touched(log, b: int, row: int, vertices: np.ndarray, packed) -> int:
+    """The obstacle trial ``b``'s touching vertices (all if none) are nearest at ``row``."""
+    R = rotmat(log.quaternion[row, b])
+    pts = log.position[row, b] + vertices @ R.T
+    touching = log.contact_flags[row, b] == 1
+    return _nearest_obstacle(packed, b, pts[touching] if touching.any() else pts)
 
 
 def path_progress(log, b: int) -> np.ndarray:
@@ -190,7 +196,7 @@ def path_summaries(log, vertices: np.ndarray, laps: int = 1) -> list[dict]:
                                    < ARRIVE_RADIUS) & alive)
         rec["path_completed"] = bool(done.size)
         rec["time_to_complete"] = float(log.time[done[0]]) if done.size else None
-        rec["laps_flown"] = float(prog[alive].max()) if closed else float(prog[alive].max())
+        rec["laps_flown"] = float(prog[alive].max())
         rec["success"] = bool(rec["success_paper"] and rec["path_completed"])
         # collisions, which obstacle, and whether the field knew it already
         onsets = collision_onsets(log, b)
@@ -199,14 +205,7 @@ def path_summaries(log, vertices: np.ndarray, laps: int = 1) -> list[dict]:
         learned = []  # (time the point joined the field, obstacle)
         for e in range(n_ev):
             if ev[e, 12] == 1.0:
-                row = min(int(round(ev[e, 0] / dt_log)) if dt_log else 0, len(log.time) - 1)
-                from ..world.sdf import query
-
-                d, _, _ = query(packed, ev[e, 7:10])
-                d = d[b] if d.shape[0] > 1 else d[0]
-                if packed.ground_group >= 0:
-                    d[:, packed.ground_group] = np.inf
-                learned.append((ev[e, 11], int(np.argmin(d[0]))))
+                learned.append((ev[e, 11], _nearest_obstacle(packed, b, ev[e, 7:10])))
         per_lap = [0] * laps
         known_hits = 0
         for row in onsets:
