@@ -174,7 +174,6 @@ def path_summaries(log, vertices: np.ndarray, laps: int = 1) -> list[dict]:
     from ..planning.field import nearest
 
     packed = log.packed_world()
-    dt_log = log.time[1] - log.time[0] if log.time.size > 1 else 0.0
     base = trial_summaries(log, vertices)
     out = []
     for b in range(log.n_trials):
