@@ -153,17 +153,17 @@ def _obstacle_touched(log, b: int, row: int, vertices: np.ndarray, packed) -> in
     return _nearest_obstacle(packed, b, pts[touching] if touching.any() else pts)
 
 
-def path_progress(log, b: int) -> np.ndarray:
-    """Laps (closed) or tau (open) of trial ``b``'s true position along its path, per row,
-    unwrapped and counted from the start."""
+def path_progress(log, b: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per row of trial ``b``: its true position's progress along the path -- laps
+    (closed, unwrapped, counted from the start) or tau (open) -- and distance to the path."""
     from ..planning.field import nearest
 
-    taus, _ = nearest(log.path[b], log.position[:, b], samples=64, newton_steps=4)
+    taus, dist = nearest(log.path[b], log.position[:, b], samples=64, newton_steps=4)
     if log.path[b][1] != 0.0:  # closed: unwrap
         step = np.diff(taus)
         step -= np.round(step)
-        return np.concatenate([[0.0], np.cumsum(step)])
-    return taus
+        return np.concatenate([[0.0], np.cumsum(step)]), dist
+    return taus, dist
 
 
 def path_summaries(log, vertices: np.ndarray, laps: int = 1) -> list[dict]:
@@ -171,7 +171,6 @@ def path_summaries(log, vertices: np.ndarray, laps: int = 1) -> list[dict]:
     its end, the path completed: ``laps`` laps of a closed path, the end of an open one),
     collisions (in all, per lap, and with obstacles already known to the field at the
     time), time to complete, RMS deviation from the path after the last collision."""
-    from ..planning.field import nearest
 
     packed = log.packed_world()
     base = trial_summaries(log, vertices)
@@ -180,9 +179,8 @@ def path_summaries(log, vertices: np.ndarray, laps: int = 1) -> list[dict]:
         rec = base[b]
         alive = log.time < log.t_end[b] - 1e-12
         alive[0] = True
-        prog = path_progress(log, b)
+        prog, dist = path_progress(log, b)
         closed = log.path[b][1] != 0.0
-        _, dist = nearest(log.path[b], log.position[:, b], samples=64, newton_steps=4)
         if closed:
             done = np.flatnonzero((prog >= laps) & alive)
         else:
