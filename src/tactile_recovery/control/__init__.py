@@ -1,5 +1,6 @@
-"""Control: the cascaded position/attitude/rate controller and the mixer."""
+"""Control: the cascaded position/attitude/rate controller, the mixer and the reflex."""
 
 from .cascade import ControllerParams, cascade_control, mix
+from .reflex import PRESETS, Reflex, ReflexParams
 
-__all__ = ["ControllerParams", "cascade_control", "mix"]
+__all__ = ["ControllerParams", "PRESETS", "Reflex", "ReflexParams", "cascade_control", "mix"]

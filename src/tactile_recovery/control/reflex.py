@@ -30,6 +30,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from .._checks import require_finite
 
@@ -81,3 +82,160 @@ class ReflexParams:
             max(1, round(self.settle_time / dt)), max(1, round(self.timeout / dt)),
             1.0 if self.after == "resume" else 0.0,
         ])
+
+
+# --- the reflex's equations, compiled: used by the simulator's loop and by :class:`Reflex` ---
+@njit(cache=True, error_model="numpy", inline="always")
+def tactile_direction(Re, rod_dirs, active, n_c):
+    """Tactile trigger: ``n_c`` (unnormalised, world) = the sum of the touched vertices' rod
+    directions rotated by ``Re`` (body -> world)."""
+    for i in range(3):
+        n_c[i] = 0.0
+    for j in range(rod_dirs.shape[0]):
+        if active[j]:
+            for i in range(3):
+                n_c[i] += Re[i, 0] * rod_dirs[j, 0] + Re[i, 1] * rod_dirs[j, 1] + Re[i, 2] * rod_dirs[j, 2]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def accel_excess_direction(Re, accel, thrust_accel, threshold, n_c):
+    """Accelerometer trigger: the measured specific force ``accel`` (body) departs from the
+    commanded one (``thrust_accel`` along body z) by more than ``threshold``? Then ``n_c``
+    (unnormalised, world) is opposite the excess. Returns whether it fired."""
+    e0, e1, e2 = accel[0], accel[1], accel[2] - thrust_accel
+    if e0 * e0 + e1 * e1 + e2 * e2 <= threshold * threshold:
+        return False
+    for i in range(3):
+        n_c[i] = -(Re[i, 0] * e0 + Re[i, 1] * e1 + Re[i, 2] * e2)
+    return True
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def recovery_point(p, speed, n_c, alpha_gain, p_rec):
+    """Eq. 11: normalise ``n_c`` in place and set ``p_rec = p - alpha_gain sqrt(speed) n_c``.
+    Returns False (nothing set) when ``n_c`` has no direction."""
+    nn = np.sqrt(n_c[0] * n_c[0] + n_c[1] * n_c[1] + n_c[2] * n_c[2])
+    if nn <= 1e-9:
+        return False
+    alpha = alpha_gain * np.sqrt(speed)
+    for i in range(3):
+        n_c[i] /= nn
+        p_rec[i] = p[i] - alpha * n_c[i]
+    return True
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def contact_location(p, Re, vertices, active, shell_radius, n_c, out):
+    """Where the contact is (world): the mean of the touched vertices, or -- no vertex known,
+    e.g. the accelerometer trigger -- the shell's edge along ``n_c``."""
+    cnt = 0
+    for j in range(vertices.shape[0]):
+        if active[j]:
+            cnt += 1
+    for i in range(3):
+        loc = 0.0
+        if cnt > 0:
+            for j in range(vertices.shape[0]):
+                if active[j]:
+                    loc += Re[i, 0] * vertices[j, 0] + Re[i, 1] * vertices[j, 1] + Re[i, 2] * vertices[j, 2]
+            out[i] = p[i] + loc / cnt
+        else:
+            out[i] = p[i] + shell_radius * n_c[i]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def settle_count(v, Re, settle_speed, cos_settle_tilt, count):
+    """Steps in a row the vehicle has been settled: speed below ``settle_speed`` and tilt
+    (body z against world z, ``Re[2, 2]``) below the settle tilt."""
+    speed = np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    if speed < settle_speed and Re[2, 2] > cos_settle_tilt:
+        return count + 1
+    return 0
+
+
+class Reflex:
+    """The recovery reflex (Eq. 11) for one vehicle, for one's own loop; the simulator runs
+    the same compiled functions in its batched loop.
+
+    >>> reflex = Reflex(ReflexParams(trigger="tactile"), vehicle)
+    >>> if reflex.trigger_tactile(p_est, speed_before, R, touched):   # a contact event
+    ...     hold(reflex.p_rec)                                           # zero velocity
+    >>> if reflex.active and reflex.step(v_est, R, dt):                 # every step after
+    ...     field.add_contact(reflex.location) if reflex.outcome == "settled" else None
+
+    ``R``: the attitude estimate as a rotation matrix (body -> world); ``speed_before``: the
+    speed estimate before the step that brought the news (the collision speed).
+    """
+
+    def __init__(self, params: ReflexParams | None = None, vehicle=None):
+        from ..vehicle.params import VehicleParams
+
+        self.params = params or ReflexParams(trigger="tactile")
+        veh = vehicle or VehicleParams()
+        self._vertices = np.ascontiguousarray(veh.vertices, dtype=float)
+        self._rods = np.ascontiguousarray(veh.vertex_normals, dtype=float)
+        self._shell = float(veh.shell_radius)
+        self.active = False
+        self.p_rec = np.zeros(3)
+        self.n_c = np.zeros(3)
+        self.location = np.zeros(3)
+        self.outcome = None  # "settled" | "timeout" once a reflex has ended
+        self._settle = 0
+        self._elapsed = 0.0
+
+    def _start(self, p, speed, Re, touched) -> bool:
+        if not recovery_point(np.asarray(p, dtype=float), float(speed), self.n_c,
+                              self.params.alpha_gain, self.p_rec):
+            return False
+        contact_location(np.asarray(p, dtype=float), Re, self._vertices, touched, self._shell,
+                         self.n_c, self.location)
+        self.active, self.outcome, self._settle, self._elapsed = True, None, 0, 0.0
+        return True
+
+    def _rot(self, R) -> np.ndarray:
+        Re = np.ascontiguousarray(R, dtype=float)
+        if Re.shape != (3, 3) or not np.isfinite(Re).all():
+            raise ValueError(f"Reflex: R must be a finite 3x3 rotation matrix, got shape {Re.shape}")
+        return Re
+
+    def trigger_tactile(self, p, speed_before, R, touched) -> bool:
+        """A contact event on the ``touched`` vertices (bool per vertex): start the reflex
+        (unless one is running). Returns whether it started; then ``p_rec``, ``n_c`` and
+        ``location`` (the touched vertices' mean, world) are set."""
+        if self.active:
+            return False
+        Re = self._rot(R)
+        active = np.asarray(touched, dtype=bool).reshape(-1)
+        if active.shape != (self._vertices.shape[0],):
+            raise ValueError(f"Reflex.trigger_tactile: touched must have one entry per vertex "
+                             f"({self._vertices.shape[0]}), got {active.shape}")
+        tactile_direction(Re, self._rods, active, self.n_c)
+        return self._start(p, speed_before, Re, active)
+
+    def trigger_accelerometer(self, p, speed_before, R, accel, thrust, mass) -> bool:
+        """The accelerometer trigger: ``accel`` the measured specific force (body), ``thrust``
+        the commanded collective thrust (N) of the step before."""
+        if self.active:
+            return False
+        Re = self._rot(R)
+        if not accel_excess_direction(Re, np.asarray(accel, dtype=float), thrust / mass,
+                                      self.params.accel_threshold, self.n_c):
+            return False
+        return self._start(p, speed_before, Re, np.zeros(self._vertices.shape[0], dtype=bool))
+
+    def step(self, v, R, dt: float) -> bool:
+        """One control step of a running reflex; returns True when it ends (``outcome``:
+        "settled" after ``settle_time`` slow and level, else "timeout")."""
+        if not self.active:
+            return False
+        Re = self._rot(R)
+        self._elapsed += dt
+        self._settle = settle_count(np.asarray(v, dtype=float), Re, self.params.settle_speed,
+                                    math.cos(math.radians(self.params.settle_tilt_deg)),
+                                    self._settle)
+        settled = self._settle >= max(1, round(self.params.settle_time / dt))
+        if settled or self._elapsed >= self.params.timeout - 1e-12:
+            self.active = False
+            self.outcome = "settled" if settled else "timeout"
+            return True
+        return False

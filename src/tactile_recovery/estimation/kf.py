@@ -130,6 +130,22 @@ def _symmetrize(P):
             P[j, i] = m
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def jump_share(jump_steps, left, first):
+    """The share of a collision jump (Eq. 7/9) this prediction step applies, when the jump is
+    spread over ``jump_steps`` steps and ``left`` of them remain: a half-sine profile, like
+    the force of a spring-damper contact (shares sum to 1; one step: all of it). On the
+    jump's first step the shares of the ``first`` steps already past (the contact began
+    about one step plus the tactile latency ago) come at once. Returns ``(share, steps)``,
+    ``steps`` the number of the schedule's steps this one consumes."""
+    i0 = jump_steps - left
+    i1 = i0 + 1
+    if i0 == 0:
+        i1 += first
+    share = 0.5 * (np.cos(np.pi * i0 / jump_steps) - np.cos(np.pi * i1 / jump_steps))
+    return share, i1 - i0
+
+
 @njit(cache=True, error_model="numpy")
 def kf_predict(xe, P, a_cmd, w_cmd, kappa, dv, dw_body, ep, dt, T):
     """One prediction step (Eqs. 6-10) of ``xe``, ``P`` in place. ``T``: 12x12 scratch.

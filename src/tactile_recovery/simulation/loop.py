@@ -40,8 +40,10 @@ import numpy as np
 from numba import njit, prange
 
 from ..control.cascade import cascade_control
+from ..control.reflex import (accel_excess_direction, contact_location, recovery_point,
+                              settle_count, tactile_direction)
 from ..estimation.impulse import predict_impulse
-from ..estimation.kf import EST_SIZE, N_ERR, kf_predict, kf_update_pose
+from ..estimation.kf import EST_SIZE, N_ERR, jump_share, kf_predict, kf_update_pose
 from ..math3d import quat_to_rotmat
 from ..planning.field import reference_step
 from ..sensing.sensors import imu_read, mocap_read, tactile_read
@@ -139,8 +141,9 @@ def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, c
     trigger = int(rp[0])
     reflex_on = False
     holding = False
-    settle_count = 0
+    settle = 0
     reflex_steps = 0
+    no_vertex = np.zeros(V, dtype=np.bool_)
     p_rec = np.zeros(3)
     n_c = np.zeros(3)
     T_prev = 0.0
@@ -214,15 +217,8 @@ def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, c
                 ramp_first = min(tact_delay + 1, jump_steps - 1)
             if s > 0:
                 if ramp_left > 0:
-                    # this step's share of the jump: a half-sine profile, like the contact
-                    # force of a spring-damper (shares sum to 1; one step: all of it)
-                    i0 = jump_steps - ramp_left
-                    i1 = i0 + 1
-                    if i0 == 0:
-                        i1 += ramp_first
-                        ramp_left -= ramp_first
-                    share = 0.5 * (np.cos(np.pi * i0 / jump_steps)
-                                   - np.cos(np.pi * i1 / jump_steps))
+                    share, used = jump_share(jump_steps, ramp_left, ramp_first)
+                    ramp_left -= used - 1  # and the one below, after the prediction
                     for i in range(3):
                         dv_step[i] = share * dv[i]
                         dw_step[i] = share * dw_body[i]
@@ -253,29 +249,14 @@ def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, c
         if trigger != 0 and not reflex_on and actuated:
             fire = False
             if trigger == 1 and event:
-                for i in range(3):
-                    n_c[i] = 0.0
-                for j in range(V):
-                    if active[j]:
-                        for i in range(3):
-                            n_c[i] += (Re[i, 0] * rod_dirs[j, 0] + Re[i, 1] * rod_dirs[j, 1]
-                                       + Re[i, 2] * rod_dirs[j, 2])
+                tactile_direction(Re, rod_dirs, active, n_c)
                 fire = True
             elif trigger == 2:
-                e0, e1, e2 = accel[0], accel[1], accel[2] - T_prev / scal[0]
-                if e0 * e0 + e1 * e1 + e2 * e2 > rp[1] * rp[1]:
-                    for i in range(3):  # opposite the excess, in the world frame
-                        n_c[i] = -(Re[i, 0] * e0 + Re[i, 1] * e1 + Re[i, 2] * e2)
-                    fire = True
-            nn = np.sqrt(n_c[0] * n_c[0] + n_c[1] * n_c[1] + n_c[2] * n_c[2])
-            if fire and nn > 1e-9:
-                alpha = rp[2] * np.sqrt(speed_before)
-                for i in range(3):
-                    n_c[i] /= nn
-                    p_rec[i] = pc[i] - alpha * n_c[i]
+                fire = accel_excess_direction(Re, accel, T_prev / scal[0], rp[1], n_c)
+            if fire and recovery_point(pc, speed_before, n_c, rp[2], p_rec):
                 reflex_on = True
                 holding = rp[7] == 0.0
-                settle_count = 0
+                settle = 0
                 reflex_steps = 0
                 e = n_events[b]
                 if e < max_ev:
@@ -288,29 +269,16 @@ def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, c
                     for i in range(3):
                         events[b, e, 1 + i] = n_c[i]
                         events[b, e, 4 + i] = p_rec[i]
-                        # where the contact is: the touched vertices, or the shell's edge
-                        loc = 0.0
-                        cnt = 0
-                        for j in range(V):
-                            if active[j] and trigger == 1:
-                                loc += (Re[i, 0] * vertices[j, 0] + Re[i, 1] * vertices[j, 1]
-                                        + Re[i, 2] * vertices[j, 2])
-                                cnt += 1
-                        if cnt > 0:
-                            events[b, e, 7 + i] = pc[i] + loc / cnt
-                        else:
-                            events[b, e, 7 + i] = pc[i] + scal[1] * n_c[i]
+                    # the touched vertices locate the contact (the accelerometer knows none)
+                    contact_location(pc, Re, vertices, active if trigger == 1 else no_vertex,
+                                     scal[1], n_c, events[b, e, 7:10])
                     events[b, e, 11] = np.nan
                     events[b, e, 12] = 0.0
                 n_events[b] = e + 1
         if reflex_on:
             reflex_steps += 1
-            speed = np.sqrt(vc[0] * vc[0] + vc[1] * vc[1] + vc[2] * vc[2])
-            if speed < rp[3] and Re[2, 2] > rp[4]:
-                settle_count += 1
-            else:
-                settle_count = 0
-            done = settle_count >= int(rp[5])
+            settle = settle_count(vc, Re, rp[3], rp[4], settle)
+            done = settle >= int(rp[5])
             if done or reflex_steps >= int(rp[6]):
                 reflex_on = False
                 e = n_events[b] - 1

@@ -1,0 +1,128 @@
+"""The collision-aware Kalman filter (section 4.1) for one vehicle, for one's own loop.
+
+The simulator runs the same compiled kernels (:func:`~.kf.kf_predict`,
+:func:`~.kf.kf_update_pose`, :func:`~.impulse.predict_impulse`, :func:`~.kf.jump_share`)
+batched inside its loop; this class holds one vehicle's state and scratch arrays around
+them. Frames as everywhere: world z up, quaternion ``[w, x, y, z]`` body -> world, body rates.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..math3d import quat_to_rotmat
+from ..sensing.sensors import SensorParams
+from ..vehicle.params import VehicleParams
+from .impulse import predict_impulse
+from .kf import EST_SIZE, N_ERR, EstimatorParams, jump_share, kf_predict, kf_update_pose
+
+
+def _vec(x, n: int, name: str) -> np.ndarray:
+    a = np.asarray(x, dtype=float).reshape(-1)
+    if a.shape != (n,) or not np.isfinite(a).all():
+        raise ValueError(f"CollisionAwareFilter: {name} must be {n} finite numbers, got {x!r}")
+    return a
+
+
+class CollisionAwareFilter:
+    """Error-state KF on position, velocity, attitude and body rates (Eqs. 6-10), with the
+    impulse model's jump on a contact (Eq. 5).
+
+    >>> f = CollisionAwareFilter(VehicleParams(), dt=0.002)
+    >>> f.reset(position, quaternion)
+    >>> # every control step, in this order (the simulator's):
+    >>> dv, dw = f.contact(touched)          # if a touch sensor started to fire
+    >>> f.predict(acc_cmd, rate_cmd)         # the previous step's commands
+    >>> f.update_pose(p_mocap, q_mocap)      # if a motion-capture pose arrived
+
+    ``params.collision_jump = False`` gives the collision-agnostic filter of the baselines
+    (:meth:`contact` then predicts nothing). ``sensors`` sets the motion-capture noise.
+    """
+
+    def __init__(self, vehicle: VehicleParams | None = None, params: EstimatorParams | None = None,
+                 sensors: SensorParams | None = None, dt: float = 0.002):
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"CollisionAwareFilter: dt must be a positive number, got {dt!r}")
+        self.vehicle = vehicle or VehicleParams()
+        self.params = params or EstimatorParams()
+        self.dt = float(dt)
+        self._ep = self.params.as_array(self.dt, sensors or SensorParams())
+        self._vertices = np.ascontiguousarray(self.vehicle.vertices, dtype=float)
+        self._rods = np.ascontiguousarray(self.vehicle.vertex_normals, dtype=float)
+        self._inertia_inv = np.linalg.inv(self.vehicle.inertia)
+        self.x = np.zeros(EST_SIZE)
+        self.x[6] = 1.0
+        self.P = self.params.initial_covariance()
+        self._T = np.empty((N_ERR, N_ERR))
+        self._S, self._K, self._dx = np.empty((6, 6)), np.empty((N_ERR, 6)), np.empty(N_ERR)
+        self._R = np.empty((3, 3))
+        self._dv, self._dw = np.zeros(3), np.zeros(3)
+        self._dv_step, self._dw_step = np.zeros(3), np.zeros(3)
+        self._left = 0
+        self._first = 0
+        self.last_nis = float("nan")
+
+    # the estimate (views of the state vector)
+    position = property(lambda self: self.x[0:3].copy())
+    velocity = property(lambda self: self.x[3:6].copy())
+    quaternion = property(lambda self: self.x[6:10].copy())
+    omega = property(lambda self: self.x[10:13].copy())
+
+    def reset(self, position, quaternion=(1.0, 0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0),
+              omega=(0.0, 0.0, 0.0)) -> None:
+        """Start from this state with the initial covariance (``params.initial_std``)."""
+        q = _vec(quaternion, 4, "quaternion")
+        self.x[0:3] = _vec(position, 3, "position")
+        self.x[3:6] = _vec(velocity, 3, "velocity")
+        self.x[6:10] = q / np.linalg.norm(q)
+        self.x[10:13] = _vec(omega, 3, "omega")
+        self.P[:] = self.params.initial_covariance()
+        self._left = 0
+
+    def predict(self, acc_cmd, rate_cmd) -> None:
+        """One step of ``dt`` (Eqs. 6-10) on the previous step's commands: the world-frame
+        acceleration and the body-rate command; a pending contact jump applies its share."""
+        a = _vec(acc_cmd, 3, "acc_cmd")
+        w = _vec(rate_cmd, 3, "rate_cmd")
+        jumping = self._left > 0
+        if jumping:
+            jumps = int(self._ep[12])
+            share, used = jump_share(jumps, self._left, self._first)
+            self._left -= used
+            self._dv_step[:] = share * self._dv
+            self._dw_step[:] = share * self._dw
+        kf_predict(self.x, self.P, a, w, jumping, self._dv_step, self._dw_step, self._ep,
+                   self.dt, self._T)
+
+    def update_pose(self, position, quaternion) -> bool:
+        """Motion-capture update on a pose. Returns False when ``params.mocap_gate`` rejected
+        it as an outlier (``last_nis`` holds its normalised innovation squared)."""
+        z = np.concatenate([_vec(position, 3, "position"), _vec(quaternion, 4, "quaternion")])
+        before = self.x.copy()
+        self.last_nis = float(kf_update_pose(self.x, self.P, z, self._ep, self._S, self._K,
+                                             self._dx))
+        return not np.array_equal(before, self.x) or self._ep[13] <= 0.0
+
+    def contact(self, touched, latency_steps: int = 0):
+        """A contact event: the ``touched`` vertices (bool, one per vertex) started to fire.
+        Predicts the jump of velocity (world) and body rates (Eq. 5) from the current
+        estimate and spreads it over the next ``params.jump_duration``; ``latency_steps``:
+        steps the news is late (their shares of the jump come at once). Returns
+        ``(dv, dw_body)``; zeros for the collision-agnostic filter."""
+        active = np.asarray(touched, dtype=bool).reshape(-1)
+        if active.shape != (self._vertices.shape[0],):
+            raise ValueError(f"CollisionAwareFilter.contact: touched must have one entry per "
+                             f"vertex ({self._vertices.shape[0]}), got {active.shape}")
+        if self._ep[0] == 0.0:
+            return np.zeros(3), np.zeros(3)
+        quat_to_rotmat(self.x[6:10], self._R)
+        w_world = self._R @ self.x[10:13]
+        dw_world = np.zeros(3)
+        predict_impulse(self.x[3:6].copy(), w_world, self._R, active, self._vertices, self._rods,
+                        self.vehicle.mass, self._inertia_inv, self._ep[1], self._ep[2],
+                        self._ep[3] != 0.0, self._dv, dw_world)
+        self._dw[:] = self._R.T @ dw_world
+        jumps = int(self._ep[12])
+        self._left = jumps
+        self._first = min(int(latency_steps) + 1, jumps - 1)
+        return self._dv.copy(), self._dw.copy()

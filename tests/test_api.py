@@ -1,0 +1,114 @@
+"""The filter and reflex for one's own loop (CollisionAwareFilter, Reflex) are the simulator's:
+replayed on a logged flight they give the simulator's estimate and reflex, step for step."""
+
+import numpy as np
+import pytest
+
+from tactile_recovery.control import Reflex, ReflexParams
+from tactile_recovery.estimation import CollisionAwareFilter, EstimatorParams, impulse_batch
+from tactile_recovery.experiments.scenario import load_scenario
+from tactile_recovery.math3d import quat_to_rotmat
+
+from pathlib import Path
+
+SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "table2-wall.toml"
+
+
+@pytest.fixture(scope="module")
+def flight():
+    sc = load_scenario(SCENARIO)  # tactile preset: collision-aware filter, tactile reflex
+    sc.sim.log_rate = 500  # one row per control step: every input of the filter is logged
+    sc.sim.duration = 1.6
+    sc.sensors.mocap_position_std = 0.0  # the pose the filter saw = the logged truth
+    sc.sensors.mocap_attitude_std_deg = 0.0
+    log = sc.run(1)
+    assert log.n_reflex_events[0] >= 1 and log.reflex_events[0, 0, 12] == 1.0  # settled
+    return sc, log
+
+
+def _rot(q):
+    R = np.empty((3, 3))
+    quat_to_rotmat(np.ascontiguousarray(q, dtype=float), R)
+    return R
+
+
+def test_filter_replays_the_simulators_estimate(flight):
+    sc, log = flight
+    dt = sc.sim.dt
+    f = CollisionAwareFilter(sc.vehicle, sc.estimator, sc.sensors, dt=dt)
+    f.reset(log.position[0, 0], log.quaternion[0, 0], log.velocity[0, 0], log.omega[0, 0])
+    per_step = sc.sensors.mocap_rate * dt
+    n = int(round(log.t_end[0] / dt)) - 1
+    worst = 0.0
+    jumps = []
+    for s in range(n):
+        if s >= 1 and log.contact_events[s, 0]:
+            touched = log.tactile[s - 1, 0].astype(bool)  # read at the end of the step before
+            jumps.append(f.contact(touched)[0])
+        if s > 0:
+            f.predict(log.acc_cmd[s - 1, 0], log.rate_cmd[s - 1, 0])
+        if np.floor(s * per_step) != np.floor((s - 1) * per_step):
+            f.update_pose(log.position[s, 0], log.quaternion[s, 0])
+        est = np.concatenate([log.est_position[s, 0], log.est_velocity[s, 0],
+                              log.est_quaternion[s, 0], log.est_omega[s, 0]])
+        worst = max(worst, float(np.abs(f.x - est).max()))
+    assert jumps, "the flight has a contact event"
+    # the jump is the impulse model's, from the estimate before the contact
+    assert np.linalg.norm(jumps[0]) > 3.0
+    assert worst < 1e-9
+
+
+def test_reflex_replays_the_simulators_reflex(flight):
+    sc, log = flight
+    dt = sc.sim.dt
+    ev = log.reflex_events[0, 0]
+    s = int(round(ev[0] / dt))  # the trigger step
+    reflex = Reflex(sc.reflex, sc.vehicle)
+    touched = log.tactile[s - 1, 0].astype(bool)
+    speed = np.linalg.norm(log.est_velocity[s - 1, 0])  # the estimate before the news
+    assert reflex.trigger_tactile(log.est_position[s, 0], speed, _rot(log.est_quaternion[s, 0]),
+                                  touched)
+    np.testing.assert_allclose(reflex.n_c, ev[1:4], atol=1e-12)
+    np.testing.assert_allclose(reflex.p_rec, ev[4:7], atol=1e-12)
+    np.testing.assert_allclose(reflex.location, ev[7:10], atol=1e-12)
+    assert not reflex.trigger_tactile(log.est_position[s, 0], speed, np.eye(3), touched)  # busy
+    k = s
+    ended = reflex.step(log.est_velocity[k, 0], _rot(log.est_quaternion[k, 0]), dt)
+    while not ended:
+        k += 1
+        ended = reflex.step(log.est_velocity[k, 0], _rot(log.est_quaternion[k, 0]), dt)
+    assert reflex.outcome == "settled"
+    assert k * dt == pytest.approx(ev[11], abs=1e-9)
+
+
+def test_filter_jump_and_agnostic_filter():
+    from tactile_recovery import VehicleParams
+
+    veh = VehicleParams()
+    touched = np.zeros(12, bool)
+    touched[[1, 3]] = True  # the two front vertices, head-on into a wall
+    f = CollisionAwareFilter(veh, EstimatorParams(jump_duration=0.0))
+    f.reset([0, 0, 1], velocity=[4.0, 0, 0])
+    dv, _ = f.contact(touched)
+    np.testing.assert_allclose(dv, impulse_batch([4.0, 0, 0], [0, 0, 0], [1, 0, 0, 0],
+                                                 touched, veh)[0][0])
+    f.predict([0, 0, 0], [0, 0, 0])
+    np.testing.assert_allclose(f.velocity, [4.0 + dv[0], 0, 0], atol=1e-12)  # one step: all
+    g = CollisionAwareFilter(veh, EstimatorParams(collision_jump=False))
+    g.reset([0, 0, 1], velocity=[4.0, 0, 0])
+    assert not g.contact(touched)[0].any()
+    with pytest.raises(ValueError, match="one entry per vertex"):
+        f.contact([True, False])
+    with pytest.raises(ValueError, match="finite"):
+        f.reset([0, np.nan, 0])
+
+
+def test_reflex_times_out_when_never_settled():
+    r = Reflex(ReflexParams(trigger="tactile", timeout=0.1))
+    touched = np.zeros(12, bool)
+    touched[1] = True
+    assert r.trigger_tactile([0, 0, 1], 4.0, np.eye(3), touched)
+    steps = 0
+    while not r.step([1.0, 0, 0], np.eye(3), 0.002):  # still moving: never settles
+        steps += 1
+    assert r.outcome == "timeout" and steps + 1 == 50
