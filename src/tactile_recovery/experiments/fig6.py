@@ -24,10 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .bundled import scenario_path
 from .metrics import path_records
 from .scenario import load_scenario
 
-SCENARIO_DIR = Path(__file__).resolve().parents[3] / "scenarios"
 SCENARIOS = ("fig6-ellipse", "fig6-concave", "fig8-prototype")
 PAPER = {
     "fig6-ellipse": "all 100 trials recover; later passes avoid the known obstacles",
@@ -58,9 +58,7 @@ def run_scenario(name_or_path, out: Path, trials: int | None = None):
     """Fly one path scenario, save its log and plots; returns (records, summary)."""
     from ..viz.paths import plot_field, plot_flights
 
-    p = Path(name_or_path)
-    if not p.suffix:
-        p = SCENARIO_DIR / f"{name_or_path}.toml"
+    p = scenario_path(name_or_path)
     sc = load_scenario(p)
     if sc.reference.get("type") != "path":
         from .validate import ConfigError

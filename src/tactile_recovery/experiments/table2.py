@@ -11,7 +11,8 @@ through :mod:`~tactile_recovery.experiments.campaign` and writes next to its
 * ``table2.md`` -- success rates per speed and controller beside the paper's outcome;
 * ``table2.png`` -- success rate against speed, both criteria;
 * ``summary.json`` -- ``{"success_rate": {controller: {speed: rate}}, "hover_rate": {...},
-  "max_speed_all_recovered": {controller: speed}, "trials_per_cell": n, "wall_s": s}``
+  "max_speed_all_recovered": {controller: speed}, "trials_per_cell": n, "seed": s0,
+  "wall_s": s}`` (``seed``: the campaign seed).
   (speeds as strings like "0.5"; ``max_speed_all_recovered`` is the highest speed up to
   which every cell recovered all its trials by the paper's criterion, ``null`` if none).
 """
@@ -26,12 +27,13 @@ from pathlib import Path
 
 import numpy as np
 
+from .bundled import CAMPAIGN_DIR
 from .campaign import execute, load_campaign
 
 CONTROLLERS = ("agnostic", "accelerometer", "tactile")
 #: The paper's Table 2: each controller recovered every trial up to this speed (m/s).
 PAPER_MAX_SPEED = {"agnostic": 0.5, "accelerometer": 3.0, "tactile": 8.0}
-DEFAULT_CAMPAIGN = Path(__file__).resolve().parents[3] / "campaigns" / "table2.toml"
+DEFAULT_CAMPAIGN = CAMPAIGN_DIR / "table2.toml"
 
 
 def _median(values) -> float:
@@ -79,9 +81,17 @@ def _speed_key(s: float) -> str:
     return f"{s:.1f}"
 
 
-def write_outputs(rows, out: Path, trials_per_cell: int, wall_s: float) -> dict:
+TITLE = "Table 2: collision recovery success per speed and controller"
+
+
+def write_outputs(rows, out: Path, trials_per_cell: int, wall_s: float, stem: str = "table2",
+                  title: str = TITLE, paper: dict | None = None, seed: int | None = None) -> dict:
+    """Write ``<stem>.csv``, ``<stem>.md``, ``<stem>.png`` and ``summary.json`` into ``out``.
+
+    ``paper`` maps a controller to the paper's outcome (a speed in m/s, or a text)."""
+    paper = PAPER_MAX_SPEED if paper is None else paper
     out.mkdir(parents=True, exist_ok=True)
-    with open(out / "table2.csv", "w", newline="") as f:
+    with open(out / f"{stem}.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
@@ -97,11 +107,12 @@ def write_outputs(rows, out: Path, trials_per_cell: int, wall_s: float) -> dict:
         "max_speed_all_hovering": {c: max_speed_all_recovered(rows, c, "hover_rate")
                                    for c in ctrls},
         "trials_per_cell": trials_per_cell,
+        "seed": seed,
         "wall_s": round(wall_s, 2),
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     lines = [
-        "# Table 2: collision recovery success per speed and controller",
+        f"# {title}",
         "",
         f"{trials_per_cell} trials per cell. Success by the paper's criterion (no vertex "
         "touches the ground during the recovery window) / by ours (hovering again at the "
@@ -127,11 +138,17 @@ def write_outputs(rows, out: Path, trials_per_cell: int, wall_s: float) -> dict:
         m = summary["max_speed_all_recovered"][c]
         h = summary["max_speed_all_hovering"][c]
         lines.append(f"| {c} | {'none' if m is None else f'{m:.1f} m/s'} | "
-                     f"{'none' if h is None else f'{h:.1f} m/s'} | {PAPER_MAX_SPEED[c]:.1f} m/s |")
+                     f"{'none' if h is None else f'{h:.1f} m/s'} | {_paper_text(paper.get(c))} |")
     lines += ["", f"Wall time {wall_s:.1f} s."]
-    (out / "table2.md").write_text("\n".join(lines) + "\n")
-    _plot(rows, ctrls, out / "table2.png")
+    (out / f"{stem}.md").write_text("\n".join(lines) + "\n")
+    _plot(rows, ctrls, out / f"{stem}.png")
     return summary
+
+
+def _paper_text(v) -> str:
+    if v is None:
+        return "not reported"
+    return f"{v:.1f} m/s" if isinstance(v, (int, float)) else str(v)
 
 
 def _plot(rows, ctrls, path: Path) -> None:
@@ -157,10 +174,13 @@ def _plot(rows, ctrls, path: Path) -> None:
 
 
 def reproduce_table2(out_dir, trials: int | None = None, workers: int | None = None,
-                     campaign=None, progress: bool = True) -> dict:
-    """Run Table 2's campaign into ``out_dir`` and write its table, figure and summary."""
+                     campaign=None, progress: bool = True, stem: str = "table2",
+                     title: str = TITLE, paper: dict | None = None, seed: int | None = None) -> dict:
+    """Run Table 2's campaign (or ``campaign``) into ``out_dir`` and write its table,
+    figure and summary (``summary["seed"]``: the campaign's seed)."""
     t0 = time.perf_counter()
     camp = load_campaign(campaign or DEFAULT_CAMPAIGN)
     r = execute(camp, out_dir, trials=trials, workers=workers, progress=progress)
     rows = tabulate(r.table)
-    return write_outputs(rows, Path(out_dir), r.trials, time.perf_counter() - t0)
+    return write_outputs(rows, Path(out_dir), r.trials, time.perf_counter() - t0, stem=stem,
+                         title=title, paper=paper, seed=camp.seed)
