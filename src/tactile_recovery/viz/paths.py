@@ -48,6 +48,20 @@ def _extent(points: np.ndarray, margin: float = 1.0):
     return (lo[0], hi[0]), (lo[1], hi[1])
 
 
+def _mark_triggers(ax, log, trial: int) -> None:
+    """The truth's position at trial ``trial``'s reflex triggers and the back-off points p_rec."""
+    n = min(int(log.n_reflex_events[trial]), log.reflex_events.shape[1])
+    ev = log.reflex_events[trial, :n]
+    ev = ev[np.isfinite(ev[:, 0])]
+    if not len(ev):
+        return
+    rows = np.clip(np.searchsorted(log.time, ev[:, 0], side="right") - 1, 0, log.time.size - 1)
+    p = log.position[rows, trial]
+    ax.plot(p[:, 0], p[:, 1], "v", color="tab:purple", ms=7, label=f"reflex trigger ({len(ev)})")
+    rec = ev[:, 4:7]
+    ax.plot(rec[:, 0], rec[:, 1], "o", mfc="none", color="tab:purple", ms=7, label="back-off point")
+
+
 def plot_flights(log, out, title: str = "") -> None:
     """Every trial's flight over the path and the obstacles: top view and 3D."""
     plt = _plt()
@@ -90,9 +104,14 @@ def plot_flights(log, out, title: str = "") -> None:
     plt.close(fig)
 
 
-def plot_field(log, out, params, trial: int = 0, title: str = "", n: int = 28) -> None:
+def plot_field(log, out, params, trial: int = 0, title: str = "", n: int = 28, *,
+               reference: bool = False, triggers: bool = False) -> None:
     """Quiver plot of the field (Eq. 15) at the path's height with trial ``trial``'s known
-    contact points at the end of its flight."""
+    contact points at the end of its flight.
+
+    ``reference``: also draw the position reference the controller was given;
+    ``triggers``: also mark where the reflexes were triggered (and their back-off points).
+    """
     from ..planning.field import field
 
     plt = _plt()
@@ -115,6 +134,11 @@ def plot_field(log, out, params, trial: int = 0, title: str = "", n: int = 28) -
     alive = log.time <= log.t_end[trial]
     p = log.position[alive, trial]
     ax.plot(p[:, 0], p[:, 1], color="tab:orange", lw=0.8, label=f"trial {trial}")
+    if reference:
+        r = log.ref_position[alive, trial]
+        ax.plot(r[:, 0], r[:, 1], ":", color="tab:green", lw=1.0, label="reference")
+    if triggers:
+        _mark_triggers(ax, log, trial)
     ax.set_aspect("equal")
     ax.set_xlim(*ext[0])
     ax.set_ylim(*ext[1])
