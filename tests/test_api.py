@@ -7,7 +7,6 @@ import pytest
 from tactile_recovery.control import Reflex, ReflexParams
 from tactile_recovery.estimation import CollisionAwareFilter, EstimatorParams, impulse_batch
 from tactile_recovery.experiments.scenario import load_scenario
-from tactile_recovery.math3d import quat_to_rotmat
 
 from pathlib import Path
 
@@ -24,12 +23,6 @@ def flight():
     log = sc.run(1)
     assert log.n_reflex_events[0] >= 1 and log.reflex_events[0, 0, 12] == 1.0  # settled
     return sc, log
-
-
-def _rot(q):
-    R = np.empty((3, 3))
-    quat_to_rotmat(np.ascontiguousarray(q, dtype=float), R)
-    return R
 
 
 def test_filter_replays_the_simulators_estimate(flight):
@@ -66,17 +59,17 @@ def test_reflex_replays_the_simulators_reflex(flight):
     reflex = Reflex(sc.reflex, sc.vehicle)
     touched = log.tactile[s - 1, 0].astype(bool)
     speed = np.linalg.norm(log.est_velocity[s - 1, 0])  # the estimate before the news
-    assert reflex.trigger_tactile(log.est_position[s, 0], speed, _rot(log.est_quaternion[s, 0]),
+    assert reflex.trigger_tactile(log.est_position[s, 0], speed, log.est_quaternion[s, 0],
                                   touched)
     np.testing.assert_allclose(reflex.n_c, ev[1:4], atol=1e-12)
     np.testing.assert_allclose(reflex.p_rec, ev[4:7], atol=1e-12)
     np.testing.assert_allclose(reflex.location, ev[7:10], atol=1e-12)
-    assert not reflex.trigger_tactile(log.est_position[s, 0], speed, np.eye(3), touched)  # busy
+    assert not reflex.trigger_tactile(log.est_position[s, 0], speed, [1, 0, 0, 0], touched)  # busy
     k = s
-    ended = reflex.step(log.est_velocity[k, 0], _rot(log.est_quaternion[k, 0]), dt)
+    ended = reflex.step(log.est_velocity[k, 0], log.est_quaternion[k, 0], dt)
     while not ended:
         k += 1
-        ended = reflex.step(log.est_velocity[k, 0], _rot(log.est_quaternion[k, 0]), dt)
+        ended = reflex.step(log.est_velocity[k, 0], log.est_quaternion[k, 0], dt)
     assert reflex.outcome == "settled"
     assert k * dt == pytest.approx(ev[11], abs=1e-9)
 
@@ -107,8 +100,8 @@ def test_reflex_times_out_when_never_settled():
     r = Reflex(ReflexParams(trigger="tactile", timeout=0.1))
     touched = np.zeros(12, bool)
     touched[1] = True
-    assert r.trigger_tactile([0, 0, 1], 4.0, np.eye(3), touched)
+    assert r.trigger_tactile([0, 0, 1], 4.0, [1, 0, 0, 0], touched)
     steps = 0
-    while not r.step([1.0, 0, 0], np.eye(3), 0.002):  # still moving: never settles
+    while not r.step([1.0, 0, 0], [1, 0, 0, 0], 0.002):  # still moving: never settles
         steps += 1
     assert r.outcome == "timeout" and steps + 1 == 50

@@ -158,13 +158,14 @@ class Reflex:
     the same compiled functions in its batched loop.
 
     >>> reflex = Reflex(ReflexParams(trigger="tactile"), vehicle)
-    >>> if reflex.trigger_tactile(p_est, speed_before, R, touched):   # a contact event
-    ...     hold(reflex.p_rec)                                           # zero velocity
-    >>> if reflex.active and reflex.step(v_est, R, dt):                 # every step after
+    >>> if reflex.trigger_tactile(p_est, speed_before, q_est, touched):   # a contact event
+    ...     hold(reflex.p_rec)                                               # zero velocity
+    >>> if reflex.active and reflex.step(v_est, q_est, dt):                 # every step after
     ...     field.add_contact(reflex.location) if reflex.outcome == "settled" else None
 
-    ``R``: the attitude estimate as a rotation matrix (body -> world); ``speed_before``: the
-    speed estimate before the step that brought the news (the collision speed).
+    ``q_est``: the attitude estimate, quaternion ``[w, x, y, z]`` body -> world;
+    ``speed_before``: the speed estimate before the step that brought the news (the
+    collision speed).
     """
 
     def __init__(self, params: ReflexParams | None = None, vehicle=None):
@@ -192,19 +193,24 @@ class Reflex:
         self.active, self.outcome, self._settle, self._elapsed = True, None, 0, 0.0
         return True
 
-    def _rot(self, R) -> np.ndarray:
-        Re = np.ascontiguousarray(R, dtype=float)
-        if Re.shape != (3, 3) or not np.isfinite(Re).all():
-            raise ValueError(f"Reflex: R must be a finite 3x3 rotation matrix, got shape {Re.shape}")
+    def _rot(self, q) -> np.ndarray:
+        from ..math3d import quat_to_rotmat
+
+        qa = np.asarray(q, dtype=float).reshape(-1)
+        n = float(np.linalg.norm(qa)) if qa.shape == (4,) else 0.0
+        if not (np.isfinite(qa).all() and n > 1e-9):
+            raise ValueError(f"Reflex: the attitude must be a quaternion [w, x, y, z], got {q!r}")
+        Re = np.empty((3, 3))
+        quat_to_rotmat(qa / n, Re)
         return Re
 
-    def trigger_tactile(self, p, speed_before, R, touched) -> bool:
+    def trigger_tactile(self, p, speed_before, q, touched) -> bool:
         """A contact event on the ``touched`` vertices (bool per vertex): start the reflex
         (unless one is running). Returns whether it started; then ``p_rec``, ``n_c`` and
         ``location`` (the touched vertices' mean, world) are set."""
         if self.active:
             return False
-        Re = self._rot(R)
+        Re = self._rot(q)
         active = np.asarray(touched, dtype=bool).reshape(-1)
         if active.shape != (self._vertices.shape[0],):
             raise ValueError(f"Reflex.trigger_tactile: touched must have one entry per vertex "
@@ -212,23 +218,23 @@ class Reflex:
         tactile_direction(Re, self._rods, active, self.n_c)
         return self._start(p, speed_before, Re, active)
 
-    def trigger_accelerometer(self, p, speed_before, R, accel, thrust, mass) -> bool:
+    def trigger_accelerometer(self, p, speed_before, q, accel, thrust, mass) -> bool:
         """The accelerometer trigger: ``accel`` the measured specific force (body), ``thrust``
         the commanded collective thrust (N) of the step before."""
         if self.active:
             return False
-        Re = self._rot(R)
+        Re = self._rot(q)
         if not accel_excess_direction(Re, np.asarray(accel, dtype=float), thrust / mass,
                                       self.params.accel_threshold, self.n_c):
             return False
         return self._start(p, speed_before, Re, np.zeros(self._vertices.shape[0], dtype=bool))
 
-    def step(self, v, R, dt: float) -> bool:
+    def step(self, v, q, dt: float) -> bool:
         """One control step of a running reflex; returns True when it ends (``outcome``:
         "settled" after ``settle_time`` slow and level, else "timeout")."""
         if not self.active:
             return False
-        Re = self._rot(R)
+        Re = self._rot(q)
         self._elapsed += dt
         self._settle = settle_count(np.asarray(v, dtype=float), Re, self.params.settle_speed,
                                     math.cos(math.radians(self.params.settle_tilt_deg)),
