@@ -89,6 +89,11 @@ class SimLog:
     Row ``k`` describes the log interval starting at ``time[k]``: the state at its start,
     the commands issued then, the contact flags OR-ed and the contact forces averaged over
     the interval. ``status``/``t_end`` are the final per-trial outcome.
+
+    ``vertices``, ``rods`` and ``rotor_positions`` are the vehicle's geometry (body frame,
+    shared by every trial) and ``ground`` whether the world has a ground plane: what the
+    plots and animations draw. Logs saved before these were stored load with the default
+    vehicle's geometry and a ground plane.
     """
 
     time: np.ndarray  # (T,)
@@ -134,6 +139,9 @@ class SimLog:
     meta: dict = field(default_factory=dict)
     #: (T, B, 12, 12) full covariance, only with ``SimOptions.log_covariance`` (not saved).
     est_cov: np.ndarray | None = None
+    vertices: np.ndarray | None = None  # (V, 3) shell vertices, body frame, m
+    rods: np.ndarray | None = None  # (R, 2) int: the rods as vertex pairs
+    rotor_positions: np.ndarray | None = None  # (4, 3) rotor centres, body frame, m
 
     ARRAYS = ("time", "position", "velocity", "quaternion", "omega", "motor_thrust", "acc_cmd",
               "rate_cmd", "thrust_cmd", "motor_cmd", "contact_flags", "vertex_force",
@@ -141,10 +149,35 @@ class SimLog:
               "est_velocity", "est_quaternion", "est_omega", "est_cov_diag", "tactile", "gyro",
               "accel", "contact_events", "jump", "reflex_active", "reflex_events",
               "n_reflex_events", "ref_position", "ref_velocity", "ref_yaw", "ref_tau", "path",
-              "known_points", "n_known", "world_kinds", "world_groups", "world_prims")
+              "known_points", "n_known", "world_kinds", "world_groups", "world_prims",
+              "vertices", "rods", "rotor_positions", "ground")
     #: per-trial arrays without a time axis
     PER_TRIAL = ("status", "t_end", "final_state", "reflex_events", "n_reflex_events", "path",
                  "known_points", "n_known", "world_kinds", "world_groups", "world_prims")
+    #: arrays shared by every trial (no trial axis)
+    SHARED = ("time", "vertices", "rods", "rotor_positions")
+    #: saved from and loaded into ``meta``
+    META = ("ground",)
+    #: added after the first logs were written: a saved log may lack them
+    OPTIONAL = ("vertices", "rods", "rotor_positions", "ground")
+
+    def __post_init__(self) -> None:
+        if self.vertices is None or self.rods is None or self.rotor_positions is None:
+            default = VehicleParams()
+            if self.vertices is None:
+                self.vertices = default.vertices.copy()
+            if self.rods is None:
+                self.rods = np.array(default.rods, dtype=np.int64)
+            if self.rotor_positions is None:
+                self.rotor_positions = default.rotor_positions.copy()
+        self.vertices = np.asarray(self.vertices, dtype=float).reshape(-1, 3)
+        self.rods = np.asarray(self.rods, dtype=np.int64).reshape(-1, 2)
+        self.rotor_positions = np.asarray(self.rotor_positions, dtype=float).reshape(-1, 3)
+
+    @property
+    def ground(self) -> bool:
+        """Whether the world has a ground plane (the packed world's group 0)."""
+        return bool(self.meta.get("ground", True))
 
     @property
     def n_trials(self) -> int:
@@ -153,9 +186,8 @@ class SimLog:
     def packed_world(self) -> PackedWorld:
         """The trials' obstacles as a :class:`PackedWorld` (for SDF queries and plots)."""
         n_groups = int(self.world_groups.max()) + 1 if self.world_groups.size else 1
-        ground = bool(self.meta.get("ground", True))
         return PackedWorld(self.world_kinds, self.world_groups, self.world_prims, n_groups,
-                           0 if ground else -1)
+                           0 if self.ground else -1)
 
     @property
     def status_names(self) -> list[str]:
@@ -165,8 +197,10 @@ class SimLog:
         """The log of trial ``b`` alone (a batch of one)."""
         kw = {}
         for name in self.ARRAYS:
+            if name in self.META:
+                continue
             a = getattr(self, name)
-            if name == "time":
+            if name in self.SHARED:
                 kw[name] = a
             elif name in self.PER_TRIAL:
                 kw[name] = a[b : b + 1]
@@ -176,14 +210,28 @@ class SimLog:
 
     def save(self, path) -> None:
         """Write the arrays (and the status names) to a compressed ``.npz``."""
-        arrays = {name: getattr(self, name) for name in self.ARRAYS}
+        arrays = {name: np.asarray(getattr(self, name)) for name in self.ARRAYS}
         arrays["status_names"] = np.array(STATUS_NAMES)
         np.savez_compressed(path, **arrays)
 
     @classmethod
     def load(cls, path) -> SimLog:
-        with np.load(path) as data:
-            return cls(**{name: data[name] for name in cls.ARRAYS})
+        """Read a log written by :meth:`save` (older logs without the optional arrays too).
+
+        Raises ``ValueError`` when the file is not a simulation log.
+        """
+        data = np.load(path)
+        if not isinstance(data, np.lib.npyio.NpzFile):
+            raise ValueError("not a simulation log (a single array, not an .npz archive)")
+        with data:
+            files = set(data.files)
+            missing = [n for n in cls.ARRAYS if n not in files and n not in cls.OPTIONAL]
+            if missing:
+                shown = ", ".join(missing[:4]) + (", ..." if len(missing) > 4 else "")
+                raise ValueError(f"not a simulation log (no {shown})")
+            kw = {n: data[n] for n in cls.ARRAYS if n in files and n not in cls.META}
+            meta = {n: data[n].item() for n in cls.META if n in files}
+        return cls(**kw, meta=meta)
 
 
 def hover_state(vehicle: VehicleParams, position, yaw: float = 0.0, velocity=(0.0, 0.0, 0.0)):
@@ -400,4 +448,7 @@ def simulate(
               "estimator": use_est, "seed": seed,
               "ground": packed.ground_group >= 0},
         est_cov=L["pfull"] if options.log_covariance else None,
+        vertices=vehicle.vertices.copy(),
+        rods=np.array(vehicle.rods, dtype=np.int64).reshape(-1, 2),
+        rotor_positions=vehicle.rotor_positions.copy(),
     )

@@ -46,6 +46,27 @@ def rod_directions(vertices: np.ndarray, rods) -> np.ndarray:
     return dirs
 
 
+def tensegrity_strings(vertices: np.ndarray, rods, per_vertex: int = 4) -> np.ndarray:
+    """The strings of a tensegrity shell as vertex pairs ``(S, 2)``, from its geometry alone.
+
+    Each vertex is tied to its ``per_vertex`` nearest vertices, leaving out its own rod and
+    the ends of rods parallel to it. For the icosahedral shell these are the 24 edges of the
+    icosahedron that do not join the ends of two parallel rods (all of one length,
+    ``rod_length * sqrt(3/8)``).
+    """
+    v = np.asarray(vertices, dtype=float)
+    dirs = rod_directions(v, rods)
+    n = len(v)
+    dist = np.linalg.norm(v[:, None] - v[None], axis=2)
+    parallel = np.abs(dirs @ dirs.T) > 1.0 - 1e-9  # same rod or a parallel one (and itself)
+    dist[parallel] = np.inf
+    pairs = set()
+    for i in range(n):
+        order = np.argsort(dist[i], kind="stable")[:per_vertex]
+        pairs.update((min(i, j), max(i, j)) for j in order if np.isfinite(dist[i, j]))
+    return np.array(sorted(pairs), dtype=np.int64).reshape(-1, 2)
+
+
 def _default_rotors() -> np.ndarray:
     # Order: front-left, rear-left, rear-right, front-right (x forward, y left).
     return np.array(
@@ -130,6 +151,11 @@ class VehicleParams:
     def vertex_normals(self) -> np.ndarray:
         """Per vertex, the outward rod direction (the estimator's assumed ``n_c``)."""
         return rod_directions(self.vertices, self.rods)
+
+    @property
+    def strings(self) -> np.ndarray:
+        """The shell's strings as vertex pairs (:func:`tensegrity_strings`)."""
+        return tensegrity_strings(self.vertices, self.rods)
 
     @property
     def shell_radius(self) -> float:
