@@ -13,7 +13,7 @@ $(BIN)/python:
 
 reproduce: $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e .
-	$(BIN)/tactile-recovery reproduce table2 --out results/table2
+	$(BIN)/tactile-recovery reproduce all --out results
 
 test: $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e '.[test]'

@@ -53,14 +53,15 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run SCENARIO.toml and write DIR/log.npz, DIR/summary.json and, with "
         "--plot, PNG plots.",
     )
-    run.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file (TOML)")
+    run.add_argument("scenario", metavar="SCENARIO.toml",
+                     help="scenario file (TOML), or the name of a bundled scenario (e.g. wall-4ms)")
     run.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     run.add_argument("--plot", action="store_true", help="also write PNG plots")
     run.add_argument("--trials", type=_int_at_least(1), metavar="N",
                      help="override the scenario's trial count")
     run.add_argument("--seed", type=_int_at_least(0), metavar="N", help="override the scenario's seed")
     run.add_argument("--plot-trial", type=_int_at_least(0), default=0, metavar="K",
-                     help="trial shown in the contact raster (default 0)")
+                     help="trial whose contacts, phases, estimate and top view are plotted (default 0)")
     run.set_defaults(func=cmd_run)
 
     col = sub.add_parser(
@@ -99,7 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run CAMPAIGN.toml (docs/campaigns.md): one Parquet file per chunk in "
         "DIR/parts, all trials combined in DIR/trials.parquet. Rerun the same command to resume.",
     )
-    sweep.add_argument("campaign", metavar="CAMPAIGN.toml", help="campaign file (TOML)")
+    sweep.add_argument("campaign", metavar="CAMPAIGN.toml",
+                       help="campaign file (TOML), or the name of a bundled campaign (e.g. table2)")
     sweep.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     sweep.add_argument("--trials", type=_int_at_least(1), metavar="N",
                        help="override the campaign's trials per cell")
@@ -113,22 +115,77 @@ def build_parser() -> argparse.ArgumentParser:
 
     rep = sub.add_parser(
         "reproduce",
-        help="reproduce one of the paper's experiments (table2, fig6)",
-        description="Run an experiment of the paper and write its table, figures and "
-        "summary.json. table2: campaigns/table2.toml -> DIR/trials.parquet, table2.csv, "
-        "table2.md, table2.png, summary.json. fig6: scenarios fig6-ellipse, fig6-concave and "
-        "fig8-prototype -> DIR/trials.parquet, fig6.md, <scenario>_flights.png, "
-        "<scenario>_field.png, <scenario>/log.npz, summary.json.",
+        help="reproduce the paper's experiments (all, table2, fig7, fig6)",
+        description="Run experiments of the paper and write their tables, figures and "
+        "summary.json beside the paper's outcome. "
+        "all: every experiment below into DIR/table2, DIR/fig7, DIR/fig6, then DIR/REPORT.md, "
+        "a self-contained DIR/report.html and DIR/summary.json (a few minutes on 2 cores). "
+        "table2: campaigns/table2.toml -> DIR/trials.parquet, table2.csv, table2.md, "
+        "table2.png, summary.json. "
+        "fig7: campaigns/prototype-fig7.toml (two front sensors, 4 ms latency) -> the same "
+        "files named fig7.*, one example flight per speed (example-<speed>/log.npz, "
+        "fig7_flights.png) and recovery.gif. "
+        "fig6: scenarios fig6-ellipse, fig6-concave and fig8-prototype -> DIR/trials.parquet, "
+        "fig6.md, <scenario>_flights.png, <scenario>_field.png, <scenario>/log.npz, "
+        "summary.json. Campaigns resume: rerun the same command after an interruption.",
     )
-    rep.add_argument("experiment", choices=("table2", "fig6"), help="which experiment")
-    rep.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    rep.add_argument("experiment", choices=("all", "table2", "fig7", "fig6"),
+                     help="which experiment (all: every one, and the report)")
+    rep.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     rep.add_argument("--trials", type=_int_at_least(1), metavar="N",
-                     help="trials per cell or scenario (default 100)")
+                     help="trials per campaign cell and per path scenario (default 100)")
     rep.add_argument("--workers", type=_int_at_least(1), metavar="N",
-                     help="worker processes for table2 (default: all cores; fig6 runs "
-                     "in this process on all cores)")
-    rep.add_argument("--quiet", action="store_true", help="no progress line")
+                     help="worker processes for the campaigns (default: all cores; the path "
+                     "scenarios run in this process, batched)")
+    rep.add_argument("--no-animation", action="store_true",
+                     help="fig7 / all: skip the recovery animation")
+    rep.add_argument("--quiet", action="store_true", help="no progress lines")
     rep.set_defaults(func=cmd_reproduce)
+
+    anim = sub.add_parser(
+        "animate",
+        help="render one trial of a log as a GIF or MP4 animation",
+        description="Render trial K of a log (DIR/log.npz from run or reproduce) as an "
+        "animation: the tensegrity shell with its vertices lit red while in contact, the "
+        "rotors, the obstacles, the path (or the line reference) and the known contact "
+        "points, the trail of past positions and a time stamp (docs/animate.md). FILE.gif is "
+        "written with Pillow; FILE.mp4 needs imageio-ffmpeg (pip install "
+        "'tactile-recovery[video]'). The animation has round((END - START) * FPS / SPEED) "
+        "frames.",
+    )
+    anim.add_argument("log", metavar="LOG.npz", help="a saved log (or the folder holding log.npz)")
+    anim.add_argument("--out", required=True, metavar="FILE.gif|FILE.mp4", help="output file")
+    anim.add_argument("--trial", type=_int_at_least(0), default=0, metavar="K",
+                      help="the trial to show (default 0)")
+    anim.add_argument("--start", type=_nonnegative_float, metavar="S",
+                      help="start of the simulated window, s (default 0)")
+    anim.add_argument("--end", type=_nonnegative_float, metavar="S",
+                      help="end of the window, s (default and at most: the trial's end)")
+    anim.add_argument("--fps", type=_positive_float, default=20.0, metavar="N",
+                      help="frames per second of video, at most 60 (default 20)")
+    anim.add_argument("--speed", type=_positive_float, default=1.0, metavar="X",
+                      help="simulated seconds per second of video; 0.25 is 4x slow motion "
+                      "(default 1)")
+    anim.add_argument("--size", type=_size, default=(640, 480), metavar="WxH",
+                      help="frame size in pixels (default 640x480; even numbers for MP4)")
+    anim.add_argument("--camera", choices=("follow", "fit"), default="follow",
+                      help="follow: keep the vehicle centred; fit: one view of the whole "
+                      "window's flight (default follow)")
+    anim.add_argument("--view", type=_positive_float, default=1.2, metavar="M",
+                      help="size of the followed view, m (default 1.2)")
+    anim.add_argument("--trail", type=_nonnegative_float, default=3.0, metavar="S",
+                      help="seconds of past positions drawn; inf for all (default 3)")
+    anim.add_argument("--lit", choices=("contact", "tactile"), default="contact",
+                      help="light a vertex on physical contact or on its touch sensor's "
+                      "signal (default contact)")
+    anim.add_argument("--elev", type=float, default=20.0, metavar="DEG",
+                      help="camera elevation, degrees (default 20)")
+    anim.add_argument("--azim", type=float, metavar="DEG",
+                      help="camera azimuth, degrees (default: behind the vehicle and to its "
+                      "right, along the window's direction of travel)")
+    anim.add_argument("--title", metavar="TEXT",
+                      help="label in the top right corner (default: the log's folder name)")
+    anim.set_defaults(func=cmd_animate)
     return p
 
 
@@ -140,6 +197,25 @@ def _positive_float(text: str) -> float:
     if not (math.isfinite(v) and v > 0):
         raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
     return v
+
+
+def _nonnegative_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (v >= 0 and (math.isfinite(v) or v == math.inf)):
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return v
+
+
+def _size(text: str) -> tuple[int, int]:
+    from .viz.animate import parse_size
+
+    try:
+        return parse_size(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _attitude(text: str):
@@ -204,10 +280,11 @@ def cmd_identify(args) -> int:
 
 
 def cmd_run(args) -> int:
+    from .experiments.bundled import scenario_path
     from .experiments.metrics import batch_summary
     from .experiments.scenario import load_scenario
 
-    sc = load_scenario(args.scenario)
+    sc = load_scenario(scenario_path(args.scenario))
     if args.trials is not None:
         sc.trials = args.trials
     if args.seed is not None:
@@ -235,16 +312,17 @@ def cmd_run(args) -> int:
     if args.plot:
         from .viz.plots import plot_log
 
-        paths = plot_log(log, out, trial=args.plot_trial)
+        paths = plot_log(log, out, trial=args.plot_trial, field_params=sc.field_params)
         print(f"plots: {', '.join(p.name for p in paths)}")
     print(f"wrote {out / 'log.npz'} and {out / 'summary.json'}")
     return 0
 
 
 def cmd_sweep(args) -> int:
+    from .experiments.bundled import campaign_path
     from .experiments.campaign import execute, load_campaign
 
-    campaign = load_campaign(args.campaign)
+    campaign = load_campaign(campaign_path(args.campaign))
     r = execute(campaign, args.out, trials=args.trials, workers=args.workers, dask=args.dask,
                 progress=not args.quiet)
     counts = {}
@@ -258,23 +336,63 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
+    out = Path(args.out)
+    if args.experiment == "all":
+        from .experiments.report import reproduce_all
+
+        summary = reproduce_all(out, trials=args.trials, workers=args.workers,
+                                progress=not args.quiet, animation=not args.no_animation)
+        print(f"wrote {out / 'REPORT.md'}, {out / 'report.html'} and {out / 'summary.json'} "
+              f"({summary['metadata']['wall_s']['total']:.0f} s)")
+        return 0
     if args.experiment == "fig6":
         from .experiments.fig6 import reproduce_fig6
 
-        summary = reproduce_fig6(args.out, trials=args.trials)
-        out = Path(args.out)
+        summary = reproduce_fig6(out, trials=args.trials)
         print((out / "fig6.md").read_text())
         print(f"wrote {out / 'trials.parquet'}, fig6.md, the plots and summary.json "
               f"({summary['wall_s']:.1f} s)")
         return 0
     from .experiments.table2 import reproduce_table2
 
-    summary = reproduce_table2(args.out, trials=args.trials, workers=args.workers,
+    if args.experiment == "fig7":
+        from .experiments.report import FIG7_CAMPAIGN, FIG7_PAPER, FIG7_TITLE, fig7_examples
+
+        summary = reproduce_table2(out, trials=args.trials, workers=args.workers,
+                                   campaign=FIG7_CAMPAIGN, progress=not args.quiet, stem="fig7",
+                                   title=FIG7_TITLE, paper=FIG7_PAPER)
+        fig7_examples(out, animation=not args.no_animation)
+        print((out / "fig7.md").read_text())
+        print(f"wrote {out / 'fig7.csv'}, fig7.md, fig7.png, fig7_flights.png, the example "
+              f"logs{'' if args.no_animation else ', recovery.gif'} and summary.json")
+        return 0
+    summary = reproduce_table2(out, trials=args.trials, workers=args.workers,
                                progress=not args.quiet)
-    out = Path(args.out)
     print((out / "table2.md").read_text())
     print(f"wrote {out / 'table2.csv'}, table2.md, table2.png, summary.json "
           f"({summary['wall_s']:.1f} s)")
+    return 0
+
+
+def cmd_animate(args) -> int:
+    from .viz.animate import SUFFIXES, animate, load_log
+
+    out = Path(args.out)
+    if out.suffix.lower() not in SUFFIXES:  # before the (slow) loading of the log
+        raise ConfigError(f"--out: {out.name}: unknown format "
+                          f"{repr(out.suffix) if out.suffix else '(no suffix)'} (allowed: .gif, .mp4)")
+    log = load_log(args.log)
+    src = Path(args.log)
+    title = args.title if args.title is not None else (src if src.is_dir() else src.parent).resolve().name
+    t0 = time.perf_counter()
+    try:
+        path = animate(log, out, trial=args.trial, fps=args.fps, start=args.start, end=args.end,
+                       speed=args.speed, size=args.size, camera=args.camera, view=args.view,
+                       trail=args.trail, lit=args.lit, elev=args.elev, azim=args.azim, title=title)
+    except ConfigError as exc:
+        raise ConfigError(f"--{exc}") from None  # the messages start with the option's name
+    wall = time.perf_counter() - t0
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB) in {wall:.1f} s")
     return 0
 
 

@@ -44,7 +44,6 @@ from __future__ import annotations
 import math
 import sys
 from dataclasses import dataclass, field, fields
-from pathlib import Path
 
 import numpy as np
 
@@ -528,10 +527,11 @@ def _read_path(t: dict, p: str):
 
 
 def load_scenario(path) -> Scenario:
-    """Read and validate a scenario file; :class:`ConfigError` names the file and the key."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: no such scenario file")
+    """Read and validate a scenario file (or the bundled scenario of that name, e.g.
+    ``"wall-4ms"``); :class:`ConfigError` names the file and the key."""
+    from .bundled import scenario_path
+
+    path = scenario_path(path)
     try:
         d = tomllib.loads(path.read_text(encoding="utf-8"))
     except UnicodeDecodeError:

@@ -1,0 +1,493 @@
+"""Every experiment of the paper from one command, written up beside the paper's outcome.
+
+``reproduce_all(out_dir, trials)`` runs, into sub-folders of ``out_dir``:
+
+* ``table2/`` -- Table 2 (:func:`~tactile_recovery.experiments.table2.reproduce_table2`);
+* ``fig7/`` -- the prototype's recovery (Figure 7): ``campaigns/prototype-fig7.toml`` (two
+  front sensors, 4 ms contact latency, 2.3-3.7 m/s) tabulated like Table 2 (``fig7.csv``,
+  ``fig7.md``, ``fig7.png``), plus one example flight per speed (``example-<speed>/log.npz``)
+  drawn like the paper's Figure 7 (``fig7_flights.png``: position and velocity along the
+  approach, estimate against truth) and an animation of the fastest (``recovery.gif``);
+* ``fig6/`` -- both Figure 6 scenarios and the prototype path scenario of Figure 8
+  (:func:`~tactile_recovery.experiments.fig6.reproduce_fig6`);
+
+then ``REPORT.md`` (figures linked), ``report.html`` (one self-contained file: figures and
+the animation embedded as data URIs, no scripts, no external resources) and
+``summary.json`` (every experiment's summary and the run's metadata).
+"""
+
+from __future__ import annotations
+
+import base64
+import datetime as _dt
+import html
+import json
+import os
+import platform
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .bundled import CAMPAIGN_DIR, scenario_path
+from .fig6 import PAPER as FIG6_PAPER
+from .fig6 import SCENARIOS as FIG6_SCENARIOS
+from .fig6 import _json_safe, reproduce_fig6
+from .table2 import CONTROLLERS, PAPER_MAX_SPEED, reproduce_table2
+
+FIG7_CAMPAIGN = CAMPAIGN_DIR / "prototype-fig7.toml"
+FIG7_TITLE = "Figure 7: the prototype's recovery (two front sensors, 4 ms latency)"
+#: The paper's Figure 7: five flights at 2.3-3.7 m/s, all recovered.
+FIG7_PAPER = {"tactile": "3.7 m/s (five flights, 2.3-3.7 m/s, all recovered)"}
+#: The animation: this long a window around the impact of the fastest example flight.
+ANIMATION_WINDOW = (-0.4, 1.6)
+
+
+# --- the run ------------------------------------------------------------------------------
+def _say(progress: bool, text: str) -> None:
+    if progress:
+        print(f"reproduce all: {text}", file=sys.stderr, flush=True)
+
+
+def reproduce_all(out_dir, trials: int | None = None, workers: int | None = None,
+                  progress: bool = True, animation: bool = True) -> dict:
+    """Run every experiment into ``out_dir`` and write the report; returns the summary.
+
+    ``trials``: per campaign cell and per path scenario (default: each one's own, 100).
+    Re-running into the same folder resumes the campaigns (their finished chunks are kept).
+    """
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    meta = run_metadata(trials)
+    walls: dict = {}
+    results: dict = {}
+
+    _say(progress, "Table 2 (head-on wall impacts, three controllers)")
+    t = time.perf_counter()
+    results["table2"] = reproduce_table2(out / "table2", trials=trials, workers=workers,
+                                         progress=progress)
+    walls["table2"] = time.perf_counter() - t
+
+    _say(progress, "Figure 7 (the prototype's recovery)")
+    t = time.perf_counter()
+    results["fig7"] = reproduce_table2(out / "fig7", trials=trials, workers=workers,
+                                       campaign=FIG7_CAMPAIGN, progress=progress, stem="fig7",
+                                       title=FIG7_TITLE, paper=FIG7_PAPER)
+    results["fig7"]["examples"] = fig7_examples(out / "fig7", animation=animation)
+    walls["fig7"] = time.perf_counter() - t
+
+    _say(progress, "Figures 6 and 8 (path recovery)")
+    t = time.perf_counter()
+    results["fig6"] = reproduce_fig6(out / "fig6", trials=trials)
+    walls["fig6"] = time.perf_counter() - t
+
+    meta["wall_s"] = {k: round(v, 1) for k, v in walls.items()}
+    meta["wall_s"]["total"] = round(time.perf_counter() - t0, 1)
+    meta["finished"] = _now()
+    doc = build_report(results, meta, out)
+    (out / "REPORT.md").write_text(render_markdown(doc), encoding="utf-8")
+    (out / "report.html").write_text(render_html(doc, out), encoding="utf-8")
+    summary = _json_safe({"experiments": results, "metadata": meta})
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    _say(progress, f"done in {meta['wall_s']['total']:.0f} s")
+    return summary
+
+
+def fig7_examples(out: Path, animation: bool = True) -> dict:
+    """One flight per speed of the Figure 7 campaign: logs, the Figure-7-style plot, and an
+    animation of the fastest. Returns ``{"speeds": [...], "recovered": [...], ...}``."""
+    import copy
+
+    from ..viz.recovery import plot_recoveries
+    from .campaign import load_campaign
+    from .metrics import campaign_records
+    from .scenario import scenario_from_dict
+
+    camp = load_campaign(FIG7_CAMPAIGN)
+    logs, speeds, recovered = [], [], []
+    for cell in camp.cells:
+        sc = scenario_from_dict(copy.deepcopy(cell.document), cell.where)
+        log = sc.run(1)
+        speed = float(cell.values["speed"])
+        folder = out / f"example-{speed:.1f}"
+        folder.mkdir(parents=True, exist_ok=True)
+        log.save(folder / "log.npz")
+        logs.append(log)
+        speeds.append(speed)
+        recovered.append(bool(campaign_records(log, sc)[0]["success_paper"]))
+    plot_recoveries(logs, [f"{s:.1f} m/s" for s in speeds], out / "fig7_flights.png")
+    result = {"speeds": speeds, "recovered": recovered, "plot": "fig7_flights.png"}
+    if animation:
+        from ..viz.animate import animate
+
+        k = int(np.argmax(speeds))
+        t_hit = _first_contact_time(logs[k])
+        start = max(0.0, t_hit + ANIMATION_WINDOW[0])
+        end = min(float(logs[k].time[-1]), t_hit + ANIMATION_WINDOW[1])
+        animate(logs[k], out / "recovery.gif", trial=0, start=start, end=end, camera="fit")
+        result.update(animation="recovery.gif", animation_speed=speeds[k],
+                      animation_window=[round(start, 3), round(end, 3)])
+    return result
+
+
+def _first_contact_time(log, b: int = 0) -> float:
+    hit = np.flatnonzero(log.contact_flags[:, b].max(axis=1) == 1)
+    return float(log.time[hit[0]]) if hit.size else 0.0
+
+
+# --- metadata -----------------------------------------------------------------------------
+def _now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def git_commit(folder: Path | None = None):
+    """``(commit, dirty)`` of the checkout the package runs from, or ``(None, None)``."""
+    folder = folder or Path(__file__).resolve().parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=folder, capture_output=True,
+                              text=True, timeout=10)
+        if head.returncode != 0:
+            return None, None
+        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                                cwd=folder, capture_output=True, text=True, timeout=10)
+        return head.stdout.strip(), bool(status.stdout.strip())
+    except (OSError, subprocess.SubprocessError):
+        return None, None
+
+
+def _memory_gib():
+    try:
+        pages, size = os.sysconf("SC_PHYS_PAGES"), os.sysconf("SC_PAGE_SIZE")
+        return round(pages * size / 2**30, 1)
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def run_metadata(trials) -> dict:
+    import numba
+    import scipy
+
+    from .. import __version__
+    from .campaign import load_campaign
+    from .scenario import load_scenario
+
+    commit, dirty = git_commit()
+    seeds = {"table2 campaign": load_campaign(CAMPAIGN_DIR / "table2.toml").seed,
+             "fig7 campaign": load_campaign(FIG7_CAMPAIGN).seed}
+    for name in FIG6_SCENARIOS:
+        seeds[name] = load_scenario(scenario_path(name)).seed
+    return {
+        "package": "tactile-recovery", "version": __version__,
+        "git_commit": commit, "git_dirty": dirty,
+        "command": " ".join(["tactile-recovery"] + sys.argv[1:]) if sys.argv else None,
+        "trials": trials if trials is not None else "default (100 per cell / scenario)",
+        "seeds": seeds,
+        "started": _now(),
+        "machine": {"platform": platform.platform(), "machine": platform.machine(),
+                    "processor": platform.processor() or None, "cpus": os.cpu_count(),
+                    "memory_gib": _memory_gib(), "python": platform.python_version(),
+                    "numpy": np.__version__, "scipy": scipy.__version__,
+                    "numba": numba.__version__},
+    }
+
+
+# --- the report as data: blocks rendered to Markdown and to HTML --------------------------
+# A block is ("h1"|"h2"|"p", text), ("table", header, rows), ("img", file, caption) or
+# ("list", items). Text may hold `code` spans.
+def _pct(x) -> str:
+    return "n/a" if x is None or not np.isfinite(x) else f"{100 * x:.0f} %"
+
+
+def _speed(x) -> str:
+    return "none" if x is None else f"{x:.1f} m/s"
+
+
+WHY_TABLE2 = {
+    "accelerometer": (
+        "Our accelerometer baseline survives faster impacts than the paper's because our filter "
+        "accepts every motion-capture pose, so the collision-agnostic estimate re-converges "
+        "within 40-50 ms of the impact. With a motion-capture outlier gate "
+        "(`estimator.mocap_gate = 600`, off by default) the first fixes after a fast impact are "
+        "rejected, the filter keeps flying on the pre-impact velocity -- the paper's "
+        "description -- and the baseline recovers every trial up to 3.0 m/s, the paper's "
+        "figure (measured 2026-12-12, 100 trials per cell). We leave the gate off rather than "
+        "pick the value that lands on the paper's number; README \"What we measured\" and "
+        "docs/estimator.md give the study."),
+    "agnostic": (
+        "The agnostic controller never triggers a reflex; by the paper's criterion (no ground "
+        "contact) it sometimes \"recovers\" by bouncing off and pressing on, but it never "
+        "hovers again (our second criterion)."),
+    "tactile": (
+        "Off-axis impacts leave the vehicle spinning fast in yaw; our rate loop feeds forward "
+        "the spin's effect on the tilt-rate command (control/cascade.py), without which the "
+        "tactile controller recovers only to 5.5 m/s."),
+}
+
+WHY_FIG6 = (
+    "With the paper's gains (kp 10, kv 0.1, kc 2.5) the field does not keep the shell off a "
+    "known contact point on a path of our size: `h'` is per unit `tau`, so the tangent term "
+    "`kv |h'| / d` grows with the path's length and, being singular at d = 0, swamps the "
+    "repulsion `kc / r^2`; a reference on the path passes a known point a few centimetres "
+    "off, less than the shell's radius, and the vehicle hits the same obstacle again. "
+    "Impacts met banked in a turn flip the vehicle more often than Table 2's level ones. "
+    "The paper does not give its path's size; docs/field.md works this through.")
+
+
+def _table2_rows(s: dict) -> tuple[list, list]:
+    ctrls = [c for c in CONTROLLERS if c in s["success_rate"]]
+    speeds = sorted({float(k) for c in ctrls for k in s["success_rate"][c]})
+    header = ["speed [m/s]"] + ctrls
+    rows = []
+    for v in speeds:
+        key = f"{v:.1f}"
+        rows.append([key] + [f"{_pct(s['success_rate'][c].get(key))} / "
+                             f"{_pct(s['hover_rate'][c].get(key))}" for c in ctrls])
+    return header, rows
+
+
+def _verdict_rows(s: dict, paper: dict) -> list:
+    rows = []
+    for c, ours in s["max_speed_all_recovered"].items():
+        p = paper.get(c)
+        if isinstance(p, (int, float)):
+            same = ours is not None and abs(ours - p) < 1e-9
+            rows.append([c, _speed(ours), _speed(s["max_speed_all_hovering"][c]), _speed(p),
+                         "matches" if same else "differs"])
+        else:
+            rows.append([c, _speed(ours), _speed(s["max_speed_all_hovering"][c]),
+                         p or "not reported", ""])
+    return rows
+
+
+def build_report(results: dict, meta: dict, out: Path) -> list:
+    """The report as a list of blocks (see :func:`render_markdown`)."""
+    doc: list = [("h1", "tactile-recovery: the paper's experiments, reproduced"),
+                 ("p", "Bredenbeck, Yang, Hamaza and Mueller, *A Tactile Feedback Approach to Path "
+                       "Recovery After High-Speed Impacts for Collision-Resilient Drones*, Drones "
+                       "2025, 9, 758. Every figure below was produced by this run "
+                       f"(`{meta.get('command') or 'reproduce_all'}`), finished "
+                       f"{meta.get('finished', '')}; each experiment's outcome is set beside the "
+                       "paper's, and where they differ we say why.")]
+    overview = []
+    # Table 2
+    s2 = results.get("table2")
+    if s2:
+        header, rows = _table2_rows(s2)
+        verdict = _verdict_rows(s2, PAPER_MAX_SPEED)
+        doc += [("h2", "Table 2: recovery from head-on wall impacts"),
+                ("p", f"{s2['trials_per_cell']} trials per cell, campaign seed {s2.get('seed')}. "
+                      "Level flight into a wall at 0.5-8 m/s (height, lateral point and approach "
+                      "angle randomised), recovered by each of the paper's three controllers. "
+                      "Cells: success by the paper's criterion (no vertex touches the ground in "
+                      "the 3 s after the impact) / by ours (hovering again at the end)."),
+                ("table", header, rows),
+                ("p", "All trials recovered up to:"),
+                ("table", ["controller", "ours (paper's criterion)", "ours (hovering)", "paper",
+                           ""], verdict)]
+        why = [f"**{r[0]}**: {WHY_TABLE2[r[0]]}" for r in verdict
+               if r[4] == "differs" and r[0] in WHY_TABLE2]
+        if why:
+            doc.append(("p", "Where we differ, and why:"))
+            doc.append(("list", why))
+        doc.append(("img", "table2/table2.png", "Success rate against impact speed."))
+        overview.append(["Table 2", ", ".join(f"{r[0]} {r[1]} (paper {r[3]})" for r in verdict),
+                         "matches" if all(r[4] == "matches" for r in verdict) else
+                         "differs: " + ", ".join(r[0] for r in verdict if r[4] == "differs")])
+    # Figure 7
+    s7 = results.get("fig7")
+    if s7:
+        header, rows = _table2_rows(s7)
+        ex = s7.get("examples", {})
+        all_ok = all(v == 1.0 for c in s7["success_rate"].values() for v in c.values())
+        doc += [("h2", "Figure 7: the prototype's recovery"),
+                ("p", f"{s7['trials_per_cell']} trials per speed, campaign seed {s7.get('seed')}: "
+                      "the tactile controller with only the two front sensors (the prototype's) "
+                      "and 4 ms of contact-signal latency, head-on impacts at 2.3-3.7 m/s. "
+                      "Paper: five flights of the physical prototype at 2.3-3.7 m/s, all "
+                      "recovered, hovering at a stable recovery position."),
+                ("table", header, rows),
+                ("p", "Ours: " + ("every trial recovered at every speed, as in the paper."
+                                  if all_ok else "not every trial recovered (table above); the "
+                                  "paper reports all five of its flights recovered.")),
+                ("img", "fig7/fig7.png", "Success rate against impact speed.")]
+        if ex:
+            ok = ", ".join(f"{v:.1f} m/s {'recovered' if r else 'failed'}"
+                           for v, r in zip(ex["speeds"], ex["recovered"]))
+            doc += [("img", f"fig7/{ex['plot']}",
+                     f"One flight per speed ({ok}): position and velocity along the approach "
+                     "direction, truth (solid) and the filter's estimate (dashed); the shaded "
+                     "span is the reflex. Compare the paper's Figure 7 (bottom).")]
+            if ex.get("animation"):
+                w = ex["animation_window"]
+                doc.append(("img", f"fig7/{ex['animation']}",
+                            f"The {ex['animation_speed']:.1f} m/s flight, t = {w[0]:.2f}-"
+                            f"{w[1]:.2f} s: touch sensors light up red at the impact, the "
+                            "reflex backs the vehicle away and it hovers."))
+        overview.append(["Figure 7", "all recovered" if all_ok else "not all recovered",
+                         "matches" if all_ok else "differs"])
+    # Figures 6 and 8
+    s6 = results.get("fig6")
+    if s6:
+        per = s6["scenarios"]
+        header = ["scenario", "trials", "success", "no ground contact", "path completed",
+                  "recollision-free", "collisions per lap"]
+
+        def row(name, s):
+            per_lap = ", ".join("n/a" if c is None else f"{c:.2f}"
+                                for c in s["mean_collisions_per_lap"])
+            return [name, str(s["trials"]), _pct(s["success_rate"]),
+                    _pct(s["no_ground_contact_rate"]), _pct(s["path_completed_rate"]),
+                    _pct(s["recollision_free_rate"]), per_lap]
+
+        fig6 = [n for n in per if n != "fig8-prototype"]
+        doc += [("h2", "Figure 6: path recovery in clutter and from a concave trap"),
+                ("p", "Success: no vertex touched the ground, the trial ran to its end and "
+                      "completed the path (all laps of the ellipse, the end of the line). "
+                      "Recollision-free: no collision with an obstacle whose contact point the "
+                      "field already knew. Paper: " + "; ".join(
+                          f"{n}: {FIG6_PAPER.get(n, '')}" for n in fig6) + ". Issue 5's "
+                      "target: 100 % success in both, recollision-free in at least 95 % of "
+                      "ellipse trials."),
+                ("table", header, [row(n, per[n]) for n in fig6])]
+        short = [n for n in fig6 if per[n]["success_rate"] < 1.0]
+        if short:
+            doc.append(("p", "Where we differ, and why: " + WHY_FIG6))
+        for n in fig6:
+            doc += [("img", f"fig6/{n}_flights.png", f"{n}: every trial's flight over the path "
+                     "and the obstacles, top view and 3D."),
+                    ("img", f"fig6/{n}_field.png", f"{n}: the field with trial 0's known "
+                     "contact points.")]
+        overview.append(["Figure 6", "; ".join(f"{n} success {_pct(per[n]['success_rate'])}"
+                                               for n in fig6),
+                         "differs" if short else "matches"])
+        if "fig8-prototype" in per:
+            s = per["fig8-prototype"]
+            doc += [("h2", "Figure 8: the prototype's path, blocked by a cube"),
+                    ("p", "An ellipse blocked by a 60 cm cube, only the two front sensors, 4 ms "
+                          "latency. Paper: " + FIG6_PAPER["fig8-prototype"] + "."),
+                    ("table", header, [row("fig8-prototype", s)])]
+            if s["success_rate"] < 1.0 or s["recollision_free_rate"] < 1.0:
+                doc.append(("p", "Where we differ, and why: the field is Figure 6's (see there); "
+                                 f"{_pct(1 - s['recollision_free_rate'])} of the trials touched "
+                                 "the cube again after it was known, "
+                                 f"{_pct(1 - s['no_ground_contact_rate'])} touched the ground."))
+            doc += [("img", "fig6/fig8-prototype_flights.png", "Every trial's flight."),
+                    ("img", "fig6/fig8-prototype_field.png", "The field with trial 0's known "
+                     "contact points.")]
+            overview.append(["Figure 8", f"success {_pct(s['success_rate'])}, recollision-free "
+                             f"{_pct(s['recollision_free_rate'])}",
+                             "matches" if s["success_rate"] == 1.0 else "differs"])
+    doc[2:2] = [("h2", "Overview"), ("table", ["experiment", "ours", "vs the paper"], overview)]
+    # metadata
+    m = meta
+    mach = m["machine"]
+    commit = m.get("git_commit")
+    doc += [("h2", "This run"),
+            ("table", ["", ""], [
+                ["package", f"{m['package']} {m['version']}"],
+                ["git commit", "not a git checkout" if commit is None else
+                 commit + (" (with uncommitted changes)" if m.get("git_dirty") else "")],
+                ["command", m.get("command") or ""],
+                ["trials", str(m["trials"])],
+                ["seeds", ", ".join(f"{k} {v}" for k, v in m["seeds"].items())],
+                ["started / finished (UTC)", f"{m['started']} / {m.get('finished', '')}"],
+                ["wall time", ", ".join(f"{k} {v:.0f} s" for k, v in m.get("wall_s", {}).items())],
+                ["machine", f"{mach['platform']}, {mach['cpus']} CPUs, "
+                            f"{mach['memory_gib']} GiB"],
+                ["software", f"Python {mach['python']}, numpy {mach['numpy']}, scipy "
+                             f"{mach['scipy']}, numba {mach['numba']}"],
+            ]),
+            ("p", "Files: `table2/`, `fig7/`, `fig6/` hold each experiment's trial tables "
+                  "(Parquet), logs (`log.npz`, `SimLog.load`), tables and figures; "
+                  "`summary.json` holds every summary and this metadata.")]
+    return doc
+
+
+# --- rendering ----------------------------------------------------------------------------
+def _md_cell(text: str) -> str:
+    return str(text).replace("|", "\\|").replace("\n", " ")
+
+
+def render_markdown(doc: list) -> str:
+    lines: list[str] = []
+    for block in doc:
+        kind = block[0]
+        if kind == "h1":
+            lines += [f"# {block[1]}", ""]
+        elif kind == "h2":
+            lines += [f"## {block[1]}", ""]
+        elif kind == "p":
+            lines += [block[1], ""]
+        elif kind == "list":
+            lines += [f"* {item}" for item in block[1]] + [""]
+        elif kind == "table":
+            header, rows = block[1], block[2]
+            lines.append("| " + " | ".join(_md_cell(h) for h in header) + " |")
+            lines.append("|" + "---|" * len(header))
+            lines += ["| " + " | ".join(_md_cell(c) for c in r) + " |" for r in rows]
+            lines.append("")
+        elif kind == "img":
+            lines += [f"![{Path(block[1]).name}]({block[1]})", "", f"*{block[2]}*", ""]
+        else:  # pragma: no cover - a programming error
+            raise ValueError(f"unknown block {kind!r}")
+    return "\n".join(lines)
+
+
+def _inline(text: str) -> str:
+    """Escape, then `code` and **bold** spans (the only inline markup the report uses)."""
+    t = html.escape(text, quote=False)
+    t = re.sub(r"`([^`]+)`", r"<code>\1</code>", t)
+    t = re.sub(r"\*\*([^*]+)\*\*", r"<strong>\1</strong>", t)
+    return re.sub(r"\*([^*]+)\*", r"<em>\1</em>", t)
+
+
+_MIME = {".png": "image/png", ".gif": "image/gif", ".jpg": "image/jpeg", ".svg": "image/svg+xml"}
+
+_CSS = """
+body { font-family: system-ui, sans-serif; max-width: 64rem; margin: 2rem auto; padding: 0 1rem;
+       color: #1b1b1b; line-height: 1.45; }
+h1 { font-size: 1.6rem; } h2 { font-size: 1.25rem; margin-top: 2.2rem; border-bottom: 1px solid #ccc; }
+table { border-collapse: collapse; margin: 0.8rem 0; font-size: 0.92rem; }
+th, td { border: 1px solid #ccc; padding: 0.25rem 0.6rem; text-align: left; }
+th { background: #f2f2f2; }
+figure { margin: 1rem 0; } figure img { max-width: 100%; border: 1px solid #ddd; }
+figcaption { font-size: 0.88rem; color: #444; }
+code { background: #f4f4f4; padding: 0 0.2rem; }
+"""
+
+
+def render_html(doc: list, base: Path) -> str:
+    """One self-contained page: images (PNG, GIF) inlined as data URIs from ``base``."""
+    title = next((b[1] for b in doc if b[0] == "h1"), "report")
+    parts = ["<!DOCTYPE html>", '<html lang="en">', "<head>", '<meta charset="utf-8">',
+             f"<title>{html.escape(title)}</title>", f"<style>{_CSS}</style>", "</head>",
+             "<body>"]
+    for block in doc:
+        kind = block[0]
+        if kind in ("h1", "h2"):
+            parts.append(f"<{kind}>{_inline(block[1])}</{kind}>")
+        elif kind == "p":
+            parts.append(f"<p>{_inline(block[1])}</p>")
+        elif kind == "list":
+            parts.append("<ul>" + "".join(f"<li>{_inline(i)}</li>" for i in block[1]) + "</ul>")
+        elif kind == "table":
+            header, rows = block[1], block[2]
+            head = "".join(f"<th>{_inline(str(h))}</th>" for h in header)
+            body = "".join("<tr>" + "".join(f"<td>{_inline(str(c))}</td>" for c in r) + "</tr>"
+                           for r in rows)
+            parts.append(f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
+        elif kind == "img":
+            path = base / block[1]
+            mime = _MIME.get(path.suffix.lower())
+            if mime is None or not path.is_file():
+                raise FileNotFoundError(f"report figure {path} is missing")
+            data = base64.b64encode(path.read_bytes()).decode("ascii")
+            cap = _inline(block[2])
+            parts.append(f'<figure><img src="data:{mime};base64,{data}" '
+                         f'alt="{html.escape(block[2])}"><figcaption>{cap}</figcaption></figure>')
+    parts += ["</body>", "</html>"]
+    return "\n".join(parts) + "\n"

@@ -1,0 +1,134 @@
+"""`reproduce all`: every promised file, a report whose figures all resolve, and an HTML page
+that a real headless browser loads with every image decoded and no console errors."""
+
+import json
+import os
+import re
+import shutil
+
+import pytest
+
+from tactile_recovery.cli import main
+from tactile_recovery.experiments.fig6 import SCENARIOS
+from tactile_recovery.experiments.report import render_html, render_markdown
+
+TRIALS = 2
+
+
+@pytest.fixture(scope="module")
+def report_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("all") / "results"
+    assert main(["reproduce", "all", "--out", str(out), "--trials", str(TRIALS), "--workers",
+                 "1", "--quiet"]) == 0
+    return out
+
+
+def test_reproduce_all_writes_every_promised_file(report_dir):
+    out = report_dir
+    expected = ["REPORT.md", "report.html", "summary.json",
+                "table2/trials.parquet", "table2/table2.csv", "table2/table2.md",
+                "table2/table2.png", "table2/summary.json",
+                "fig7/trials.parquet", "fig7/fig7.csv", "fig7/fig7.md", "fig7/fig7.png",
+                "fig7/summary.json", "fig7/fig7_flights.png", "fig7/recovery.gif",
+                "fig6/trials.parquet", "fig6/fig6.md", "fig6/summary.json"]
+    for speed in ("2.3", "2.6", "3.0", "3.3", "3.7"):
+        expected.append(f"fig7/example-{speed}/log.npz")
+    for name in SCENARIOS:
+        expected += [f"fig6/{name}_flights.png", f"fig6/{name}_field.png", f"fig6/{name}/log.npz"]
+    missing = [f for f in expected if not (out / f).is_file() or (out / f).stat().st_size == 0]
+    assert not missing
+
+
+def test_summary_holds_every_experiment_and_the_metadata(report_dir):
+    s = json.loads((report_dir / "summary.json").read_text())
+    assert set(s["experiments"]) == {"table2", "fig7", "fig6"}
+    assert s["experiments"]["table2"]["trials_per_cell"] == TRIALS
+    assert s["experiments"]["fig7"]["trials_per_cell"] == TRIALS
+    assert {v["trials"] for v in s["experiments"]["fig6"]["scenarios"].values()} == {TRIALS}
+    m = s["metadata"]
+    assert m["version"] and m["trials"] == TRIALS
+    assert m["wall_s"]["total"] >= m["wall_s"]["table2"] > 0
+    assert set(m["seeds"]) >= {"table2 campaign", "fig7 campaign", *SCENARIOS}
+    assert m["machine"]["cpus"] >= 1 and m["machine"]["python"]
+    # a checkout: the commit is a 40-hex sha; an sdist/wheel install: null
+    assert m["git_commit"] is None or re.fullmatch(r"[0-9a-f]{40}", m["git_commit"])
+
+
+def test_report_links_every_figure_and_sets_ours_beside_the_paper(report_dir):
+    md = (report_dir / "REPORT.md").read_text()
+    links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
+    figures = {str(p.relative_to(report_dir)) for ext in ("png", "gif")
+               for p in report_dir.rglob(f"*.{ext}")}
+    assert set(links) == figures  # every figure written is in the report, and only those
+    assert len(links) == len(set(links)) == 10
+    assert "fig7/recovery.gif" in links
+    for heading in ("Table 2", "Figure 7", "Figure 6", "Figure 8", "This run"):
+        assert f"## {heading}" in md
+    assert md.count("paper") >= 5
+    s = json.loads((report_dir / "summary.json").read_text())
+    for ctrl, speed in s["experiments"]["table2"]["max_speed_all_recovered"].items():
+        shown = "none" if speed is None else f"{speed:.1f} m/s"
+        assert re.search(rf"\| {ctrl} \| {re.escape(shown)} \|", md)
+
+
+def test_html_report_is_self_contained(report_dir):
+    page = (report_dir / "report.html").read_text()
+    md = (report_dir / "REPORT.md").read_text()
+    n_fig = len(re.findall(r"!\[", md))
+    assert page.count("<img ") == n_fig
+    assert page.count('src="data:image/') == n_fig  # every figure inlined
+    assert "<script" not in page and "http://" not in page and "https://" not in page
+
+
+def test_renderers_escape_text_and_reject_missing_figures(tmp_path):
+    doc = [("h1", "a <b> & c"), ("p", "x `k < 1` **y**"), ("table", ["h|1"], [["1 | 2"]])]
+    page = render_html(doc, tmp_path)
+    assert "a &lt;b&gt; &amp; c" in page and "<code>k &lt; 1</code>" in page
+    assert "<strong>y</strong>" in page
+    assert "| h\\|1 |" in render_markdown(doc)
+    with pytest.raises(FileNotFoundError, match="missing"):
+        render_html([("img", "nope.png", "x")], tmp_path)
+
+
+def _chromium():
+    for name in ("chromium", "chromium-browser"):
+        exe = shutil.which(name)
+        if exe:
+            return exe, shutil.which("chromedriver")
+    return None, None
+
+
+def test_html_report_loads_in_headless_chromium(report_dir, tmp_path):
+    browser, driver_exe = _chromium()
+    if not (browser and driver_exe):
+        if os.environ.get("CI"):
+            pytest.fail("chromium / chromedriver missing: .ci/run installs Debian's chromium")
+        pytest.skip("Debian's chromium and chromium-driver are not installed")
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = browser
+    for flag in ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync", "--disable-dev-shm-usage", f"--user-data-dir={tmp_path}"):
+        opts.add_argument(flag)
+    opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    drv = webdriver.Chrome(service=Service(driver_exe), options=opts)
+    try:
+        drv.get((report_dir / "report.html").resolve().as_uri())
+        images = drv.execute_script(
+            "return Array.from(document.images).map(i => [i.complete, i.naturalWidth, "
+            "i.naturalHeight, i.src.slice(0, 15)])")
+        logs = drv.get_log("browser")
+        title = drv.title
+    finally:
+        drv.quit()
+    md = (report_dir / "REPORT.md").read_text()
+    assert len(images) == len(re.findall(r"!\[", md))
+    undecoded = [im for im in images if not (im[0] and im[1] > 0 and im[2] > 0)]
+    assert not undecoded
+    assert any(im[3].startswith("data:image/gif") for im in images)
+    errors = [e for e in logs if e["level"] in ("SEVERE", "WARNING")]
+    assert not errors
+    assert "reproduced" in title
