@@ -1,27 +1,127 @@
-"""The README's Python examples run as written (they must not rot)."""
+"""The README is the user's manual, and it must not rot: its Python examples run as written,
+its shell commands run (with fewer trials), and it names every command-line option and
+every scenario and campaign key."""
 
 import re
+import shlex
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+from tactile_recovery.cli import build_parser, main
+from tactile_recovery.experiments import scenario as S
+from tactile_recovery.experiments.campaign import CAMPAIGN_KEYS
+
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+TEXT = README.read_text()
 
 
-def test_readme_python_examples_run():
-    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
-    assert len(blocks) == 2
-    namespace = {}  # the blocks build on each other, as a reader would run them
-    exec(compile(blocks[0], "README.md", "exec"), namespace)
-    log = namespace["log"]
-    assert log.n_trials == 1000
-    assert set(log.status_names) <= {"completed", "ground_contact", "out_of_bounds"}
-    assert namespace["d"].shape == (2, 12, 3)
-    exec(compile(blocks[1], "README.md", "exec"), namespace)
-    assert namespace["dv"][0] == pytest.approx([-7.2, 0, 0])
-    assert namespace["log"].est_velocity.shape[1] == 10
+def _section(title: str) -> str:
+    start = TEXT.index(f"\n## {title}")
+    end = TEXT.find("\n## ", start + 4)
+    return TEXT[start:end if end > 0 else None]
+
+
+def test_readme_python_examples_run(monkeypatch):
+    monkeypatch.chdir(ROOT)  # the examples name files as a reader in the checkout would
+    blocks = re.findall(r"```python\n(.*?)```", TEXT, flags=re.S)
+    assert len(blocks) == 3
+    ns = {}  # the blocks build on each other, as a reader would run them
+    exec(compile(blocks[0], "README.md", "exec"), ns)
+    # one's own loop: one collision with the pole, which becomes a known point, then avoided
+    assert ns["contacts"] == 1 and ns["ref"].n_known == 1
+    assert np.linalg.norm(ns["ref"].known[0, :2] - ns["pole"]) < 0.2
+    exec(compile(blocks[1], "README.md", "exec"), ns)
+    assert ns["log"].n_trials == 1000
+    assert set(ns["log"].status_names) <= {"completed", "ground_contact", "out_of_bounds"}
+    assert ns["d"].shape == (2, 12, 3)
+    exec(compile(blocks[2], "README.md", "exec"), ns)
+    assert ns["dv"][0] == pytest.approx([-7.2, 0, 0])
+    assert ns["log"].est_velocity.shape[1] == 10
+    assert ns["log"].n_reflex_events.max() >= 1  # the tactile reflex fired at the wall
+    assert ns["flights"].n_trials == 5
+
+
+def _commands() -> list[list[str]]:
+    """Every ``tactile-recovery`` command of the README's ``sh`` blocks, as argv lists."""
+    cmds = []
+    for block in re.findall(r"```sh\n(.*?)```", TEXT, flags=re.S):
+        for line in block.splitlines():
+            line = line.split("#")[0].strip()
+            if not line:
+                continue
+            argv = shlex.split(line)
+            if Path(argv[0]).name == "tactile-recovery":
+                cmds.append(argv[1:])
+            else:
+                assert argv[0] == "make" and argv[1] in ("reproduce", "test"), line
+    return cmds
+
+
+def _fewer_trials(argv: list[str], n: int = 2) -> list[str]:
+    out = list(argv)
+    if "--trials" in out:
+        i = out.index("--trials") + 1
+        out[i] = str(min(int(out[i]), n))
+    elif out[0] in ("reproduce", "sweep"):
+        out += ["--trials", str(n)]
+    return out
+
+
+def test_readme_commands_run(tmp_path, monkeypatch):
+    cmds = _commands()
+    assert {c[0] for c in cmds} >= {"reproduce", "run", "animate"}
+    for name in ("scenarios", "campaigns"):
+        (tmp_path / name).symlink_to(ROOT / name)
+    monkeypatch.chdir(tmp_path)
+    for argv in cmds:  # in order: later commands use what earlier ones wrote
+        args = _fewer_trials(argv)
+        if args[0] in ("reproduce", "sweep"):
+            args += ["--quiet", "--workers", "1"]
+        assert main(args) == 0, " ".join(argv)
+    assert (tmp_path / "results" / "report.html").is_file()
+    assert (tmp_path / "recovery.gif").stat().st_size > 0
+
+
+def _options(parser) -> dict:
+    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+    return {name: [s for a in p._actions for s in a.option_strings if s not in ("-h", "--help")]
+            for name, p in sub.choices.items()}
+
+
+def test_readme_documents_every_command_and_option():
+    cli = _section("Command line")
+    for command, options in _options(build_parser()).items():
+        assert f"tactile-recovery {command} " in cli, command
+        usage = cli[cli.index(f"tactile-recovery {command} "):]
+        usage = usage[:usage.find("\ntactile-recovery ", 1) if "\ntactile-recovery " in usage[1:]
+                      else None]
+        missing = [o for o in options if o not in usage]
+        assert not missing, f"{command}: {missing}"
+    assert "--version" in cli
+
+
+def test_readme_documents_every_scenario_and_campaign_key():
+    fmt = _section("Scenario format")
+    specs = {"sim": S.SIM_SPEC, "vehicle": S.VEHICLE_SPEC, "contact": S.CONTACT_SPEC,
+             "controller": S.CONTROLLER_SPEC, "sensors": S.SENSOR_SPEC,
+             "estimator": S.ESTIMATOR_SPEC, "reflex": S.REFLEX_SPEC, "field": S.FIELD_SPEC,
+             "initial": S.INITIAL_SPEC}
+    missing = [f"{table}.{key}" for table, spec in specs.items() for key in spec
+               if not re.search(rf"^#?\s*{re.escape(key)}\s*=", fmt, flags=re.M)]
+    missing += [k for k in S.TOP_KEYS if not re.search(rf"^(# )?\[?\[?{re.escape(k)}\b", fmt,
+                                                       flags=re.M)]
+    missing += [f"path.{kind}" for kind in S.PATH_SPEC if f'"{kind}"' not in fmt]
+    missing += [f"obstacles.{kind}" for kind in S.OBSTACLE_KEYS if f'"{kind}"' not in fmt]
+    assert not missing
+    camp = _section("Campaign format")
+    assert not [k for k in CAMPAIGN_KEYS if not re.search(rf"^\[?{k}\b", camp, flags=re.M)]
 
 
 def test_readme_names_the_two_setup_commands():
-    text = README.read_text()
-    assert "make reproduce" in text and "make test" in text
+    setup = _section("Set up")
+    assert "make reproduce" in setup and "make test" in setup
+    makefile = (ROOT / "Makefile").read_text()
+    assert "reproduce all --out results" in makefile  # the main job the README promises
