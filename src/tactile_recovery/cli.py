@@ -116,18 +116,25 @@ def build_parser() -> argparse.ArgumentParser:
     rep = sub.add_parser(
         "reproduce",
         help="reproduce the paper's experiments (all, table2, fig7, fig6)",
-        description="Run experiments of the paper and write their tables, figures and "
-        "summary.json beside the paper's outcome. "
-        "all: every experiment below into DIR/table2, DIR/fig7, DIR/fig6, then DIR/REPORT.md, "
-        "a self-contained DIR/report.html and DIR/summary.json (a few minutes on 2 cores). "
-        "table2: campaigns/table2.toml -> DIR/trials.parquet, table2.csv, table2.md, "
-        "table2.png, summary.json. "
-        "fig7: campaigns/prototype-fig7.toml (two front sensors, 4 ms latency) -> the same "
-        "files named fig7.*, one example flight per speed (example-<speed>/log.npz, "
-        "fig7_flights.png) and recovery.gif. "
-        "fig6: scenarios fig6-ellipse, fig6-concave and fig8-prototype -> DIR/trials.parquet, "
-        "fig6.md, <scenario>_flights.png, <scenario>_field.png, <scenario>/log.npz, "
-        "summary.json. Campaigns resume: rerun the same command after an interruption.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="""\
+Run experiments of the paper; write their tables, figures and summary.json beside the
+paper's outcome.
+
+  all     every experiment below into DIR/table2, DIR/fig7 and DIR/fig6, then
+          DIR/REPORT.md, a self-contained DIR/report.html (figures and the animation
+          embedded) and DIR/summary.json (every summary and the run's metadata: version,
+          git commit, seeds, trials, wall times, machine); a few minutes on 2 cores
+  table2  campaigns/table2.toml -> DIR/trials.parquet, table2.csv, table2.md,
+          table2.png, summary.json
+  fig7    campaigns/prototype-fig7.toml (two front sensors, 4 ms latency, 2.3-3.7 m/s)
+          -> the same files named fig7.*, example-<speed>/log.npz (one flight per
+          speed), fig7_flights.png and recovery.gif
+  fig6    scenarios fig6-ellipse, fig6-concave and fig8-prototype -> DIR/trials.parquet,
+          fig6.md, <scenario>_flights.png, <scenario>_field.png, <scenario>/log.npz,
+          summary.json
+
+Campaigns resume: rerun the same command after an interruption.""",
     )
     rep.add_argument("experiment", choices=("all", "table2", "fig7", "fig6"),
                      help="which experiment (all: every one, and the report)")
