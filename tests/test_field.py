@@ -677,3 +677,106 @@ def test_default_nearest_finds_points_on_an_eccentric_ellipse():
 def test_default_reference_keeps_moving_on_an_eccentric_ellipse():
     P = fly(ECCENTRIC, FieldParams(speed=2.0), one(ECCENTRIC, 0.05)[0], 2000)
     assert np.linalg.norm(P[-1] - P[-2]) / DT > 1.0
+
+
+# ---------------------------------------------------------------------------------------------
+# 7. options that differ from the print (docs/field.md, "Options"): tangent floor, repulsion
+# offset, unit tangent
+
+BIG = Ellipse(center=(0.0, 0.0, 1.5), semi_axes=(6.0, 4.0))  # fig6-ellipse's path, 31 m
+
+
+def pass_distance(path, params, start, c, seconds):
+    P = fly(path, params, start, int(seconds / DT), known=[c])
+    return np.linalg.norm(P - c, axis=1).min()
+
+
+def test_a_tangent_floor_lets_a_known_point_on_the_path_push_the_reference_off():
+    """As printed, kv / d is infinite on the path, so a reference on it passes a known point
+    on it at a few cm; with kv / max(d, d_min) the repulsion pushes it off."""
+    c, start = one(BIG, 0.15)[0], one(BIG, 0.05)[0]
+    printed = pass_distance(BIG, FieldParams(speed=4.0), start, c, 2.5)
+    floored = pass_distance(BIG, FieldParams(speed=4.0, tangent_floor=0.123), start, c, 2.5)
+    assert printed < 0.04
+    assert floored > 0.08
+
+
+def test_with_a_tangent_floor_the_field_is_still_the_tangent_on_the_path():
+    params = FieldParams(speed=3.0, tangent_floor=0.2, **FINE)
+    for tau in np.linspace(0.0, 1.0, 7, endpoint=False):
+        h, d1, _ = one(BIG, tau)
+        g = field(BIG, h, params=params)[0]
+        np.testing.assert_allclose(g, 3.0 * d1 / np.linalg.norm(d1), atol=1e-9)
+
+
+def test_with_a_tangent_floor_convergence_is_exponential_inside_it():
+    """Inside d_min, d' = -v kp d / sqrt(kp^2 d^2 + kv^2 |h'|^2 / d_min^2): d decays at least
+    at lambda = v kp / sqrt(kp^2 d_min^2 + kv^2 h'_max^2 / d_min^2) (as printed, like 1/t)."""
+    floor = 0.3
+    params = FieldParams(speed=2.0, tangent_floor=floor, **PAPER)
+    h, d1, _ = one(BIG, 0.1)
+    start = h + 1.0 * in_plane_normal(d1)
+    d, h_max = check_convergence(BIG, params, start)  # the bound as printed still holds
+    lam = params.speed * params.kp / math.hypot(params.kp * floor, params.kv * h_max / floor)
+    idx = np.flatnonzero((d < 0.8 * floor) & (d > 1e-4))
+    assert idx.size > 50
+    rates = -np.diff(np.log(d[idx])) / DT
+    assert rates.min() >= 0.95 * lam
+    # as printed, d shrinks like 1/t there: much slower at the same distances
+    d0, _ = check_convergence(BIG, FieldParams(speed=2.0, **PAPER), start)
+    k0, k1 = np.flatnonzero(d0 < 0.8 * floor)[0], np.flatnonzero(d0 < 1e-2)[0]
+    f0, f1 = np.flatnonzero(d < 0.8 * floor)[0], np.flatnonzero(d < 1e-2)[0]
+    assert (f1 - f0) < 0.5 * (k1 - k0)
+
+
+def test_a_repulsion_offset_inflates_a_known_point_by_it():
+    """kc / (r - R)^2 along x - c: the as-printed field with kc scaled by r^2 / (r - R)^2."""
+    R = 0.123
+    x = one(BIG, 0.3)[0] + [0.1, -0.05, 0.02]
+    c = x + [0.25, 0.3, 0.05]
+    r = np.linalg.norm(x - c)
+    g = field(BIG, x, [c], FieldParams(speed=4.0, repulsion_offset=R))
+    g_ref = field(BIG, x, [c], FieldParams(speed=4.0, kc=2.5 * r**2 / (r - R) ** 2))
+    np.testing.assert_allclose(g, g_ref, atol=1e-9)
+    assert not np.allclose(g, field(BIG, x, [c], FieldParams(speed=4.0)), atol=1e-3)
+    inside = field(BIG, x, [x + [0.05, 0.0, 0.0]], FieldParams(speed=4.0, repulsion_offset=R))
+    assert np.isfinite(inside).all() and abs(np.linalg.norm(inside) - 4.0) < 1e-9
+
+
+@pytest.mark.parametrize("path", [Line((0.0, 0.0, 1.0), (7.0, 2.0, 1.5)),
+                                  Ellipse(semi_axes=(2.5, 2.5))])
+def test_the_unit_tangent_is_the_tau_tangent_divided_by_its_length(path):
+    """On paths of constant |h'| (a line, a circle), tangent = "unit" with kv is "tau" with
+    kv / |h'|."""
+    L = path.length()
+    rng = np.random.default_rng(5)
+    pts = one(path, 0.4)[0] + rng.uniform(-1.0, 1.0, (20, 3))
+    known = [one(path, 0.6)[0] + [0.1, 0.2, 0.0]]
+    g = field(path, pts, known, FieldParams(speed=2.0, tangent="unit", **FINE))
+    g_ref = field(path, pts, known, FieldParams(speed=2.0, kv=0.1 / L, **FINE))
+    np.testing.assert_allclose(g, g_ref, atol=1e-6)  # length() is numerical
+    assert not np.allclose(g, field(path, pts, known, FieldParams(speed=2.0, **FINE)), atol=1e-3)
+
+
+@pytest.mark.parametrize("kw", [dict(tangent_floor=-0.1), dict(repulsion_offset=-1.0),
+                                dict(tangent_floor=math.nan), dict(tangent="arc")])
+def test_field_options_are_validated(kw):
+    with pytest.raises(ValueError):
+        FieldParams(**kw)
+
+
+def test_field_options_are_read_and_checked_from_a_scenario_field_table():
+    import tomllib
+
+    from tactile_recovery.experiments.fig6 import SCENARIO_DIR
+    from tactile_recovery.experiments.scenario import scenario_from_dict
+    from tactile_recovery.experiments.validate import ConfigError
+
+    d = tomllib.loads((SCENARIO_DIR / "fig6-ellipse.toml").read_text())
+    assert scenario_from_dict(d).field_params.tangent_floor == 0.0  # as printed by default
+    d["field"].update(tangent_floor=0.123, repulsion_offset=0.1, tangent="unit")
+    fp = scenario_from_dict(d).field_params
+    assert (fp.tangent_floor, fp.repulsion_offset, fp.tangent) == (0.123, 0.1, "unit")
+    for key, bad in (("tangent_floor", -1.0), ("repulsion_offset", "x"), ("tangent", "arc")):
+        with pytest.raises(ConfigError, match=key):
+            scenario_from_dict({**d, "field": {**d["field"], key: bad}})

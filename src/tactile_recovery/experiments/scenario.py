@@ -31,7 +31,8 @@ The format, every key optional unless marked (README "Scenario format" lists the
                  "spline" (waypoints, closed) | "polynomial" (coefficients) |
                  "lissajous" (center, amplitude, frequency, phase)
     [field]      speed, kp, kv, kc, samples, newton_steps, integrator, stop_distance,
-                 ramp_accel, tie_fraction, max_accel
+                 ramp_accel, tie_fraction, max_accel, tangent_floor, repulsion_offset,
+                 tangent
     [world]      ground = true, ground_height = 0.0
     [[obstacles]] type = "wall" | "halfspace" | "box" | "cylinder" | "sphere" | "compound",
                  its geometry, and jitter = [dx, dy, dz] (uniform per-trial offset)
@@ -53,7 +54,7 @@ from ..control.cascade import ControllerParams
 from ..control.reflex import AFTER, PRESETS, TRIGGERS, ReflexParams
 from ..estimation.impulse import IMPULSE_MODELS
 from ..estimation.kf import EstimatorParams
-from ..planning.field import INTEGRATORS, FieldParams
+from ..planning.field import INTEGRATORS, TANGENTS, FieldParams
 from ..planning.paths import PATH_TYPES
 from ..sensing.sensors import SensorParams
 from ..math3d import quat_from_euler
@@ -201,6 +202,9 @@ FIELD_SPEC = {
     "ramp_accel": _num(lo=0, hi=1e4, lo_open=True),
     "tie_fraction": _num(lo=0, hi=0.99),
     "max_accel": _num(lo=0, hi=1e4),
+    "tangent_floor": _num(lo=0, hi=1e3),
+    "repulsion_offset": _num(lo=0, hi=1e3),
+    "tangent": lambda v, w: V.choice(v, w, TANGENTS),
 }
 PATH_SPEC = {
     "line": {"start": V.vector, "end": V.vector},

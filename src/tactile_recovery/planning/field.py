@@ -12,7 +12,9 @@
 The singular cases (SPEC section 2), never NaN:
 
 * on the path (``d -> 0``): the bracket is evaluated multiplied by ``d`` (same direction),
-  ``kp (h - x) d + kv h' + d sum_j g_j``, whose limit is the tangent ``kv h'``;
+  ``kp (h - x) d + kv h' + d sum_j g_j``, whose limit is the tangent ``kv h'``; with a
+  ``tangent_floor`` ``d_min > 0`` the tangent term is ``kv / max(d, d_min) h'`` and the
+  bracket is multiplied by ``max(d, d_min)`` instead (finite without a limit);
 * the end of an open path: once the nearest point is ``h(1)`` the tangent term is dropped
   (no spurious equilibrium past the end) and the speed falls linearly over the last
   ``stop_distance`` of path (remaining arc ``(1 - tau) |h'|`` plus the distance to the path),
@@ -45,8 +47,12 @@ from .paths import path_eval, wrap_tau
 
 INTEGRATORS = ("heun", "euler")
 # packed field parameters
-FP_KP, FP_KV, FP_KC, FP_SPEED, FP_SAMPLES, FP_NEWTON, FP_HEUN, FP_STOP, FP_RAMP, FP_TIE, FP_AMAX = range(11)
-FP_SIZE = 11
+TANGENTS = ("tau", "unit")
+(FP_KP, FP_KV, FP_KC, FP_SPEED, FP_SAMPLES, FP_NEWTON, FP_HEUN, FP_STOP, FP_RAMP, FP_TIE, FP_AMAX,
+ FP_FLOOR, FP_OFFSET, FP_UNIT) = range(14)
+FP_SIZE = 14
+#: With a repulsion offset, the gap ``|x - c| - offset`` is floored at this, m.
+MIN_GAP = 1e-3
 
 
 @dataclass
@@ -72,19 +78,34 @@ class FieldParams:
     #: The reference's velocity turns toward the field at most this fast, m/s^2 (its
     #: acceleration is fed forward to the cascade); 0 = at once, Eq. 17 as printed.
     max_accel: float = 8.0
+    #: d_min, m: the tangent term is ``kv / max(d, d_min) h'`` instead of Eq. 15's
+    #: ``kv / d h'``, so a known point on the path can push the reference off it by a finite
+    #: amount; 0 = Eq. 15 as printed (see docs/field.md).
+    tangent_floor: float = 0.0
+    #: R, m: the repulsion of a known point is ``kc / (|x - c| - R)^2`` along ``x - c`` (the
+    #: point inflated by the vehicle's radius: the field steers the centre, the shell touches)
+    #: instead of Eq. 14's ``kc / |x - c|^2``; 0 = as printed (see docs/field.md).
+    repulsion_offset: float = 0.0
+    #: Eq. 15's ``h'``: ``"tau"`` = per unit tau, as printed (its length is the path's
+    #: length, so the tangent term grows with the path); ``"unit"`` = the unit tangent
+    #: ``h' / |h'|`` (per metre of arc: the gains mean the same on any path).
+    tangent: str = "tau"
 
     def __post_init__(self) -> None:
         self.validate()
 
     def validate(self) -> None:
         require_finite(self, "field", positive=("speed", "kp", "kv", "stop_distance", "ramp_accel"),
-                       non_negative=("kc", "tie_fraction", "max_accel"))
+                       non_negative=("kc", "tie_fraction", "max_accel", "tangent_floor",
+                                     "repulsion_offset"))
         for key, lo, hi in (("samples", 2, 100_000), ("newton_steps", 0, 100)):
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not lo <= v <= hi:
                 raise ValueError(f"field.{key}: must be an integer in [{lo}, {hi}], got {v!r}")
         if self.integrator not in INTEGRATORS:
             raise ValueError(f"field.integrator: must be one of {list(INTEGRATORS)}, got {self.integrator!r}")
+        if self.tangent not in TANGENTS:
+            raise ValueError(f"field.tangent: must be one of {list(TANGENTS)}, got {self.tangent!r}")
         if self.tie_fraction >= 1:
             raise ValueError(f"field.tie_fraction: must be in [0, 1), got {self.tie_fraction}")
 
@@ -95,6 +116,8 @@ class FieldParams:
         a[FP_HEUN] = 1.0 if self.integrator == "heun" else 0.0
         a[FP_STOP], a[FP_RAMP], a[FP_TIE], a[FP_AMAX] = (self.stop_distance, self.ramp_accel,
                                                          self.tie_fraction, self.max_accel)
+        a[FP_FLOOR], a[FP_OFFSET] = self.tangent_floor, self.repulsion_offset
+        a[FP_UNIT] = 1.0 if self.tangent == "unit" else 0.0
         return a
 
     def beta(self, h_max: float) -> float:
@@ -163,15 +186,21 @@ def field_eval(path, x, known, n_known, fp, out):
     d1 = np.empty(3)
     d2 = np.empty(3)
     tau = nearest_tau(path, x, int(fp[FP_SAMPLES]), int(fp[FP_NEWTON]), h, d1, d2)
-    kp, kv, kc, tie = fp[FP_KP], fp[FP_KV], fp[FP_KC], fp[FP_TIE]
+    kp, kv, kc, tie, off = fp[FP_KP], fp[FP_KV], fp[FP_KC], fp[FP_TIE], fp[FP_OFFSET]
     r0, r1, r2 = h[0] - x[0], h[1] - x[1], h[2] - x[2]
     d = np.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
     at_end = path[1] == 0.0 and tau >= 1.0
     tangent = 0.0 if at_end else kv
-    # Eq. 15's bracket times d: the same direction, finite on the path
-    b0 = kp * d * r0 + tangent * d1[0]
-    b1 = kp * d * r1 + tangent * d1[1]
-    b2 = kp * d * r2 + tangent * d1[2]
+    if fp[FP_UNIT] != 0.0:  # the unit tangent instead of h' per unit tau
+        hn = np.sqrt(d1[0] * d1[0] + d1[1] * d1[1] + d1[2] * d1[2])
+        if hn > 1e-300:
+            tangent /= hn
+    # Eq. 15's bracket times m = d (or max(d, d_min) with a tangent floor, whose bracket has
+    # kv / max(d, d_min)): the same direction, finite on the path
+    m = max(d, fp[FP_FLOOR])
+    b0 = kp * m * r0 + tangent * d1[0]
+    b1 = kp * m * r1 + tangent * d1[1]
+    b2 = kp * m * r2 + tangent * d1[2]
     bn = np.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
     scale = fp[FP_SPEED]
     if path[1] == 0.0:  # open: slow down over the last stop_distance of path
@@ -191,7 +220,11 @@ def field_eval(path, x, known, n_known, fp, out):
         qn = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
         if qn < 1e-12:
             continue
-        c = kc / (qn * qn * qn)
+        if off > 0.0:  # the point inflated by the vehicle's radius
+            gap = max(qn - off, MIN_GAP)
+            c = kc / (gap * gap * qn)
+        else:
+            c = kc / (qn * qn * qn)
         q0, q1, q2 = c * q0, c * q1, c * q2  # point-source repulsion
         along = q0 * u0 + q1 * u1 + q2 * u2
         g0, g1, g2 = q0 - along * u0, q1 - along * u1, q2 - along * u2  # Eq. 14
@@ -208,9 +241,9 @@ def field_eval(path, x, known, n_known, fp, out):
             g0 += w * e0
             g1 += w * e1
             g2 += w * e2
-        s0 += d * g0
-        s1 += d * g1
-        s2 += d * g2
+        s0 += m * g0
+        s1 += m * g1
+        s2 += m * g2
     sn = np.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
     if sn <= 1e-12 * bn:  # the repulsion cancels the rest: keep the repulsion-free direction
         s0, s1, s2, sn = b0, b1, b2, bn
