@@ -101,3 +101,36 @@ def test_trial_records_carry_both_success_criteria():
     assert all(np.isnan(r["recovery_time"]) for r in recs)
     for r, status in zip(recs, log.status_names):
         assert r["success_paper"] == (status == "completed")
+
+
+def test_level_retreat_backs_off_level_from_a_side_contact_of_a_banked_body():
+    """On the ellipse the first pole is met banked about 18 deg: the touched rods' mean
+    direction has a vertical part, so Eq. 11 climbs or dives; level_retreat drops it."""
+    d = tomllib.loads((SCENARIO.parent / "fig6-ellipse.toml").read_text())
+    d.update(trials=6)
+    d["sim"].update(duration=2.5, log_rate=500)
+    out = {}
+    for level in (False, True):
+        d["reflex"]["level_retreat"] = level
+        sc = scenario_from_dict(d)
+        log = sc.run()
+        assert (log.n_reflex_events >= 1).all()
+        ev = log.reflex_events[:, 0]
+        k = np.array([int(np.argmin(np.abs(log.time - t))) for t in ev[:, 0]])
+        p = log.est_position[k, np.arange(log.n_trials)]
+        out[level] = (ev[:, 1:4], ev[:, 4:7] - p)
+    n_c, dp = out[False]
+    assert np.abs(n_c[:, 2]).max() > 0.05 and np.abs(dp[:, 2]).max() > 0.1  # as printed
+    n_c, dp = out[True]
+    np.testing.assert_allclose(n_c[:, 2], 0.0, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(n_c, axis=1), 1.0, atol=1e-9)
+    np.testing.assert_allclose(dp[:, 2], 0.0, atol=1e-9)  # p_rec at the trigger's altitude
+
+
+def test_level_retreat_must_be_a_boolean():
+    with pytest.raises(ValueError, match="level_retreat"):
+        ReflexParams(level_retreat=1)
+    d = tomllib.loads(SCENARIO.read_text())
+    d["reflex"]["level_retreat"] = "yes"
+    with pytest.raises(ConfigError, match="level_retreat"):
+        scenario_from_dict(d)

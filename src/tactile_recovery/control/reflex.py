@@ -8,7 +8,9 @@ collision speed rather than a velocity the collision jump has begun to reverse) 
 reference, until the vehicle has settled: speed below ``settle_speed`` and
 tilt below ``settle_tilt_deg`` for ``settle_time`` (or ``timeout`` passed). Then the reflex
 ends and is reported (time, touched vertices, contact location); with ``after = "hold"``
-the reference stays at ``p_rec``, with ``"resume"`` control returns to the path.
+the reference stays at ``p_rec``, with ``"resume"`` control returns to the path. With
+``level_retreat`` a side contact (``|n_c,z|`` below its horizontal part) backs off level:
+``n_c`` loses its vertical part (the one reported).
 
 Triggers (SPEC section 2):
 
@@ -58,6 +60,11 @@ class ReflexParams:
     settle_time: float = 0.2
     timeout: float = 3.0
     after: str = "hold"
+    #: A side contact (``n_c`` more horizontal than vertical) backs off level, ``n_c`` with
+    #: its vertical part dropped: a banked body tilts the rods' directions, so a vertical
+    #: surface reads as partly above or below and Eq. 11 would climb or dive (by up to
+    #: ``alpha``, 2 m at 4 m/s). False = Eq. 11 as printed.
+    level_retreat: bool = False
 
     def __post_init__(self) -> None:
         self.validate()
@@ -69,15 +76,18 @@ class ReflexParams:
             raise ValueError(f"reflex.after: {self.after!r} is not one of {list(AFTER)}")
         require_finite(self, "reflex", positive=("accel_threshold", "alpha_gain", "settle_speed",
                                                  "settle_time", "timeout"))
+        if not isinstance(self.level_retreat, (bool, np.bool_)):
+            raise ValueError(f"reflex.level_retreat: must be true or false, got {self.level_retreat!r}")
         if not 0 < self.settle_tilt_deg < 90:
             raise ValueError(f"reflex.settle_tilt_deg: must be in (0, 90), got {self.settle_tilt_deg}")
 
     def as_array(self, dt: float) -> np.ndarray:
         """``[trigger, accel_thr, alpha_gain, settle_speed, cos(settle_tilt), settle_steps,
-        timeout_steps, resume]``."""
+        timeout_steps, resume, level_retreat]``."""
         return np.array([
             TRIGGERS.index(self.trigger), self.accel_threshold, self.alpha_gain,
             self.settle_speed, math.cos(math.radians(self.settle_tilt_deg)),
             max(1, round(self.settle_time / dt)), max(1, round(self.timeout / dt)),
             1.0 if self.after == "resume" else 0.0,
+            1.0 if self.level_retreat else 0.0,
         ])

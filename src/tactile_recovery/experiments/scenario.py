@@ -18,7 +18,7 @@ The format, every key optional unless marked (README "Scenario format" lists the
     preset = "agnostic" | "accelerometer" | "tactile"   (sets estimator.collision_jump and
                  reflex.trigger; keys given in [estimator] / [reflex] still win)
     [reflex]     trigger, accel_threshold, alpha_gain, settle_speed, settle_tilt_deg,
-                 settle_time, timeout, after
+                 settle_time, timeout, after, level_retreat
     [estimator]  enabled, collision_jump, restitution, friction, impulse_model, omega_tau,
                  accel_noise, attitude_noise, rate_noise, position_noise, jump_uncertainty,
                  jump_duration, initial_std, mocap_gate
@@ -189,6 +189,7 @@ REFLEX_SPEC = {
     "settle_time": _num(lo=0, hi=100, lo_open=True),
     "timeout": _num(lo=0, hi=3600, lo_open=True),
     "after": lambda v, w: V.choice(v, w, AFTER),
+    "level_retreat": V.boolean,
 }
 FIELD_SPEC = {
     "speed": _num(lo=0, hi=100, lo_open=True),

@@ -272,6 +272,12 @@ def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, c
                 alpha = rp[2] * np.sqrt(speed_before)
                 for i in range(3):
                     n_c[i] /= nn
+                nh = np.sqrt(n_c[0] * n_c[0] + n_c[1] * n_c[1])
+                if rp[8] != 0.0 and abs(n_c[2]) < nh:  # a side contact backs off level
+                    n_c[0] /= nh
+                    n_c[1] /= nh
+                    n_c[2] = 0.0
+                for i in range(3):
                     p_rec[i] = pc[i] - alpha * n_c[i]
                 reflex_on = True
                 holding = rp[7] == 0.0
