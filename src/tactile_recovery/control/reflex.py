@@ -8,7 +8,9 @@ collision speed rather than a velocity the collision jump has begun to reverse) 
 reference, until the vehicle has settled: speed below ``settle_speed`` and
 tilt below ``settle_tilt_deg`` for ``settle_time`` (or ``timeout`` passed). Then the reflex
 ends and is reported (time, touched vertices, contact location); with ``after = "hold"``
-the reference stays at ``p_rec``, with ``"resume"`` control returns to the path.
+the reference stays at ``p_rec``, with ``"resume"`` control returns to the path. With
+``level_retreat`` a side contact (``|n_c,z|`` below its horizontal part) backs off level:
+``n_c`` loses its vertical part (the one reported).
 
 Triggers (SPEC section 2):
 
@@ -59,6 +61,11 @@ class ReflexParams:
     settle_time: float = 0.2
     timeout: float = 3.0
     after: str = "hold"
+    #: A side contact (``n_c`` more horizontal than vertical) backs off level, ``n_c`` with
+    #: its vertical part dropped: a banked body tilts the rods' directions, so a vertical
+    #: surface reads as partly above or below and Eq. 11 would climb or dive (by up to
+    #: ``alpha``, 2 m at 4 m/s). False = Eq. 11 as printed.
+    level_retreat: bool = False
 
     def __post_init__(self) -> None:
         self.validate()
@@ -70,17 +77,20 @@ class ReflexParams:
             raise ValueError(f"reflex.after: {self.after!r} is not one of {list(AFTER)}")
         require_finite(self, "reflex", positive=("accel_threshold", "alpha_gain", "settle_speed",
                                                  "settle_time", "timeout"))
+        if not isinstance(self.level_retreat, (bool, np.bool_)):
+            raise ValueError(f"reflex.level_retreat: must be true or false, got {self.level_retreat!r}")
         if not 0 < self.settle_tilt_deg < 90:
             raise ValueError(f"reflex.settle_tilt_deg: must be in (0, 90), got {self.settle_tilt_deg}")
 
     def as_array(self, dt: float) -> np.ndarray:
         """``[trigger, accel_thr, alpha_gain, settle_speed, cos(settle_tilt), settle_steps,
-        timeout_steps, resume]``."""
+        timeout_steps, resume, level_retreat]``."""
         return np.array([
             TRIGGERS.index(self.trigger), self.accel_threshold, self.alpha_gain,
             self.settle_speed, math.cos(math.radians(self.settle_tilt_deg)),
             max(1, round(self.settle_time / dt)), max(1, round(self.timeout / dt)),
             1.0 if self.after == "resume" else 0.0,
+            1.0 if self.level_retreat else 0.0,
         ])
 
 
@@ -111,15 +121,23 @@ def accel_excess_direction(Re, accel, thrust_accel, threshold, n_c):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def recovery_point(p, speed, n_c, alpha_gain, p_rec):
+def recovery_point(p, speed, n_c, alpha_gain, level, p_rec):
     """Eq. 11: normalise ``n_c`` in place and set ``p_rec = p - alpha_gain sqrt(speed) n_c``.
-    Returns False (nothing set) when ``n_c`` has no direction."""
+    With ``level`` a side contact (``|n_c,z|`` below its horizontal part) backs off level:
+    ``n_c`` loses its vertical part first. Returns False (nothing set) when ``n_c`` has no
+    direction."""
     nn = np.sqrt(n_c[0] * n_c[0] + n_c[1] * n_c[1] + n_c[2] * n_c[2])
     if nn <= 1e-9:
         return False
     alpha = alpha_gain * np.sqrt(speed)
     for i in range(3):
         n_c[i] /= nn
+    nh = np.sqrt(n_c[0] * n_c[0] + n_c[1] * n_c[1])
+    if level and abs(n_c[2]) < nh:
+        n_c[0] /= nh
+        n_c[1] /= nh
+        n_c[2] = 0.0
+    for i in range(3):
         p_rec[i] = p[i] - alpha * n_c[i]
     return True
 
@@ -186,7 +204,7 @@ class Reflex:
 
     def _start(self, p, speed, Re, touched) -> bool:
         if not recovery_point(np.asarray(p, dtype=float), float(speed), self.n_c,
-                              self.params.alpha_gain, self.p_rec):
+                              self.params.alpha_gain, bool(self.params.level_retreat), self.p_rec):
             return False
         contact_location(np.asarray(p, dtype=float), Re, self._vertices, touched, self._shell,
                          self.n_c, self.location)

@@ -253,7 +253,7 @@ def _run_trial(b, x, status, t_end, n_steps, dt, n_sub, log_every, veh, world, c
                 fire = True
             elif trigger == 2:
                 fire = accel_excess_direction(Re, accel, T_prev / scal[0], rp[1], n_c)
-            if fire and recovery_point(pc, speed_before, n_c, rp[2], p_rec):
+            if fire and recovery_point(pc, speed_before, n_c, rp[2], rp[8] != 0.0, p_rec):
                 reflex_on = True
                 holding = rp[7] == 0.0
                 settle = 0
