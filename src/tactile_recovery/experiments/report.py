@@ -228,13 +228,18 @@ WHY_TABLE2 = {
 }
 
 WHY_FIG6 = (
-    "With the paper's gains (kp 10, kv 0.1, kc 2.5) the field does not keep the shell off a "
-    "known contact point on a path of our size: `h'` is per unit `tau`, so the tangent term "
-    "`kv |h'| / d` grows with the path's length and, being singular at d = 0, swamps the "
-    "repulsion `kc / r^2`; a reference on the path passes a known point a few centimetres "
-    "off, less than the shell's radius, and the vehicle hits the same obstacle again. "
-    "Impacts met banked in a turn flip the vehicle more often than Table 2's level ones. "
-    "The paper does not give its path's size; docs/field.md works this through.")
+    "Every trial that ran out of time, and most of those that ended on the ground, had "
+    "re-collided with an obstacle the field already knew (docs/field.md, \"Failure anatomy\"). "
+    "After a reflex the reference restarts about 2 m back and the path "
+    "leads it straight at the known point; Eq. 14 removes the repulsion's component along the "
+    "direction of travel, so with the paper's gains (kp 10, kv 0.1, kc 2.5) and the tangent term "
+    "`kv |h'| / d` (`h'` per unit `tau`: it grows with the path's length) the reference passes "
+    "the point some 0.2 m off -- less than the shell's radius plus the pole's -- and the vehicle "
+    "hits it again, six to nine times per trial. Each impact, often met banked in a turn, "
+    "carries a few per cent risk of a flip, so many trials end on the ground; the rest run out "
+    "of time. The field options `tangent_floor`, `repulsion_offset` and `tangent = \"unit\"` "
+    "(measured in docs/field.md) do not change this; the paper gives neither its path's size "
+    "nor its obstacles', and we did not tune gains toward its outcome.")
 
 
 def _table2_rows(s: dict) -> tuple[list, list]:
