@@ -164,6 +164,7 @@ def _plot(rows, ctrls, path: Path) -> None:
             rs = sorted((r for r in rows if r["controller"] == c), key=lambda r: r["speed"])
             ax.plot([r["speed"] for r in rs], [100 * r[key] for r in rs], "o-", label=c)
         ax.set_title(title)
+        ax.set_ylim(-5, 105)
         ax.set_xlabel("collision speed [m/s]")
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("trials recovered [%]")
