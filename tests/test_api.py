@@ -105,3 +105,12 @@ def test_reflex_times_out_when_never_settled():
     while not r.step([1.0, 0, 0], [1, 0, 0, 0], 0.002):  # still moving: never settles
         steps += 1
     assert r.outcome == "timeout" and steps + 1 == 50
+
+
+def test_filter_reports_a_gated_pose():
+    f = CollisionAwareFilter(params=EstimatorParams(mocap_gate=50.0))
+    f.reset([0.0, 0.0, 1.0])
+    assert not f.update_pose([0.5, 0.0, 1.0], [1, 0, 0, 0])  # 10 sigma off: rejected
+    assert f.last_nis > 50.0 and f.position[0] == 0.0
+    assert f.update_pose([0.01, 0.0, 1.0], [1, 0, 0, 0])     # accepted: the estimate moves
+    assert 0.0 < f.position[0] <= 0.01

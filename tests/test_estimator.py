@@ -172,9 +172,10 @@ def test_mocap_gate_rejects_position_outliers_only_when_on():
 
     # 0.5 m off with a 5 cm prior: position NIS = 0.5^2 / (0.05^2 + 0.001^2) ~ 100
     xe, P, x0, P0, nis = update(50.0, 0.5)
-    assert nis > 50.0
+    assert nis < -50.0  # rejected: the NIS, negated
     assert np.array_equal(xe, x0) and np.array_equal(P, P0)
     for gate, offset in ((0.0, 0.5), (500.0, 0.5), (50.0, 0.05)):
-        xe, P, x0, P0, _ = update(gate, offset)
+        xe, P, x0, P0, nis = update(gate, offset)
+        assert nis > 0.0
         assert xe[0] > 0.9 * offset  # the pose was used: the estimate moved to it
         assert P[0, 0] < P0[0, 0]

@@ -98,10 +98,9 @@ class CollisionAwareFilter:
         """Motion-capture update on a pose. Returns False when ``params.mocap_gate`` rejected
         it as an outlier (``last_nis`` holds its normalised innovation squared)."""
         z = np.concatenate([_vec(position, 3, "position"), _vec(quaternion, 4, "quaternion")])
-        before = self.x.copy()
-        self.last_nis = float(kf_update_pose(self.x, self.P, z, self._ep, self._S, self._K,
-                                             self._dx))
-        return not np.array_equal(before, self.x) or self._ep[13] <= 0.0
+        nis = float(kf_update_pose(self.x, self.P, z, self._ep, self._S, self._K, self._dx))
+        self.last_nis = abs(nis)
+        return nis >= 0.0
 
     def contact(self, touched, latency_steps: int = 0):
         """A contact event: the ``touched`` vertices (bool, one per vertex) started to fire.

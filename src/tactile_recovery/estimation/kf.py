@@ -211,7 +211,8 @@ def kf_predict(xe, P, a_cmd, w_cmd, kappa, dv, dw_body, ep, dt, T):
 
 @njit(cache=True, error_model="numpy")
 def kf_update_pose(xe, P, z, ep, S, K, dx):
-    """Motion-capture update on ``z = [p (3), q (4)]`` then the reset. Returns the NIS.
+    """Motion-capture update on ``z = [p (3), q (4)]`` then the reset. Returns the NIS,
+    negated when the motion-capture gate rejected the pose (nothing is then changed).
 
     ``S`` (6, 6), ``K`` (12, 6) and ``dx`` (12) are scratch.
     """
@@ -275,7 +276,7 @@ def kf_update_pose(xe, P, z, ep, S, K, dx):
         if i == 2:
             nis_p = nis  # the position block comes first in the Cholesky order
     if ep[13] > 0.0 and nis_p > ep[13]:
-        return nis  # a position outlier: rejected (the pose is not used)
+        return -nis  # a position outlier: rejected (the pose is not used)
     for i in range(N_ERR):
         s = 0.0
         for a in range(6):
