@@ -13,9 +13,10 @@ from pathlib import Path
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "table2-wall.toml"
 
 
-@pytest.fixture(scope="module")
-def flight():
+@pytest.fixture(scope="module", params=[0.0, 0.004], ids=["no-latency", "4ms-latency"])
+def flight(request):
     sc = load_scenario(SCENARIO)  # tactile preset: collision-aware filter, tactile reflex
+    sc.sensors.tactile_latency = request.param
     sc.sim.log_rate = 500  # one row per control step: every input of the filter is logged
     sc.sim.duration = 1.6
     sc.sensors.mocap_position_std = 0.0  # the pose the filter saw = the logged truth
@@ -34,10 +35,12 @@ def test_filter_replays_the_simulators_estimate(flight):
     n = int(round(log.t_end[0] / dt)) - 1
     worst = 0.0
     jumps = []
+    lat = int(round(sc.sensors.tactile_latency / dt))
     for s in range(n):
         if s >= 1 and log.contact_events[s, 0]:
-            touched = log.tactile[s - 1, 0].astype(bool)  # read at the end of the step before
-            jumps.append(f.contact(touched)[0])
+            # read at the end of the step before, delivered lat steps late
+            touched = log.tactile[s - 1 - lat, 0].astype(bool)
+            jumps.append(f.contact(touched, latency_steps=lat)[0])
         if s > 0:
             f.predict(log.acc_cmd[s - 1, 0], log.rate_cmd[s - 1, 0])
         if np.floor(s * per_step) != np.floor((s - 1) * per_step):
@@ -57,7 +60,8 @@ def test_reflex_replays_the_simulators_reflex(flight):
     ev = log.reflex_events[0, 0]
     s = int(round(ev[0] / dt))  # the trigger step
     reflex = Reflex(sc.reflex, sc.vehicle)
-    touched = log.tactile[s - 1, 0].astype(bool)
+    lat = int(round(sc.sensors.tactile_latency / dt))
+    touched = log.tactile[s - 1 - lat, 0].astype(bool)
     speed = np.linalg.norm(log.est_velocity[s - 1, 0])  # the estimate before the news
     assert reflex.trigger_tactile(log.est_position[s, 0], speed, log.est_quaternion[s, 0],
                                   touched)
@@ -105,6 +109,10 @@ def test_reflex_times_out_when_never_settled():
     while not r.step([1.0, 0, 0], [1, 0, 0, 0], 0.002):  # still moving: never settles
         steps += 1
     assert r.outcome == "timeout" and steps + 1 == 50
+    # the loop's count when the timeout is not a whole number of steps: round(0.0029/0.002) = 1
+    r = Reflex(ReflexParams(trigger="tactile", timeout=0.0029))
+    assert r.trigger_tactile([0, 0, 1], 4.0, [1, 0, 0, 0], touched)
+    assert r.step([1.0, 0, 0], [1, 0, 0, 0], 0.002) and r.outcome == "timeout"
 
 
 def test_filter_reports_a_gated_pose():

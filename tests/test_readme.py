@@ -81,7 +81,7 @@ def test_readme_commands_run(tmp_path, monkeypatch):
         if args[0] in ("reproduce", "sweep"):
             args += ["--quiet", "--workers", "1"]
         assert main(args) == 0, " ".join(argv)
-    assert (tmp_path / "results" / "report.html").is_file()
+    assert (tmp_path / "quick" / "report.html").is_file()
     assert (tmp_path / "recovery.gif").stat().st_size > 0
 
 
@@ -98,23 +98,49 @@ def test_readme_documents_every_command_and_option():
         usage = cli[cli.index(f"tactile-recovery {command} "):]
         usage = usage[:usage.find("\ntactile-recovery ", 1) if "\ntactile-recovery " in usage[1:]
                       else None]
-        missing = [o for o in options if o not in usage]
+        missing = [o for o in options if not re.search(rf"{re.escape(o)}(?![\w-])", usage)]
         assert not missing, f"{command}: {missing}"
     assert "--version" in cli
 
 
+def _toml_tables(block: str) -> dict:
+    """The README's annotated TOML split by table header (``[t]``, ``# [t]``, ``[[t]]``):
+    {table: its lines}; the top level is ``""``."""
+    tables, name = {"": []}, ""
+    for line in block.splitlines():
+        m = re.match(r"^(?:# )?\[\[?([a-z_.]+)\]\]?", line)
+        if m:
+            name = m.group(1)
+            tables.setdefault(name, [])
+        else:
+            tables[name].append(line)
+    return {k: "\n".join(v) for k, v in tables.items()}
+
+
+def _has_key(text: str, key: str) -> bool:
+    return re.search(rf"^#?\s*{re.escape(key)}\s*=", text, flags=re.M) is not None
+
+
 def test_readme_documents_every_scenario_and_campaign_key():
     fmt = _section("Scenario format")
+    tables = _toml_tables(re.search(r"```toml\n(.*?)```", fmt, flags=re.S).group(1))
     specs = {"sim": S.SIM_SPEC, "vehicle": S.VEHICLE_SPEC, "contact": S.CONTACT_SPEC,
              "controller": S.CONTROLLER_SPEC, "sensors": S.SENSOR_SPEC,
              "estimator": S.ESTIMATOR_SPEC, "reflex": S.REFLEX_SPEC, "field": S.FIELD_SPEC,
-             "initial": S.INITIAL_SPEC}
-    missing = [f"{table}.{key}" for table, spec in specs.items() for key in spec
-               if not re.search(rf"^#?\s*{re.escape(key)}\s*=", fmt, flags=re.M)]
-    missing += [k for k in S.TOP_KEYS if not re.search(rf"^(# )?\[?\[?{re.escape(k)}\b", fmt,
-                                                       flags=re.M)]
-    missing += [f"path.{kind}" for kind in S.PATH_SPEC if f'"{kind}"' not in fmt]
-    missing += [f"obstacles.{kind}" for kind in S.OBSTACLE_KEYS if f'"{kind}"' not in fmt]
+             "initial": S.INITIAL_SPEC,
+             "reference": ("type", "position", "yaw_deg", "start", "velocity", "speed", "laps",
+                           "max_known"),
+             "world": ("ground", "ground_height")}
+    missing = [f"{t}.{k}" for t, keys in specs.items() for k in keys
+               if not _has_key(tables.get(t, ""), k)]
+    missing += [k for k in S.TOP_KEYS if k not in tables and not _has_key(tables[""], k)
+                and not (k == "preset" and any(_has_key(v, "preset") for v in tables.values()))]
+    path = tables.get("path", "")
+    missing += [f"path.{kind}.{k}" for kind, keys in S.PATH_SPEC.items()
+                for k in (kind, *keys) if not re.search(rf"\b{k}\b", path)]
+    obstacles = "\n".join(f"[{k}]\n{v}" for k, v in tables.items() if k.startswith("obstacles"))
+    missing += [f"obstacles.{kind}.{k}" for kind, keys in S.OBSTACLE_KEYS.items()
+                for k in (kind, *keys) if not re.search(rf"\b{k}\b", obstacles)]
     assert not missing
     camp = _section("Campaign format")
     assert not [k for k in CAMPAIGN_KEYS if not re.search(rf"^\[?{k}\b", camp, flags=re.M)]

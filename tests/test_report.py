@@ -47,6 +47,8 @@ def test_summary_holds_every_experiment_and_the_metadata(report_dir):
     assert {v["trials"] for v in s["experiments"]["fig6"]["scenarios"].values()} == {TRIALS}
     m = s["metadata"]
     assert m["version"] and m["trials"] == TRIALS
+    assert m["command"] == f"tactile-recovery reproduce all --out {report_dir} --trials {TRIALS} " \
+                           "--workers 1 --quiet"
     assert m["wall_s"]["total"] >= m["wall_s"]["table2"] > 0
     assert set(m["seeds"]) >= {"table2 campaign", "fig7 campaign", *SCENARIOS}
     assert m["machine"]["cpus"] >= 1 and m["machine"]["python"]
@@ -132,3 +134,75 @@ def test_html_report_loads_in_headless_chromium(report_dir, tmp_path):
     errors = [e for e in logs if e["level"] in ("SEVERE", "WARNING")]
     assert not errors
     assert "reproduced" in title
+
+
+def _fake_results(fig7_rate=1.0, ellipse=0.0):
+    sp = {"0.5": 1.0, "3.0": 1.0, "8.0": 1.0}
+    t2 = {"success_rate": {"agnostic": {"0.5": 1.0, "3.0": 0.0, "8.0": 0.9},
+                           "accelerometer": sp, "tactile": sp},
+          "hover_rate": {"agnostic": {"0.5": 0.0, "3.0": 0.0, "8.0": 0.0},
+                         "accelerometer": sp, "tactile": sp},
+          "max_speed_all_recovered": {"agnostic": 0.5, "accelerometer": 8.0, "tactile": 8.0},
+          "max_speed_all_hovering": {"agnostic": None, "accelerometer": 8.0, "tactile": 8.0},
+          "trials_per_cell": 3, "seed": 1}
+    f7 = {"success_rate": {"tactile": {"2.3": 1.0, "3.7": fig7_rate}},
+          "hover_rate": {"tactile": {"2.3": 1.0, "3.7": 1.0}},
+          "max_speed_all_recovered": {"tactile": 3.7 if fig7_rate == 1.0 else 2.3},
+          "max_speed_all_hovering": {"tactile": 3.7}, "trials_per_cell": 3, "seed": 7}
+
+    def scen(rate, free):
+        return {"success_rate": rate, "recollision_free_rate": free, "trials": 3,
+                "no_ground_contact_rate": 0.5, "path_completed_rate": rate,
+                "mean_collisions_per_lap": [2.0, None]}
+
+    f6 = {"scenarios": {"fig6-ellipse": scen(ellipse, 0.25), "fig6-concave": scen(1.0, 1.0),
+                        "fig8-prototype": scen(1.0, 0.75)}}
+    meta = {"package": "tactile-recovery", "version": "x", "git_commit": None, "command": None,
+            "trials": 3, "seeds": {"a": 1}, "started": "s", "finished": "f",
+            "wall_s": {"total": 1.0}, "machine": {"platform": "p", "cpus": 2, "memory_gib": 1,
+                                                  "python": "3", "numpy": "n", "scipy": "s",
+                                                  "numba": "b"}}
+    return {"table2": t2, "fig7": f7, "fig6": f6}, meta
+
+
+def test_report_verdicts_follow_the_data(tmp_path):
+    from tactile_recovery.experiments.report import WHY_FIG6, WHY_TABLE2, build_report
+
+    results, meta = _fake_results()
+    md = render_markdown(build_report(results, meta, tmp_path))
+    assert "| accelerometer | 8.0 m/s | 8.0 m/s | 3.0 m/s | differs |" in md
+    assert "| tactile | 8.0 m/s | 8.0 m/s | 8.0 m/s | matches |" in md
+    assert WHY_TABLE2["accelerometer"][:60] in md  # why it differs: said where it differs
+    assert WHY_TABLE2["tactile"][:60] not in md     # and only there
+    assert "every trial recovered and hovered again at every speed" in md
+    assert "| Figure 6 | fig6-ellipse success 0 %; fig6-concave success 100 % | differs |" in md
+    assert WHY_FIG6[:60] in md
+    assert "25 % of the trials touched the cube again" in md  # Figure 8: 1 - 0.75
+    assert "reproduce_all() from Python" in md
+    # a Figure 7 cell short of 100 %, and Figure 6 met: the verdicts turn
+    results, meta = _fake_results(fig7_rate=0.5, ellipse=1.0)
+    md = render_markdown(build_report(results, meta, tmp_path))
+    assert "not every trial recovered and hovered again" in md
+    assert "| Figure 7 | not all recovered | differs |" in md
+    assert "| Figure 6 | fig6-ellipse success 100 %; fig6-concave success 100 % | matches |" in md
+    assert WHY_FIG6[:60] not in md
+
+
+def test_reproduce_fig7_alone_without_animation(tmp_path):
+    out = tmp_path / "f7"
+    assert main(["reproduce", "fig7", "--out", str(out), "--trials", "1", "--workers", "1",
+                 "--quiet", "--no-animation"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["trials_per_cell"] == 1 and s["examples"]["speeds"] == [2.3, 2.6, 3.0, 3.3, 3.7]
+    assert "animation" not in s["examples"] and not (out / "recovery.gif").exists()
+    assert (out / "fig7_flights.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize("experiment", ["all", "fig6", "table2"])
+def test_reproduce_rejects_an_output_it_cannot_create(tmp_path, capsys, experiment):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("x")
+    assert main(["reproduce", experiment, "--out", str(blocker / "sub"), "--trials", "1",
+                 "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("tactile-recovery: error: --out: cannot create") and "\n" not in err

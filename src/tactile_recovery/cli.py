@@ -298,11 +298,7 @@ def cmd_run(args) -> int:
         sc.seed = args.seed
     if args.plot_trial >= sc.trials:
         raise ConfigError(f"--plot-trial: {args.plot_trial} is not a trial (0..{sc.trials - 1})")
-    out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ConfigError(f"--out: cannot create {out}: {exc.strerror}") from None
+    out = _output_folder(args.out)
     t0 = time.perf_counter()
     try:
         log = sc.run()
@@ -342,13 +338,24 @@ def cmd_sweep(args) -> int:
     return 0
 
 
+def _output_folder(path) -> Path:
+    """``--out DIR``: created (with its parents); one line if that is impossible."""
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"--out: cannot create {out}: {exc.strerror or exc}") from None
+    return out
+
+
 def cmd_reproduce(args) -> int:
-    out = Path(args.out)
+    out = _output_folder(args.out)
     if args.experiment == "all":
         from .experiments.report import reproduce_all
 
         summary = reproduce_all(out, trials=args.trials, workers=args.workers,
-                                progress=not args.quiet, animation=not args.no_animation)
+                                progress=not args.quiet, animation=not args.no_animation,
+                                command=" ".join(["tactile-recovery", *args.argv]))
         print(f"wrote {out / 'REPORT.md'}, {out / 'report.html'} and {out / 'summary.json'} "
               f"({summary['metadata']['wall_s']['total']:.0f} s)")
         return 0
@@ -360,19 +367,18 @@ def cmd_reproduce(args) -> int:
         print(f"wrote {out / 'trials.parquet'}, fig6.md, the plots and summary.json "
               f"({summary['wall_s']:.1f} s)")
         return 0
-    from .experiments.table2 import reproduce_table2
-
     if args.experiment == "fig7":
-        from .experiments.report import FIG7_CAMPAIGN, FIG7_PAPER, FIG7_TITLE, fig7_examples
+        from .experiments.report import reproduce_fig7
 
-        summary = reproduce_table2(out, trials=args.trials, workers=args.workers,
-                                   campaign=FIG7_CAMPAIGN, progress=not args.quiet, stem="fig7",
-                                   title=FIG7_TITLE, paper=FIG7_PAPER)
-        fig7_examples(out, animation=not args.no_animation)
+        summary = reproduce_fig7(out, trials=args.trials, workers=args.workers,
+                                 progress=not args.quiet, animation=not args.no_animation)
         print((out / "fig7.md").read_text())
         print(f"wrote {out / 'fig7.csv'}, fig7.md, fig7.png, fig7_flights.png, the example "
-              f"logs{'' if args.no_animation else ', recovery.gif'} and summary.json")
+              f"logs{'' if args.no_animation else ', recovery.gif'} and summary.json "
+              f"({summary['wall_s']:.1f} s)")
         return 0
+    from .experiments.table2 import reproduce_table2
+
     summary = reproduce_table2(out, trials=args.trials, workers=args.workers,
                                progress=not args.quiet)
     print((out / "table2.md").read_text())
@@ -388,6 +394,10 @@ def cmd_animate(args) -> int:
     if out.suffix.lower() not in SUFFIXES:  # before the (slow) loading of the log
         raise ConfigError(f"--out: {out.name}: unknown format "
                           f"{repr(out.suffix) if out.suffix else '(no suffix)'} (allowed: .gif, .mp4)")
+    if out.is_dir():
+        raise ConfigError(f"--out: {out} is a folder; name a .gif or .mp4 file")
+    if not out.parent.is_dir():
+        raise ConfigError(f"--out: folder {out.parent} does not exist")
     log = load_log(args.log)
     src = Path(args.log)
     title = args.title if args.title is not None else (src if src.is_dir() else src.parent).resolve().name
@@ -398,6 +408,8 @@ def cmd_animate(args) -> int:
                        trail=args.trail, lit=args.lit, elev=args.elev, azim=args.azim, title=title)
     except ConfigError as exc:
         raise ConfigError(f"--{exc}") from None  # the messages start with the option's name
+    except OSError as exc:
+        raise ConfigError(f"--out: cannot write {out}: {exc.strerror or exc}") from None
     wall = time.perf_counter() - t0
     print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB) in {wall:.1f} s")
     return 0
@@ -405,7 +417,9 @@ def cmd_animate(args) -> int:
 
 def main(argv=None) -> int:
     parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
+    args.argv = argv  # the command as given (the report records it)
     try:
         return args.func(args)
     except ConfigError as exc:

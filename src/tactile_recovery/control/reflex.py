@@ -200,7 +200,7 @@ class Reflex:
         self.location = np.zeros(3)
         self.outcome = None  # "settled" | "timeout" once a reflex has ended
         self._settle = 0
-        self._elapsed = 0.0
+        self._steps = 0
 
     def _start(self, p, speed, Re, touched) -> bool:
         if not recovery_point(np.asarray(p, dtype=float), float(speed), self.n_c,
@@ -208,7 +208,7 @@ class Reflex:
             return False
         contact_location(np.asarray(p, dtype=float), Re, self._vertices, touched, self._shell,
                          self.n_c, self.location)
-        self.active, self.outcome, self._settle, self._elapsed = True, None, 0, 0.0
+        self.active, self.outcome, self._settle, self._steps = True, None, 0, 0
         return True
 
     def _rot(self, q) -> np.ndarray:
@@ -253,12 +253,13 @@ class Reflex:
         if not self.active:
             return False
         Re = self._rot(q)
-        self._elapsed += dt
+        self._steps += 1
         self._settle = settle_count(np.asarray(v, dtype=float), Re, self.params.settle_speed,
                                     math.cos(math.radians(self.params.settle_tilt_deg)),
                                     self._settle)
+        # the loop's counts (ReflexParams.as_array): steps slow and level, steps in all
         settled = self._settle >= max(1, round(self.params.settle_time / dt))
-        if settled or self._elapsed >= self.params.timeout - 1e-12:
+        if settled or self._steps >= max(1, round(self.params.timeout / dt)):
             self.active = False
             self.outcome = "settled" if settled else "timeout"
             return True

@@ -26,7 +26,9 @@ def _resolve(name_or_path, folder: Path, what: str) -> Path:
     p = Path(name_or_path)
     if p.is_file():
         return p
-    bundled = folder / f"{p.name}.toml" if not p.suffix else folder / p.name
+    if p.is_dir():
+        raise ConfigError(f"{name_or_path}: is a folder, not a {what} file")
+    bundled = folder / (p.name if p.suffix == ".toml" else f"{p.name}.toml")
     if p.parent == Path(".") and bundled.is_file():
         return bundled
     known = ", ".join(names(folder)) or "none"

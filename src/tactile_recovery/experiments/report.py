@@ -53,16 +53,17 @@ def _say(progress: bool, text: str) -> None:
 
 
 def reproduce_all(out_dir, trials: int | None = None, workers: int | None = None,
-                  progress: bool = True, animation: bool = True) -> dict:
+                  progress: bool = True, animation: bool = True, command: str | None = None) -> dict:
     """Run every experiment into ``out_dir`` and write the report; returns the summary.
 
     ``trials``: per campaign cell and per path scenario (default: each one's own, 100).
     Re-running into the same folder resumes the campaigns (their finished chunks are kept).
+    ``command``: the command line to record in the report (the CLI passes its own).
     """
     t0 = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    meta = run_metadata(trials)
+    meta = run_metadata(trials, command)
     walls: dict = {}
     results: dict = {}
 
@@ -74,10 +75,8 @@ def reproduce_all(out_dir, trials: int | None = None, workers: int | None = None
 
     _say(progress, "Figure 7 (the prototype's recovery)")
     t = time.perf_counter()
-    results["fig7"] = reproduce_table2(out / "fig7", trials=trials, workers=workers,
-                                       campaign=FIG7_CAMPAIGN, progress=progress, stem="fig7",
-                                       title=FIG7_TITLE, paper=FIG7_PAPER)
-    results["fig7"]["examples"] = fig7_examples(out / "fig7", animation=animation)
+    results["fig7"] = reproduce_fig7(out / "fig7", trials=trials, workers=workers,
+                                     progress=progress, animation=animation)
     walls["fig7"] = time.perf_counter() - t
 
     _say(progress, "Figures 6 and 8 (path recovery)")
@@ -94,6 +93,21 @@ def reproduce_all(out_dir, trials: int | None = None, workers: int | None = None
     summary = _json_safe({"experiments": results, "metadata": meta})
     (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
     _say(progress, f"done in {meta['wall_s']['total']:.0f} s")
+    return summary
+
+
+def reproduce_fig7(out_dir, trials: int | None = None, workers: int | None = None,
+                   progress: bool = True, animation: bool = True) -> dict:
+    """Figure 7: the prototype campaign tabulated like Table 2, then :func:`fig7_examples`;
+    ``summary.json`` holds both (``"examples"``)."""
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    summary = reproduce_table2(out, trials=trials, workers=workers, campaign=FIG7_CAMPAIGN,
+                               progress=progress, stem="fig7", title=FIG7_TITLE,
+                               paper=FIG7_PAPER)
+    summary["examples"] = fig7_examples(out, animation=animation)
+    summary["wall_s"] = round(time.perf_counter() - t0, 2)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
 
 
@@ -167,7 +181,7 @@ def _memory_gib():
         return None
 
 
-def run_metadata(trials) -> dict:
+def run_metadata(trials, command: str | None = None) -> dict:
     import numba
     import scipy
 
@@ -183,7 +197,7 @@ def run_metadata(trials) -> dict:
     return {
         "package": "tactile-recovery", "version": __version__,
         "git_commit": commit, "git_dirty": dirty,
-        "command": " ".join(["tactile-recovery"] + sys.argv[1:]) if sys.argv else None,
+        "command": command,
         "trials": trials if trials is not None else "default (100 per cell / scenario)",
         "seeds": seeds,
         "started": _now(),
@@ -274,7 +288,7 @@ def build_report(results: dict, meta: dict, out: Path) -> list:
                  ("p", "Bredenbeck, Yang, Hamaza and Mueller, *A Tactile Feedback Approach to Path "
                        "Recovery After High-Speed Impacts for Collision-Resilient Drones*, Drones "
                        "2025, 9, 758. Every figure below was produced by this run "
-                       f"(`{meta.get('command') or 'reproduce_all'}`), finished "
+                       f"(`{meta.get('command') or 'reproduce_all() from Python'}`), finished "
                        f"{meta.get('finished', '')}; each experiment's outcome is set beside the "
                        "paper's, and where they differ we say why.")]
     overview = []
@@ -307,7 +321,8 @@ def build_report(results: dict, meta: dict, out: Path) -> list:
     if s7:
         header, rows = _table2_rows(s7)
         ex = s7.get("examples", {})
-        all_ok = all(v == 1.0 for c in s7["success_rate"].values() for v in c.values())
+        all_ok = all(v == 1.0 for key in ("success_rate", "hover_rate")
+                     for c in s7[key].values() for v in c.values())
         doc += [("h2", "Figure 7: the prototype's recovery"),
                 ("p", f"{s7['trials_per_cell']} trials per speed, campaign seed {s7.get('seed')}: "
                       "the tactile controller with only the two front sensors (the prototype's) "
@@ -315,9 +330,10 @@ def build_report(results: dict, meta: dict, out: Path) -> list:
                       "Paper: five flights of the physical prototype at 2.3-3.7 m/s, all "
                       "recovered, hovering at a stable recovery position."),
                 ("table", header, rows),
-                ("p", "Ours: " + ("every trial recovered at every speed, as in the paper."
-                                  if all_ok else "not every trial recovered (table above); the "
-                                  "paper reports all five of its flights recovered.")),
+                ("p", "Ours: " + ("every trial recovered and hovered again at every speed, as in "
+                                  "the paper." if all_ok else "not every trial recovered and "
+                                  "hovered again (table above); the paper reports all five of "
+                                  "its flights recovered.")),
                 ("img", "fig7/fig7.png", "Success rate against impact speed.")]
         if ex:
             ok = ", ".join(f"{v:.1f} m/s {'recovered' if r else 'failed'}"
@@ -396,7 +412,7 @@ def build_report(results: dict, meta: dict, out: Path) -> list:
                 ["package", f"{m['package']} {m['version']}"],
                 ["git commit", "not a git checkout" if commit is None else
                  commit + (" (with uncommitted changes)" if m.get("git_dirty") else "")],
-                ["command", m.get("command") or ""],
+                ["command", m.get("command") or "reproduce_all() from Python"],
                 ["trials", str(m["trials"])],
                 ["seeds", ", ".join(f"{k} {v}" for k, v in m["seeds"].items())],
                 ["started / finished (UTC)", f"{m['started']} / {m.get('finished', '')}"],

@@ -29,11 +29,13 @@ def plot_recoveries(logs, labels, path, b: int = 0) -> Path:
     import matplotlib.pyplot as plt
 
     fig, (ax_p, ax_v) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    t_last = 0.0
     for log, label in zip(logs, labels):
         axis = approach_axis(log, b)
         hit = np.flatnonzero(log.contact_flags[:, b].max(axis=1) == 1)
         k0 = int(hit[0]) if hit.size else 0
         t = log.time - log.time[k0]
+        t_last = max(t_last, float(t[-1]))
         alive = log.time < log.t_end[b] - 1e-12
         alive[0] = True
         p = (log.position[:, b] - log.position[k0, b]) @ axis
@@ -58,7 +60,7 @@ def plot_recoveries(logs, labels, path, b: int = 0) -> Path:
     ax_p.set_title("Recovery: truth (solid), estimate (dashed), reflex (shaded)")
     for ax in (ax_p, ax_v):
         ax.grid(alpha=0.3)
-    ax_v.set_xlim(-0.5, max(2.0, min(3.0, float(t[-1]))))
+    ax_v.set_xlim(-0.5, max(2.0, min(3.0, t_last)))
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=110)
