@@ -169,6 +169,8 @@ def test_cli_bad_input_is_one_line_and_exit_2(tmp_path, wall, capsys):
     np.savez(tmp_path / "other.npz", a=np.zeros(3))
     (tmp_path / "text.npz").write_text("not a zip\n")
     gif = str(tmp_path / "x.gif")
+    folder = tmp_path / "already.gif"
+    folder.mkdir()
     cases = [
         ([str(tmp_path / "missing.npz"), "--out", gif], "no such file"),
         ([str(tmp_path / "other.npz"), "--out", gif], "not a simulation log"),
@@ -181,6 +183,8 @@ def test_cli_bad_input_is_one_line_and_exit_2(tmp_path, wall, capsys):
         ([log, "--out", gif, "--size", "640"], "--size"),
         ([log, "--out", str(tmp_path / "x.mp4"), "--size", "321x240"], "even width and height"),
         ([log, "--out", str(tmp_path / "nodir" / "x.gif")], "does not exist"),
+        ([log, "--out", str(tmp_path)], "unknown format"),
+        ([log, "--out", str(folder)], "is a folder"),
     ]
     for args, fragment in cases:
         rc, cap = _run(["animate", *args], capsys)
