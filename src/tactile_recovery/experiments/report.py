@@ -32,9 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .bundled import CAMPAIGN_DIR, scenario_path
+from .bundled import CAMPAIGN_DIR
 from .fig6 import PAPER as FIG6_PAPER
-from .fig6 import SCENARIOS as FIG6_SCENARIOS
 from .fig6 import _json_safe, reproduce_fig6
 from .table2 import CONTROLLERS, PAPER_MAX_SPEED, reproduce_table2
 
@@ -84,6 +83,10 @@ def reproduce_all(out_dir, trials: int | None = None, workers: int | None = None
     results["fig6"] = reproduce_fig6(out / "fig6", trials=trials)
     walls["fig6"] = time.perf_counter() - t
 
+    # the seeds the experiments ran with, as their summaries report them
+    meta["seeds"] = {"table2 campaign": results["table2"]["seed"],
+                     "fig7 campaign": results["fig7"]["seed"],
+                     **{n: s["seed"] for n, s in results["fig6"]["scenarios"].items()}}
     meta["wall_s"] = {k: round(v, 1) for k, v in walls.items()}
     meta["wall_s"]["total"] = round(time.perf_counter() - t0, 1)
     meta["finished"] = _now()
@@ -122,7 +125,7 @@ def fig7_examples(out: Path, animation: bool = True) -> dict:
     from .scenario import scenario_from_dict
 
     camp = load_campaign(FIG7_CAMPAIGN)
-    logs, speeds, recovered = [], [], []
+    logs, speeds, recovered, t_hits = [], [], [], []
     for cell in camp.cells:
         sc = scenario_from_dict(copy.deepcopy(cell.document), cell.where)
         log = sc.run(1)
@@ -132,25 +135,22 @@ def fig7_examples(out: Path, animation: bool = True) -> dict:
         log.save(folder / "log.npz")
         logs.append(log)
         speeds.append(speed)
-        recovered.append(bool(campaign_records(log, sc)[0]["success_paper"]))
+        rec = campaign_records(log, sc)[0]
+        recovered.append(bool(rec["success_paper"]))
+        t_hits.append(0.0 if np.isnan(rec["first_contact_time"]) else rec["first_contact_time"])
     plot_recoveries(logs, [f"{s:.1f} m/s" for s in speeds], out / "fig7_flights.png")
     result = {"speeds": speeds, "recovered": recovered, "plot": "fig7_flights.png"}
     if animation:
         from ..viz.animate import animate
 
         k = int(np.argmax(speeds))
-        t_hit = _first_contact_time(logs[k])
+        t_hit = t_hits[k]
         start = max(0.0, t_hit + ANIMATION_WINDOW[0])
         end = min(float(logs[k].time[-1]), t_hit + ANIMATION_WINDOW[1])
         animate(logs[k], out / "recovery.gif", trial=0, start=start, end=end, camera="fit")
         result.update(animation="recovery.gif", animation_speed=speeds[k],
                       animation_window=[round(start, 3), round(end, 3)])
     return result
-
-
-def _first_contact_time(log, b: int = 0) -> float:
-    hit = np.flatnonzero(log.contact_flags[:, b].max(axis=1) == 1)
-    return float(log.time[hit[0]]) if hit.size else 0.0
 
 
 # --- metadata -----------------------------------------------------------------------------
@@ -186,20 +186,13 @@ def run_metadata(trials, command: str | None = None) -> dict:
     import scipy
 
     from .. import __version__
-    from .campaign import load_campaign
-    from .scenario import load_scenario
 
     commit, dirty = git_commit()
-    seeds = {"table2 campaign": load_campaign(CAMPAIGN_DIR / "table2.toml").seed,
-             "fig7 campaign": load_campaign(FIG7_CAMPAIGN).seed}
-    for name in FIG6_SCENARIOS:
-        seeds[name] = load_scenario(scenario_path(name)).seed
     return {
         "package": "tactile-recovery", "version": __version__,
         "git_commit": commit, "git_dirty": dirty,
         "command": command,
         "trials": trials if trials is not None else "default (100 per cell / scenario)",
-        "seeds": seeds,
         "started": _now(),
         "machine": {"platform": platform.platform(), "machine": platform.machine(),
                     "processor": platform.processor() or None, "cpus": os.cpu_count(),

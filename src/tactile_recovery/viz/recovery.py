@@ -7,14 +7,19 @@ from pathlib import Path
 
 import numpy as np
 
-from .plots import reflex_spans
+from .plots import _alive, reflex_spans
+
+
+def _first_contact_row(log, b: int) -> int:
+    """The first log row with an obstacle contact of trial ``b`` (0 if there is none)."""
+    hit = np.flatnonzero((log.contact_flags[:, b] == 1).any(axis=1))
+    return int(hit[0]) if hit.size else 0
 
 
 def approach_axis(log, b: int = 0) -> np.ndarray:
     """The unit horizontal direction of flight before the first contact (else the x axis)."""
     v = log.velocity[:, b]
-    hit = np.flatnonzero(log.contact_flags[:, b].max(axis=1) == 1)
-    k = max(int(hit[0]) - 1, 0) if hit.size else 0
+    k = max(_first_contact_row(log, b) - 1, 0)
     h = np.array([v[k, 0], v[k, 1], 0.0])
     n = np.linalg.norm(h)
     return h / n if n > 1e-6 else np.array([1.0, 0.0, 0.0])
@@ -32,12 +37,10 @@ def plot_recoveries(logs, labels, path, b: int = 0) -> Path:
     t_last = 0.0
     for log, label in zip(logs, labels):
         axis = approach_axis(log, b)
-        hit = np.flatnonzero(log.contact_flags[:, b].max(axis=1) == 1)
-        k0 = int(hit[0]) if hit.size else 0
+        k0 = _first_contact_row(log, b)
         t = log.time - log.time[k0]
         t_last = max(t_last, float(t[-1]))
-        alive = log.time < log.t_end[b] - 1e-12
-        alive[0] = True
+        alive = _alive(log, b)
         p = (log.position[:, b] - log.position[k0, b]) @ axis
         pe = (log.est_position[:, b] - log.position[k0, b]) @ axis
         v = log.velocity[:, b] @ axis
