@@ -770,7 +770,7 @@ def test_field_options_are_read_and_checked_from_a_scenario_field_table():
 
     from tactile_recovery.experiments.bundled import SCENARIO_DIR
     from tactile_recovery.experiments.scenario import scenario_from_dict
-    from tactile_recovery.experiments.validate import ConfigError
+    from tactile_recovery.errors import ConfigError
 
     d = tomllib.loads((SCENARIO_DIR / "fig6-ellipse.toml").read_text())
     assert scenario_from_dict(d).field_params.tangent_floor == 0.0  # as printed by default

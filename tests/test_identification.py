@@ -18,7 +18,7 @@ from tactile_recovery.estimation.identification import (
     write_parquet,
 )
 from tactile_recovery.estimation.impulse import impulse_batch
-from tactile_recovery.experiments.validate import ConfigError
+from tactile_recovery.errors import ConfigError
 from tactile_recovery.math3d import rotmat
 
 VEH = VehicleParams()

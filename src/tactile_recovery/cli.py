@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 from . import __version__
-from .experiments.validate import ConfigError
+from .errors import ConfigError
 
 EXIT_BAD_INPUT = 2
 

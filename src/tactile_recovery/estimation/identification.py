@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from ..contact.model import ContactParams
-from ..experiments.validate import ConfigError
+from ..errors import ConfigError
 from ..math3d import GRAVITY, quat_from_euler, rotmat
 from ..vehicle.params import VehicleParams
 from .impulse import IMPULSE_MODELS, impulse_batch
@@ -208,7 +208,7 @@ def _one_line(text: str) -> str:
 def read_collisions(path) -> dict:
     """Read and check a dataset written by :func:`write_parquet` (or by your own tools).
 
-    Raises :class:`~tactile_recovery.experiments.validate.ConfigError` with one line naming
+    Raises :class:`~tactile_recovery.errors.ConfigError` with one line naming
     the file (and the column) when the file is missing, is not Parquet, lacks a column of
     :data:`COLUMNS`, has a non-numeric column, is empty, or holds NaN/inf.
     """

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .validate import ConfigError
+from ..errors import ConfigError
 
 PACKAGE_DIR = Path(__file__).resolve().parents[1]
 SCENARIO_DIR = PACKAGE_DIR / "scenarios"

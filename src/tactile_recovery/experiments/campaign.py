@@ -43,8 +43,8 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from . import validate as V
-from .validate import ConfigError
+from .. import validate as V
+from ..errors import ConfigError
 
 if sys.version_info >= (3, 11):
     import tomllib

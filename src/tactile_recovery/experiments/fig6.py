@@ -61,7 +61,7 @@ def run_scenario(name_or_path, out: Path, trials: int | None = None):
     p = scenario_path(name_or_path)
     sc = load_scenario(p)
     if sc.reference.get("type") != "path":
-        from .validate import ConfigError
+        from ..errors import ConfigError
 
         raise ConfigError(f"{p}: reference.type: reproduce fig6 needs a path scenario")
     n = trials or 100

@@ -60,8 +60,8 @@ from ..math3d import quat_from_euler
 from ..simulation.simulator import SimLog, SimOptions, hover_state, simulate
 from ..vehicle.params import VehicleParams, vehicle_preset
 from ..world.obstacles import Box, Compound, Cylinder, HalfSpace, Sphere, World, rotation_zyx
-from . import validate as V
-from .validate import ConfigError
+from .. import validate as V
+from ..errors import ConfigError
 
 if sys.version_info >= (3, 11):
     import tomllib

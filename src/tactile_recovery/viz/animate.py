@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..experiments.validate import ConfigError
+from ..errors import ConfigError
 from ..math3d import rotmat
 from ..world.sdf import KIND_BOX, KIND_CYLINDER, KIND_HALFSPACE, KIND_SPHERE
 
@@ -83,7 +83,7 @@ def animate(
     (``"contact"``, the log's ``contact_flags``) or on its touch sensor's signal
     (``"tactile"``). ``elev``/``azim``: camera angles, degrees (``azim`` by default looks
     along the window's direction of travel from behind and to the right). Bad arguments raise
-    :class:`~tactile_recovery.experiments.validate.ConfigError` (a ``ValueError``).
+    :class:`~tactile_recovery.errors.ConfigError` (a ``ValueError``).
     """
     from ..simulation.simulator import SimLog
 

@@ -1,4 +1,7 @@
-"""Small typed readers for TOML tables: every failure names the key and what was allowed."""
+"""Small typed readers for TOML values: every failure names the key and what was allowed.
+
+The bottom of the package (beside :mod:`.errors`): parameter declarations and the scenario
+and campaign readers all use them."""
 
 from __future__ import annotations
 
@@ -6,9 +9,10 @@ import math
 from collections.abc import Iterable
 from typing import Any
 
+from .errors import ConfigError
 
-class ConfigError(ValueError):
-    """A scenario or campaign file is malformed; the message is one line naming the key."""
+__all__ = ["ConfigError", "boolean", "check_keys", "choice", "get_table", "matrix", "number",
+           "vector"]
 
 
 def _is_number(v: Any) -> bool:
