@@ -10,7 +10,8 @@ the collision-aware filter's estimate) for 2 s of simulated time. One drone-step
 2 ms control step with its 4 physics substeps. Prints a table and, last, one line of JSON:
 {"drone_steps_per_s": {"1": ..., "100": ..., ...}, "drone_steps_per_s_filter": ..., ...,
 "drone_steps_per_s_field": ... (filter + reflex + the path as a vector field),
-"control_cycle_us": ...}.
+"drone_steps_per_s_batch_step": ... (filter + reflex, the batch advanced one control step
+per call: simulation.Batch), "control_cycle_us": ...}.
 
     python benchmarks/bench_sim.py [--repeat 3] [--duration 2.0]
 """
@@ -29,6 +30,11 @@ from tactile_recovery import HalfSpace, SimOptions, VehicleParams, World, hover_
 from tactile_recovery.control.reflex import ReflexParams
 from tactile_recovery.estimation.kf import EstimatorParams
 from tactile_recovery.planning import FieldParams, Line
+
+try:  # a batch stepped from Python (absent before the loop was split into stages)
+    from tactile_recovery.simulation import Batch
+except ImportError:  # pragma: no cover
+    Batch = None
 
 BATCHES = (1, 100, 1000, 4800)
 
@@ -63,7 +69,7 @@ def control_cycle_us(n: int = 200_000) -> float:
 
     @njit(cache=False, error_model="numpy")
     def cycles(n, xe, P, ep, cpar, veh, path, known, fp, dt, z):
-        scal, inertia, inertia_inv, alloc_inv, fmin, fmax, vertices, rod_dirs = veh
+        mass, inertia, inertia_inv, alloc_inv, fmin, fmax, vertices, rod_dirs = veh
         T12 = np.empty((N_ERR, N_ERR))
         S6 = np.empty((6, 6))
         K6 = np.empty((N_ERR, 6))
@@ -87,8 +93,9 @@ def control_cycle_us(n: int = 200_000) -> float:
             active[1] = contact
             if contact:
                 quat_to_rotmat(xe[6:10], R)
-                predict_impulse(xe[3:6], xe[10:13], R, active, vertices, rod_dirs, scal[0],
-                                inertia_inv, ep[1], ep[2], ep[3] != 0.0, dv, dw)
+                predict_impulse(xe[3:6], xe[10:13], R, active, vertices, rod_dirs, mass,
+                                inertia_inv, ep.restitution, ep.friction, ep.simultaneous, dv,
+                                dw)
             kf_predict(xe, P, acc, rate, contact, dv, dw, ep, dt, T12)
             kf_update_pose(xe, P, z, ep, S6, K6, dx)
             e2 = accel[0] ** 2 + accel[1] ** 2 + (accel[2] - 9.81) ** 2  # trigger checks
@@ -97,7 +104,7 @@ def control_cycle_us(n: int = 200_000) -> float:
             cap = reference_step(path, known, 2, fp, dt, p_des, v_des, yaw, cap, a_ff, g1, g2, gm)
             quat_to_rotmat(xe[6:10], R)
             cascade_control(xe[0:3], xe[3:6], R, xe[10:13], p_des, v_des, a_ff, yaw[0], cpar,
-                            scal[0], inertia, alloc_inv, fmin, fmax, acc, rate, fcmd)
+                            mass, inertia, alloc_inv, fmin, fmax, acc, rate, fcmd)
         return fired
 
     veh = VehicleParams()
@@ -108,12 +115,12 @@ def control_cycle_us(n: int = 200_000) -> float:
     xe[0:3] = (0.0, 0.1, 1.0)
     xe[6] = 1.0
     P = est.initial_covariance()
-    args = (xe, P, est.as_array(dt, SensorParams()),
-            ControllerParams().as_array(veh.motor_time_constant + dt / 2),
-            (va.scalars(), va.inertia, va.inertia_inv, va.alloc_inv, va.thrust_min, va.thrust_max,
+    args = (xe, P, est.record(dt, SensorParams()),
+            ControllerParams().record(veh.motor_time_constant + dt / 2),
+            (va.mass, va.inertia, va.inertia_inv, va.alloc_inv, va.thrust_min, va.thrust_max,
              va.vertices, va.rod_dirs),
             Line((0.0, 0.0, 1.0), (20.0, 0.0, 1.0)).pack(),
-            np.array([[3.0, 0.1, 1.0], [6.0, -0.1, 1.2]]), FieldParams(speed=4.0).as_array(), dt,
+            np.array([[3.0, 0.1, 1.0], [6.0, -0.1, 1.2]]), FieldParams(speed=4.0).record(), dt,
             np.array([0.0, 0.1, 1.0, 1.0, 0.0, 0.0, 0.0]))
     cycles(10, *[a.copy() if isinstance(a, np.ndarray) else a for a in args])  # compile
     t = time.perf_counter()
@@ -167,6 +174,24 @@ def main() -> None:
         filter_ns[str(B)] = round((best["filter"] - best["truth"]) / steps * 1e9 * cores)
         print(f"{B:>7} {rates[str(B)]:>16,} {rates_filter[str(B)]:>17,} "
               f"{rates_reflex[str(B)]:>18,} {rates_field[str(B)]:>17,} {filter_ns[str(B)]:>15,}")
+    # the same flights (filter + reflex) advanced one control step at a time for the whole
+    # batch (simulation.Batch: an environment's loop), against the whole-trial kernel above
+    rates_step = {}
+    if Batch is not None:
+        for B in (100, 1000):
+            veh, x0, ref, world = make_batch(B)
+            kw = dict(options=opts, estimator=EstimatorParams(), reflex=ReflexParams(trigger="tactile"))
+            Batch(x0[:1], ref[:1], veh, world, **kw).step(2)  # compile
+            best = np.inf
+            for _ in range(args.repeat):
+                t = time.perf_counter()
+                batch = Batch(x0, ref, veh, world, **kw)
+                batch.step(opts.n_steps)
+                best = min(best, time.perf_counter() - t)
+            rates_step[str(B)] = round(B * opts.n_steps / best)
+            print(f"{B:>7} trials stepped one control step at a time (Batch.step, filter + "
+                  f"reflex): {rates_step[str(B)]:,} steps/s "
+                  f"({rates_step[str(B)] / rates_reflex[str(B)]:.2f} x the whole-trial kernel)")
     cycle = control_cycle_us()
     print(f"one control cycle of one drone (filter, jump, trigger, nearest point, field, "
           f"cascade; no physics): {cycle:.2f} us")
@@ -174,7 +199,9 @@ def main() -> None:
           f"{os.cpu_count()} cores, {platform.processor() or platform.machine()}")
     print(json.dumps({"drone_steps_per_s": rates, "drone_steps_per_s_filter": rates_filter,
                       "drone_steps_per_s_filter_reflex": rates_reflex,
-                      "drone_steps_per_s_field": rates_field, "control_cycle_us": round(cycle, 3),
+                      "drone_steps_per_s_field": rates_field,
+                      "drone_steps_per_s_batch_step": rates_step,
+                      "control_cycle_us": round(cycle, 3),
                       "filter_core_ns_per_drone_step": filter_ns, "warmup_s": round(warmup, 2),
                       "substeps": opts.substeps, "dt": opts.dt}))
 

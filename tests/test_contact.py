@@ -33,7 +33,7 @@ vel = st.tuples(*[st.floats(-10, 10)] * 3)
 def test_kelvin_voigt_force_never_pulls_and_friction_opposes_slip(depth, n, v):
     n = np.asarray(n) / np.linalg.norm(n)
     v = np.asarray(v)
-    f = np.array(vertex_contact_force(depth, *n, *v, CP.as_array()))
+    f = np.array(vertex_contact_force(depth, *n, *v, CP.record()))
     fn = f @ n
     assert fn >= 0.0
     ft = f - fn * n
@@ -44,11 +44,11 @@ def test_kelvin_voigt_force_never_pulls_and_friction_opposes_slip(depth, n, v):
 
 def test_printed_damping_can_pull_while_separating():
     """The paper's printed Eq. 29 subtracts |v.n| even when separating: it can pull."""
-    printed = ContactParams(damping_model="printed").as_array()
+    printed = ContactParams(damping_model="printed").record()
     # shallow penetration, separating fast (v along +n)
     f = vertex_contact_force(0.001, 0.0, 0.0, 1.0, 0.0, 0.0, 3.0, printed)
     assert f[2] < 0
-    f_kv = vertex_contact_force(0.001, 0.0, 0.0, 1.0, 0.0, 0.0, 3.0, CP.as_array())
+    f_kv = vertex_contact_force(0.001, 0.0, 0.0, 1.0, 0.0, 0.0, 3.0, CP.record())
     assert f_kv[2] == 0.0
 
 

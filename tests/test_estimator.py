@@ -160,7 +160,7 @@ def test_mocap_gate_rejects_position_outliers_only_when_on():
 
     def update(gate, offset):
         est = EstimatorParams(mocap_gate=gate)
-        ep = est.as_array(0.002, SensorParams())
+        ep = est.record(0.002, SensorParams())
         xe = np.zeros(EST_SIZE)
         xe[6] = 1.0
         P = est.initial_covariance()

@@ -124,10 +124,7 @@ def _has_key(text: str, key: str) -> bool:
 def test_readme_documents_every_scenario_and_campaign_key():
     fmt = _section("Scenario format")
     tables = _toml_tables(re.search(r"```toml\n(.*?)```", fmt, flags=re.S).group(1))
-    specs = {"sim": S.SIM_SPEC, "vehicle": S.VEHICLE_SPEC, "contact": S.CONTACT_SPEC,
-             "controller": S.CONTROLLER_SPEC, "sensors": S.SENSOR_SPEC,
-             "estimator": S.ESTIMATOR_SPEC, "reflex": S.REFLEX_SPEC, "field": S.FIELD_SPEC,
-             "initial": S.INITIAL_SPEC,
+    specs = {**S.EXTRA_KEYS, "initial": S.INITIAL_SPEC,
              "reference": ("type", "position", "yaw_deg", "start", "velocity", "speed", "laps",
                            "max_known"),
              "world": ("ground", "ground_height")}
@@ -144,6 +141,19 @@ def test_readme_documents_every_scenario_and_campaign_key():
     assert not missing
     camp = _section("Campaign format")
     assert not [k for k in CAMPAIGN_KEYS if not re.search(rf"^\[?{k}\b", camp, flags=re.M)]
+
+
+def test_readme_key_tables_are_the_declarations():
+    """Each parameter block's README table is the one its declarations generate (every key
+    with its default, unit and range); ``python scripts/readme_keys.py`` rewrites them."""
+    assert S.readme_key_tables(TEXT) == TEXT, "README key tables are stale: run scripts/readme_keys.py"
+    fmt = _section("Scenario format")
+    for name, cls in S.BLOCKS.items():
+        table = fmt[fmt.index(f"<!-- keys:{name} -->"):fmt.index(f"<!-- /keys:{name} -->")]
+        for key, p in cls.PARAMS.items():
+            if p.toml:
+                row = next(r for r in table.splitlines() if r.startswith(f"| `{key}` |"))
+                assert p.range().replace("|", "\\|") in row, (name, key)
 
 
 def test_readme_names_the_two_setup_commands():

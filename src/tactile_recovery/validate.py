@@ -34,8 +34,8 @@ def get_table(d: dict, key: str, where: str) -> dict:
 
 
 def number(v: Any, where: str, lo: float = -math.inf, hi: float = math.inf,
-           lo_open: bool = False, integer: bool = False) -> float:
-    """A finite number in ``[lo, hi]`` (``(lo, hi]`` when ``lo_open``)."""
+           lo_open: bool = False, integer: bool = False, hi_open: bool = False) -> float:
+    """A finite number in ``[lo, hi]`` (an end open when ``lo_open`` / ``hi_open``)."""
     if integer:
         if not isinstance(v, int) or isinstance(v, bool):
             raise ConfigError(f"{where}: expected an integer, got {v!r}")
@@ -44,9 +44,11 @@ def number(v: Any, where: str, lo: float = -math.inf, hi: float = math.inf,
     if not math.isfinite(v):
         raise ConfigError(f"{where}: must be finite, got {v!r}")
     below = v <= lo if lo_open else v < lo
-    if below or v > hi:
+    above = v >= hi if hi_open else v > hi
+    if below or above:
         left = "(" if lo_open else "["
-        raise ConfigError(f"{where}: {v!r} is out of range {left}{lo:g}, {hi:g}]")
+        right = ")" if hi_open else "]"
+        raise ConfigError(f"{where}: {v!r} is out of range {left}{lo:g}, {hi:g}{right}")
     return int(v) if integer else float(v)
 
 

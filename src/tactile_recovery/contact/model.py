@@ -20,55 +20,44 @@ depend on speed); ``docs/contact.md`` lists the measured figures.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
-from .._checks import require_finite
+from ..parameters import block, param, record
 from ..world.sdf import KIND_NONE, primitive_sdf
 
 DAMPING_MODELS = ("kelvin-voigt", "printed")
 
 
-@dataclass
+@block("contact")
 class ContactParams:
     """Per-vertex penalty contact parameters (SI units)."""
 
-    #: Normal stiffness per vertex, N/m.
-    stiffness: float = 7000.0
-    #: Normal damping per vertex, N s/m.
-    damping: float = 5.0
-    #: Coulomb friction coefficient between vertex and obstacle.
-    friction: float = 0.1
-    #: Slip speed (m/s) over which friction ramps up to its Coulomb value (tanh).
-    slip_velocity: float = 0.01
-    #: "kelvin-voigt" (one-sided, SPEC) or "printed" (the paper's Eq. 29 as printed).
-    damping_model: str = "kelvin-voigt"
+    stiffness: float = param(7000.0, "N/m", "normal stiffness per vertex",
+                             lo=0, hi=1e9, lo_open=True)
+    damping: float = param(5.0, "N s/m", "normal damping per vertex", lo=0, hi=1e7)
+    friction: float = param(0.1, "", "Coulomb friction coefficient, vertex on obstacle",
+                            lo=0, hi=10)
+    slip_velocity: float = param(0.01, "m/s", "slip speed over which friction ramps up to "
+                                 "its Coulomb value (tanh)", lo=0, hi=100, lo_open=True)
+    damping_model: str = param("kelvin-voigt", "", "one-sided Kelvin-Voigt, or the paper's "
+                               "Eq. 29 as printed (it can pull)", kind="choice",
+                               choices=DAMPING_MODELS)
 
-    def __post_init__(self) -> None:
-        self.validate()
-
-    def validate(self) -> None:
-        require_finite(self, "contact", positive=("stiffness", "slip_velocity"),
-                       non_negative=("damping", "friction"))
-        if self.damping_model not in DAMPING_MODELS:
-            raise ValueError(
-                f"contact.damping_model: {self.damping_model!r} is not one of {list(DAMPING_MODELS)}"
-            )
-
-    def as_array(self) -> np.ndarray:
-        """``[k, c, mu, v_eps, printed]`` as the kernels read it."""
-        printed = 1.0 if self.damping_model == "printed" else 0.0
-        return np.array([self.stiffness, self.damping, self.friction, self.slip_velocity, printed])
+    def record(self) -> np.record:
+        """What the contact kernels read."""
+        return record(stiffness=self.stiffness, damping=self.damping, friction=self.friction,
+                      slip_velocity=self.slip_velocity,
+                      printed=self.damping_model == "printed")
 
 
 @njit(cache=True, error_model="numpy", inline="always")
 def vertex_contact_force(depth, n0, n1, n2, v0, v1, v2, cp):
     """Contact force ``(fx, fy, fz)`` on one vertex penetrating ``depth > 0`` (Eqs. 28-30)."""
-    k, c, mu, v_eps, printed = cp[0], cp[1], cp[2], cp[3], cp[4]
+    k, c, mu, v_eps = cp.stiffness, cp.damping, cp.friction, cp.slip_velocity
     vn = v0 * n0 + v1 * n1 + v2 * n2
-    if printed != 0.0:
+    if cp.printed:
         fn = k * depth - c * abs(vn)  # Eq. 29 as printed
     else:
         fn = max(0.0, k * depth - c * vn)  # Eq. 29, one-sided Kelvin-Voigt

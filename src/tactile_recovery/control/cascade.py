@@ -21,63 +21,62 @@ tracked by a rate controller"), with SPEC section 3's gains:
    collective thrust fits it; the collective is shifted as little as possible to make
    room; yaw gets whatever headroom is left.
 
-The controller reads whatever state it is given (ground truth for now).
+The controller reads whatever state it is given: the filter's estimate in the simulator
+(the truth when the estimator is off), the gyroscope for the rates.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-
 import numpy as np
 from numba import njit
 
-from .._checks import require_finite
+from ..math3d import GRAVITY
+from ..parameters import block, param, record
 
 
-@dataclass
+#: The controllers ``controller.type`` selects (the contract: docs/extending.md).
+CONTROLLERS = ("cascade", "rates")
+
+
+@block("controller")
 class ControllerParams:
-    """Gains and limits of the cascade (SPEC section 3 defaults)."""
+    """Gains and limits of the cascade (the paper's cascade with the Mueller-lab gains of
+    this vehicle family; docs/deviations.md)."""
 
-    position_wn: float = 2.0
-    position_zeta: float = 0.7
-    attitude_tau: float = 0.08
-    yaw_tau: float = 0.3
-    rate_tau: tuple = (0.04, 0.04, 0.14)
-    max_tilt_deg: float = 60.0
-    #: Largest commanded body rate per axis group (roll/pitch norm, yaw), rad/s.
-    max_rate: float = 20.0
-    #: Lowest vertical part of the thrust direction, m/s^2 (keeps the direction defined).
-    min_vertical_accel: float = 1.0
-    #: How far ahead (s) the roll/pitch torque is turned for a body spinning in yaw; None:
-    #: the vehicle's motor time constant plus half a control step (the command's delay).
-    torque_lead: float | None = None
+    type: str = param("cascade", "", "the controller: the cascade (position, attitude, "
+                      "rates), or \"rates\": thrust and body rates given from outside "
+                      "(Batch.command), flown by the cascade's rate loop", kind="choice",
+                      choices=CONTROLLERS)
+    position_wn: float = param(2.0, "rad/s", "position loop natural frequency",
+                               lo=0, hi=100, lo_open=True)
+    position_zeta: float = param(0.7, "", "position loop damping ratio",
+                                 lo=0, hi=10, lo_open=True)
+    attitude_tau: float = param(0.08, "s", "reduced-attitude (tilt) time constant",
+                                lo=0, hi=10, lo_open=True)
+    yaw_tau: float = param(0.3, "s", "yaw time constant", lo=0, hi=100, lo_open=True)
+    rate_tau: tuple = param((0.04, 0.04, 0.14), "s", "rate loop time constants (x, y, z)",
+                            kind="floats", size=3, scalar_ok=True, lo=0, hi=10, lo_open=True)
+    max_tilt_deg: float = param(60.0, "deg", "tilt limit of the thrust direction",
+                                lo=0, hi=90, lo_open=True, hi_open=True)
+    max_rate: float = param(20.0, "rad/s", "largest commanded body rate (roll/pitch norm, "
+                            "yaw)", lo=0, hi=1000, lo_open=True)
+    min_vertical_accel: float = param(1.0, "m/s^2", "floor of the thrust direction's "
+                                      "vertical part (keeps it defined)",
+                                      lo=0, hi=100, lo_open=True)
+    torque_lead: float | None = param(None, "s", "how far the roll/pitch torque is led in a "
+                                      "yaw spin (default: the motor time constant + dt/2; 0: "
+                                      "off)", lo=0, hi=1, optional=True)
 
-    def __post_init__(self) -> None:
-        self.rate_tau = tuple(float(t) for t in np.broadcast_to(self.rate_tau, (3,)))
-        self.validate()
-
-    def validate(self) -> None:
-        require_finite(self, "controller", positive=("position_wn", "position_zeta",
-                                                     "attitude_tau", "yaw_tau", "max_rate",
-                                                     "min_vertical_accel"))
-        if not all(math.isfinite(t) and t > 0 for t in self.rate_tau):
-            raise ValueError(f"controller.rate_tau: must be 3 numbers > 0, got {list(self.rate_tau)}")
-        if self.torque_lead is not None and not (math.isfinite(self.torque_lead)
-                                                 and 0 <= self.torque_lead <= 1):
-            raise ValueError(f"controller.torque_lead: must be in [0, 1] s, got {self.torque_lead}")
-        if not 0 < self.max_tilt_deg < 90:
-            raise ValueError(f"controller.max_tilt_deg: must be in (0, 90), got {self.max_tilt_deg}")
-
-    def as_array(self, default_lead: float = 0.0) -> np.ndarray:
-        """``[wn, zeta, att_tau, yaw_tau, rate_tau x3, max_tilt (rad), max_rate, min_vert,
-        torque_lead]`` (``default_lead`` when ``torque_lead`` is None)."""
+    def record(self, default_lead: float = 0.0) -> np.record:
+        """What :func:`cascade_control` reads (``default_lead`` when ``torque_lead`` is
+        None); the tilt limit in radians."""
         lead = default_lead if self.torque_lead is None else self.torque_lead
-        return np.array(
-            [self.position_wn, self.position_zeta, self.attitude_tau, self.yaw_tau,
-             *self.rate_tau, math.radians(self.max_tilt_deg), self.max_rate,
-             self.min_vertical_accel, lead]
-        )
+        return record(kind=CONTROLLERS.index(self.type), position_wn=self.position_wn, position_zeta=self.position_zeta,
+                      attitude_tau=self.attitude_tau, yaw_tau=self.yaw_tau,
+                      rate_tau=np.array(self.rate_tau), max_tilt=math.radians(self.max_tilt_deg),
+                      max_rate=self.max_rate, min_vertical_accel=self.min_vertical_accel,
+                      torque_lead=float(lead))
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -137,10 +136,10 @@ def cascade_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inertia
     ``R`` is the attitude's rotation matrix, ``w`` the body rates. Returns the commanded
     collective thrust (before mixing).
     """
-    g = 9.81
-    wn, zeta = cpar[0], cpar[1]
-    att_tau, yaw_tau = cpar[2], cpar[3]
-    max_tilt, max_rate, min_vert = cpar[7], cpar[8], cpar[9]
+    g = GRAVITY
+    wn, zeta = cpar.position_wn, cpar.position_zeta
+    att_tau, yaw_tau = cpar.attitude_tau, cpar.yaw_tau
+    max_tilt, max_rate, min_vert = cpar.max_tilt, cpar.max_rate, cpar.min_vertical_accel
     # 1. position loop
     for i in range(3):
         acc_cmd[i] = wn * wn * (p_ref[i] - p[i]) + 2.0 * zeta * wn * (v_ref[i] - v[i]) + a_ff[i]
@@ -181,12 +180,26 @@ def cascade_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inertia
     r2 = _wrap_pi(yaw_ref - yaw) / yaw_tau
     r2 = min(max(r2, -max_rate), max_rate)
     rate_cmd[0], rate_cmd[1], rate_cmd[2] = r0, r1, r2
-    # 4. rate loop: tau = I (w_des - w) / T_rate + w x I w, plus I dw_des/dt for a tilt-rate
-    # command fixed in the world while the body turns under it: dw_des/dt = -w x w_des
-    # (the tilt part (r0, r1, 0) only; it matters when an impact sets the body spinning)
-    e0 = (r0 - w[0]) / cpar[4] + w[2] * r1
-    e1 = (r1 - w[1]) / cpar[5] - w[2] * r0
-    e2 = (r2 - w[2]) / cpar[6] - (w[0] * r1 - w[1] * r0)
+    # 4. rate loop, 5. mixer
+    tx, ty, tz = rate_torque(w, r0, r1, r2, cpar, inertia)
+    mix(T, tx, ty, tz, alloc_inv, fmin, fmax, f_cmd)
+    return T
+
+
+@njit(cache=True, error_model="numpy")
+def rate_torque(w, r0, r1, r2, cpar, inertia):
+    """The rate loop: body torque ``(tx, ty, tz)`` toward the body-rate command
+    ``(r0, r1, r2)`` from the body rates ``w``.
+
+    ``tau = I (w_des - w) / T_rate + w x I w``, plus ``I dw_des/dt`` for a tilt-rate command
+    fixed in the world while the body turns under it: ``dw_des/dt = -w x w_des`` (the tilt
+    part ``(r0, r1, 0)`` only; it matters when an impact sets the body spinning); the
+    roll/pitch part turned by ``-w_z torque_lead``.
+    """
+    rate_tau = cpar.rate_tau
+    e0 = (r0 - w[0]) / rate_tau[0] + w[2] * r1
+    e1 = (r1 - w[1]) / rate_tau[1] - w[2] * r0
+    e2 = (r2 - w[2]) / rate_tau[2] - (w[0] * r1 - w[1] * r0)
     h0 = inertia[0, 0] * w[0] + inertia[0, 1] * w[1] + inertia[0, 2] * w[2]
     h1 = inertia[1, 0] * w[0] + inertia[1, 1] * w[1] + inertia[1, 2] * w[2]
     h2 = inertia[2, 0] * w[0] + inertia[2, 1] * w[1] + inertia[2, 2] * w[2]
@@ -195,9 +208,34 @@ def cascade_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inertia
     tz = inertia[2, 0] * e0 + inertia[2, 1] * e1 + inertia[2, 2] * e2 + (w[0] * h1 - w[1] * h0)
     # lead the roll/pitch torque by the motors' lag while the body spins in yaw: the torque
     # asked for now acts about torque_lead later, when the body has turned by w_z lead
-    phi = -w[2] * cpar[10]
+    phi = -w[2] * cpar.torque_lead
     c, sn = math.cos(phi), math.sin(phi)
     tx, ty = c * tx - sn * ty, sn * tx + c * ty
-    # 5. mixer
+    return tx, ty, tz
+
+
+@njit(cache=True, error_model="numpy")
+def rates_control(command, R, w, cpar, mass, inertia, alloc_inv, fmin, fmax, acc_cmd,
+                  rate_cmd, f_cmd):
+    """Controller ``"rates"``: a collective thrust and body rates given from outside
+    (``command = [T (N), wx, wy, wz (rad/s)]``, e.g. a learnt policy), flown by the
+    cascade's rate loop and mixer. The thrust is kept in the motors' collective range and
+    the rates within ``max_rate``; the filter predicts with the acceleration that thrust
+    gives at attitude ``R`` (``R e3 T / m - g e3``) and the commanded rates."""
+    T_lo = 0.0
+    T_hi = 0.0
+    for i in range(fmin.shape[0]):
+        T_lo += fmin[i]
+        T_hi += fmax[i]
+    T = min(max(command[0], T_lo), T_hi)
+    m = cpar.max_rate
+    r0 = min(max(command[1], -m), m)
+    r1 = min(max(command[2], -m), m)
+    r2 = min(max(command[3], -m), m)
+    for i in range(3):
+        acc_cmd[i] = R[i, 2] * T / mass
+    acc_cmd[2] -= GRAVITY
+    rate_cmd[0], rate_cmd[1], rate_cmd[2] = r0, r1, r2
+    tx, ty, tz = rate_torque(w, r0, r1, r2, cpar, inertia)
     mix(T, tx, ty, tz, alloc_inv, fmin, fmax, f_cmd)
     return T

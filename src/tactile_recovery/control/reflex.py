@@ -29,12 +29,10 @@ Presets (:data:`PRESETS`): ``agnostic`` (the collision-agnostic filter, no refle
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-
 import numpy as np
 from numba import njit
 
-from .._checks import require_finite
+from ..parameters import block, param, record
 
 TRIGGERS = ("none", "tactile", "accelerometer")
 AFTER = ("hold", "resume")
@@ -45,53 +43,59 @@ PRESETS = {
     "tactile": (True, "tactile"),
 }
 MAX_EVENTS = 16
+#: A reflex event's columns (``SimLog.reflex_events``, (B, MAX_EVENTS, EVENT_SIZE)): the
+#: trigger time, n_c (3), p_rec (3), the contact location (3), the touched vertices as bits,
+#: the end time and the outcome (0 running, 1 settled, 2 timed out).
+EV_T, EV_N_C, EV_P_REC, EV_LOCATION, EV_VERTICES, EV_T_END, EV_OUTCOME = 0, 1, 4, 7, 10, 11, 12
+EVENT_SIZE = 13
 
 
-@dataclass
+@block("reflex")
 class ReflexParams:
     """Reflex trigger, back-off and settling (SI units)."""
 
-    trigger: str = "none"
-    #: Excess specific force that triggers the accelerometer reflex, m/s^2.
-    accel_threshold: float = 15.0
-    #: alpha = alpha_gain * sqrt(|v|) (Eq. 11 has 1).
-    alpha_gain: float = 1.0
-    settle_speed: float = 0.3
-    settle_tilt_deg: float = 10.0
-    settle_time: float = 0.2
-    timeout: float = 3.0
-    after: str = "hold"
-    #: A side contact (``n_c`` more horizontal than vertical) backs off level, ``n_c`` with
-    #: its vertical part dropped: a banked body tilts the rods' directions, so a vertical
-    #: surface reads as partly above or below and Eq. 11 would climb or dive (by up to
-    #: ``alpha``, 2 m at 4 m/s). False = Eq. 11 as printed.
-    level_retreat: bool = False
+    trigger: str = param("none", "", "what starts the reflex", kind="choice", choices=TRIGGERS)
+    accel_threshold: float = param(15.0, "m/s^2", "excess specific force that triggers the "
+                                   "accelerometer reflex", lo=0, hi=1e4, lo_open=True)
+    alpha_gain: float = param(1.0, "", "p_rec = p - alpha_gain sqrt(|v|) n_c (Eq. 11 has 1)",
+                              lo=0, hi=100, lo_open=True)
+    settle_speed: float = param(0.3, "m/s", "settled: speed below this ...",
+                                lo=0, hi=100, lo_open=True)
+    settle_tilt_deg: float = param(10.0, "deg", "... and tilt below this ...",
+                                   lo=0, hi=90, lo_open=True, hi_open=True)
+    settle_time: float = param(0.2, "s", "... for this long", lo=0, hi=100, lo_open=True)
+    timeout: float = param(3.0, "s", "the reflex ends unsettled after this long",
+                           lo=0, hi=3600, lo_open=True)
+    after: str = param("hold", "", "hold p_rec afterwards, or resume the path", kind="choice",
+                       choices=AFTER)
+    level_retreat: bool = param(False, "", "a side contact backs off level (n_c's vertical "
+                                "part dropped: a banked body tilts the rods, so a vertical "
+                                "surface reads as partly above or below); false = Eq. 11 as "
+                                "printed", kind="bool")
 
-    def __post_init__(self) -> None:
-        self.validate()
+    def record(self, dt: float) -> np.record:
+        """What the reflex stage reads at control step ``dt``: the trigger's index in
+        :data:`TRIGGERS`, the settle tilt as a cosine, times as step counts."""
+        return record(
+            trigger=TRIGGERS.index(self.trigger), accel_threshold=self.accel_threshold,
+            alpha_gain=self.alpha_gain, settle_speed=self.settle_speed,
+            cos_settle_tilt=math.cos(math.radians(self.settle_tilt_deg)),
+            settle_steps=max(1, int(round(self.settle_time / dt))),
+            timeout_steps=max(1, int(round(self.timeout / dt))),
+            resume=self.after == "resume", level_retreat=self.level_retreat)
 
-    def validate(self) -> None:
-        if self.trigger not in TRIGGERS:
-            raise ValueError(f"reflex.trigger: {self.trigger!r} is not one of {list(TRIGGERS)}")
-        if self.after not in AFTER:
-            raise ValueError(f"reflex.after: {self.after!r} is not one of {list(AFTER)}")
-        require_finite(self, "reflex", positive=("accel_threshold", "alpha_gain", "settle_speed",
-                                                 "settle_time", "timeout"))
-        if not isinstance(self.level_retreat, (bool, np.bool_)):
-            raise ValueError(f"reflex.level_retreat: must be true or false, got {self.level_retreat!r}")
-        if not 0 < self.settle_tilt_deg < 90:
-            raise ValueError(f"reflex.settle_tilt_deg: must be in (0, 90), got {self.settle_tilt_deg}")
 
-    def as_array(self, dt: float) -> np.ndarray:
-        """``[trigger, accel_thr, alpha_gain, settle_speed, cos(settle_tilt), settle_steps,
-        timeout_steps, resume, level_retreat]``."""
-        return np.array([
-            TRIGGERS.index(self.trigger), self.accel_threshold, self.alpha_gain,
-            self.settle_speed, math.cos(math.radians(self.settle_tilt_deg)),
-            max(1, round(self.settle_time / dt)), max(1, round(self.timeout / dt)),
-            1.0 if self.after == "resume" else 0.0,
-            1.0 if self.level_retreat else 0.0,
-        ])
+#: A reflex's state: running, holding ``p_rec`` afterwards, steps settled in a row and in
+#: all, the recovery point and the direction toward the contact. One rule for the
+#: simulator's reflex stage and :class:`Reflex` (:func:`reflex_trigger`,
+#: :func:`reflex_progress`).
+REFLEX_STATE = np.dtype([
+    ("reflex_on", np.bool_), ("holding", np.bool_),
+    ("settle", np.int64), ("reflex_steps", np.int64),
+    ("p_rec", np.float64, 3), ("n_c", np.float64, 3),
+])
+#: What :func:`reflex_progress` returns.
+REFLEX_RUNNING, REFLEX_SETTLED, REFLEX_TIMEOUT = 0, 1, 2
 
 
 # --- the reflex's equations, compiled: used by the simulator's loop and by :class:`Reflex` ---
@@ -171,6 +175,46 @@ def settle_count(v, Re, settle_speed, cos_settle_tilt, count):
     return 0
 
 
+@njit(cache=True, error_model="numpy")
+def reflex_trigger(rs, rp, trigger, event, active, Re, rod_dirs, accel, thrust_accel, p, speed):
+    """Start a reflex (Eq. 11) unless one is running: ``trigger`` 1 (tactile) fires on a
+    contact ``event`` of the ``active`` vertices, 2 (accelerometer) on the specific force
+    ``accel`` (body) departing from ``thrust_accel`` along body z. ``p``, ``speed``: the
+    position estimate and the speed before the news. Returns whether it started."""
+    if rs.reflex_on:
+        return False
+    fire = False
+    if trigger == 1 and event:
+        tactile_direction(Re, rod_dirs, active, rs.n_c)
+        fire = True
+    elif trigger == 2:
+        fire = accel_excess_direction(Re, accel, thrust_accel, rp.accel_threshold, rs.n_c)
+    if fire and recovery_point(p, speed, rs.n_c, rp.alpha_gain, rp.level_retreat, rs.p_rec):
+        rs.reflex_on = True
+        rs.holding = not rp.resume
+        rs.settle = 0
+        rs.reflex_steps = 0
+        return True
+    return False
+
+
+@njit(cache=True, error_model="numpy")
+def reflex_progress(rs, rp, v, Re):
+    """One control step of a running reflex: count the steps settled (speed ``v`` and tilt
+    below the settle thresholds) and in all; it ends settled after ``settle_steps`` in a
+    row, or timed out. Returns :data:`REFLEX_SETTLED` or :data:`REFLEX_TIMEOUT` on the step
+    it ends, else :data:`REFLEX_RUNNING`."""
+    if not rs.reflex_on:
+        return REFLEX_RUNNING
+    rs.reflex_steps += 1
+    rs.settle = settle_count(v, Re, rp.settle_speed, rp.cos_settle_tilt, rs.settle)
+    settled = rs.settle >= rp.settle_steps
+    if settled or rs.reflex_steps >= rp.timeout_steps:
+        rs.reflex_on = False
+        return REFLEX_SETTLED if settled else REFLEX_TIMEOUT
+    return REFLEX_RUNNING
+
+
 class Reflex:
     """The recovery reflex (Eq. 11) for one vehicle, for one's own loop; the simulator runs
     the same compiled functions in its batched loop.
@@ -191,25 +235,19 @@ class Reflex:
 
         self.params = params or ReflexParams(trigger="tactile")
         veh = vehicle or VehicleParams()
+        self._dt = 0.002
+        self._rp = self.params.record(self._dt)
         self._vertices = np.ascontiguousarray(veh.vertices, dtype=float)
         self._rods = np.ascontiguousarray(veh.vertex_normals, dtype=float)
         self._shell = float(veh.shell_radius)
-        self.active = False
-        self.p_rec = np.zeros(3)
-        self.n_c = np.zeros(3)
+        self._state = np.zeros(1, dtype=REFLEX_STATE).view(np.recarray)
         self.location = np.zeros(3)
         self.outcome = None  # "settled" | "timeout" once a reflex has ended
-        self._settle = 0
-        self._steps = 0
 
-    def _start(self, p, speed, Re, touched) -> bool:
-        if not recovery_point(np.asarray(p, dtype=float), float(speed), self.n_c,
-                              self.params.alpha_gain, bool(self.params.level_retreat), self.p_rec):
-            return False
-        contact_location(np.asarray(p, dtype=float), Re, self._vertices, touched, self._shell,
-                         self.n_c, self.location)
-        self.active, self.outcome, self._settle, self._steps = True, None, 0, 0
-        return True
+    # the reflex's state (copies)
+    active = property(lambda self: bool(self._state.reflex_on[0]))
+    p_rec = property(lambda self: self._state.p_rec[0].copy())
+    n_c = property(lambda self: self._state.n_c[0].copy())
 
     def _rot(self, q) -> np.ndarray:
         from ..math3d import quat_to_rotmat
@@ -222,45 +260,45 @@ class Reflex:
         quat_to_rotmat(qa / n, Re)
         return Re
 
+    def _trigger(self, kind, p, speed, q, touched, accel, thrust_accel) -> bool:
+        Re = self._rot(q)
+        p = np.asarray(p, dtype=float)
+        if not reflex_trigger(self._state[0], self._rp, kind, True, touched, Re, self._rods,
+                              accel, thrust_accel, p, float(speed)):
+            return False
+        contact_location(p, Re, self._vertices, touched, self._shell, self._state.n_c[0],
+                         self.location)
+        self.outcome = None
+        return True
+
     def trigger_tactile(self, p, speed_before, q, touched) -> bool:
         """A contact event on the ``touched`` vertices (bool per vertex): start the reflex
         (unless one is running). Returns whether it started; then ``p_rec``, ``n_c`` and
         ``location`` (the touched vertices' mean, world) are set."""
-        if self.active:
-            return False
-        Re = self._rot(q)
         active = np.asarray(touched, dtype=bool).reshape(-1)
         if active.shape != (self._vertices.shape[0],):
             raise ValueError(f"Reflex.trigger_tactile: touched must have one entry per vertex "
                              f"({self._vertices.shape[0]}), got {active.shape}")
-        tactile_direction(Re, self._rods, active, self.n_c)
-        return self._start(p, speed_before, Re, active)
+        return self._trigger(1, p, speed_before, q, active, np.zeros(3), 0.0)
 
     def trigger_accelerometer(self, p, speed_before, q, accel, thrust, mass) -> bool:
         """The accelerometer trigger: ``accel`` the measured specific force (body), ``thrust``
         the commanded collective thrust (N) of the step before."""
-        if self.active:
-            return False
-        Re = self._rot(q)
-        if not accel_excess_direction(Re, np.asarray(accel, dtype=float), thrust / mass,
-                                      self.params.accel_threshold, self.n_c):
-            return False
-        return self._start(p, speed_before, Re, np.zeros(self._vertices.shape[0], dtype=bool))
+        return self._trigger(2, p, speed_before, q, np.zeros(self._vertices.shape[0], dtype=bool),
+                             np.asarray(accel, dtype=float), thrust / mass)
 
     def step(self, v, q, dt: float) -> bool:
-        """One control step of a running reflex; returns True when it ends (``outcome``:
-        "settled" after ``settle_time`` slow and level, else "timeout")."""
+        """One control step ``dt`` of a running reflex; returns True when it ends
+        (``outcome``: "settled" after ``settle_time`` slow and level, else "timeout")."""
         if not self.active:
             return False
-        Re = self._rot(q)
-        self._steps += 1
-        self._settle = settle_count(np.asarray(v, dtype=float), Re, self.params.settle_speed,
-                                    math.cos(math.radians(self.params.settle_tilt_deg)),
-                                    self._settle)
-        # the loop's counts (ReflexParams.as_array): steps slow and level, steps in all
-        settled = self._settle >= max(1, round(self.params.settle_time / dt))
-        if settled or self._steps >= max(1, round(self.params.timeout / dt)):
-            self.active = False
-            self.outcome = "settled" if settled else "timeout"
-            return True
-        return False
+        if dt != self._dt:
+            if not (np.isfinite(dt) and dt > 0):
+                raise ValueError(f"Reflex.step: dt must be a positive number, got {dt!r}")
+            self._dt, self._rp = float(dt), self.params.record(float(dt))
+        outcome = reflex_progress(self._state[0], self._rp, np.asarray(v, dtype=float),
+                                  self._rot(q))
+        if outcome == REFLEX_RUNNING:
+            return False
+        self.outcome = "settled" if outcome == REFLEX_SETTLED else "timeout"
+        return True

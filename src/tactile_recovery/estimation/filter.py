@@ -1,20 +1,19 @@
 """The collision-aware Kalman filter (section 4.1) for one vehicle, for one's own loop.
 
-The simulator runs the same compiled kernels (:func:`~.kf.kf_predict`,
-:func:`~.kf.kf_update_pose`, :func:`~.impulse.predict_impulse`, :func:`~.kf.jump_share`)
-batched inside its loop; this class holds one vehicle's state and scratch arrays around
-them. Frames as everywhere: world z up, quaternion ``[w, x, y, z]`` body -> world, body rates.
+The simulator's estimate stage runs the same compiled functions (:func:`~.kf.jump_start`,
+:func:`~.kf.filter_predict`, :func:`~.kf.kf_update_pose`) on every trial of its batch; this
+class holds one vehicle's state (its pending jump a :data:`~.kf.JUMP_STATE` record) and
+scratch arrays around them. Frames as everywhere: world z up, quaternion ``[w, x, y, z]`` body -> world, body rates.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..math3d import quat_to_rotmat
 from ..sensing.sensors import SensorParams
 from ..vehicle.params import VehicleParams
-from .impulse import predict_impulse
-from .kf import EST_SIZE, N_ERR, EstimatorParams, jump_share, kf_predict, kf_update_pose
+from .kf import (EST_SIZE, JUMP_STATE, N_ERR, EstimatorParams, filter_predict, jump_start,
+                 kf_update_pose)
 
 
 def _vec(x, n: int, name: str) -> np.ndarray:
@@ -46,7 +45,7 @@ class CollisionAwareFilter:
         self.vehicle = vehicle or VehicleParams()
         self.params = params or EstimatorParams()
         self.dt = float(dt)
-        self._ep = self.params.as_array(self.dt, sensors or SensorParams())
+        self._ep = self.params.record(self.dt, sensors or SensorParams())
         self._vertices = np.ascontiguousarray(self.vehicle.vertices, dtype=float)
         self._rods = np.ascontiguousarray(self.vehicle.vertex_normals, dtype=float)
         self._inertia_inv = np.linalg.inv(self.vehicle.inertia)
@@ -56,10 +55,8 @@ class CollisionAwareFilter:
         self._T = np.empty((N_ERR, N_ERR))
         self._S, self._K, self._dx = np.empty((6, 6)), np.empty((N_ERR, 6)), np.empty(N_ERR)
         self._R = np.empty((3, 3))
-        self._dv, self._dw = np.zeros(3), np.zeros(3)
-        self._dv_step, self._dw_step = np.zeros(3), np.zeros(3)
-        self._left = 0
-        self._first = 0
+        self._w, self._dw_world = np.empty(3), np.empty(3)
+        self._jump = np.zeros(1, dtype=JUMP_STATE).view(np.recarray)
         self.last_nis = float("nan")
 
     # the estimate (views of the state vector)
@@ -77,22 +74,13 @@ class CollisionAwareFilter:
         self.x[6:10] = q / np.linalg.norm(q)
         self.x[10:13] = _vec(omega, 3, "omega")
         self.P[:] = self.params.initial_covariance()
-        self._left = 0
+        self._jump.ramp_left[0] = 0
 
     def predict(self, acc_cmd, rate_cmd) -> None:
         """One step of ``dt`` (Eqs. 6-10) on the previous step's commands: the world-frame
         acceleration and the body-rate command; a pending contact jump applies its share."""
-        a = _vec(acc_cmd, 3, "acc_cmd")
-        w = _vec(rate_cmd, 3, "rate_cmd")
-        jumping = self._left > 0
-        if jumping:
-            jumps = int(self._ep[12])
-            share, used = jump_share(jumps, self._left, self._first)
-            self._left -= used
-            self._dv_step[:] = share * self._dv
-            self._dw_step[:] = share * self._dw
-        kf_predict(self.x, self.P, a, w, jumping, self._dv_step, self._dw_step, self._ep,
-                   self.dt, self._T)
+        filter_predict(self.x, self.P, self._jump[0], _vec(acc_cmd, 3, "acc_cmd"),
+                       _vec(rate_cmd, 3, "rate_cmd"), self._ep, self.dt, self._T)
 
     def update_pose(self, position, quaternion) -> bool:
         """Motion-capture update on a pose. Returns False when ``params.mocap_gate`` rejected
@@ -112,16 +100,10 @@ class CollisionAwareFilter:
         if active.shape != (self._vertices.shape[0],):
             raise ValueError(f"CollisionAwareFilter.contact: touched must have one entry per "
                              f"vertex ({self._vertices.shape[0]}), got {active.shape}")
-        if self._ep[0] == 0.0:
+        if not self._ep.collision_jump:
             return np.zeros(3), np.zeros(3)
-        quat_to_rotmat(self.x[6:10], self._R)
-        w_world = self._R @ self.x[10:13]
-        dw_world = np.zeros(3)
-        predict_impulse(self.x[3:6].copy(), w_world, self._R, active, self._vertices, self._rods,
-                        self.vehicle.mass, self._inertia_inv, self._ep[1], self._ep[2],
-                        self._ep[3] != 0.0, self._dv, dw_world)
-        self._dw[:] = self._R.T @ dw_world
-        jumps = int(self._ep[12])
-        self._left = jumps
-        self._first = min(int(latency_steps) + 1, jumps - 1)
-        return self._dv.copy(), self._dw.copy()
+        js = self._jump[0]
+        jump_start(js, self.x, active, self._vertices, self._rods, self.vehicle.mass,
+                   self._inertia_inv, self._ep, int(latency_steps), self._R, self._w,
+                   self._dw_world)
+        return js.dv.copy(), js.dw_body.copy()

@@ -30,94 +30,78 @@ off (``kappa = 0`` always).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-
 import numpy as np
 from numba import njit
 
-from .._checks import require_finite
-from ..math3d import quat_mul_exp
-from .impulse import IMPULSE_MODELS
+from ..math3d import quat_mul_exp, quat_to_rotmat
+from ..parameters import block, param, record
+from .impulse import IMPULSE_MODELS, predict_impulse
 
 EST_SIZE = 13
 N_ERR = 12
 
 
-@dataclass
+@block("estimator")
 class EstimatorParams:
     """Filter settings. Process noise as continuous-time densities; see docs/estimator.md."""
 
-    #: Apply the predicted collision jump (False: the collision-agnostic baseline filter).
-    collision_jump: bool = True
-    #: The impulse model's restitution and friction (SPEC section 3).
-    restitution: float = 0.8
-    friction: float = 0.1
-    impulse_model: str = "simultaneous"
-    #: Decay of the rate estimate toward the commanded rate, s (Eq. 9).
-    omega_tau: float = 0.04
-    #: Process noise densities: acceleration (m/s^2/sqrt(Hz)), attitude (rad/sqrt(s)),
-    #: body-rate (rad/s/sqrt(s)), position (m/sqrt(s)).
-    accel_noise: float = 0.3
-    attitude_noise: float = 0.012
-    rate_noise: float = 1.4
-    position_noise: float = 0.0001
-    #: Relative standard deviation of a predicted jump, added to P on a jump.
-    jump_uncertainty: float = 0.1
-    #: Spread the predicted jump evenly over this long, s: the shell's contact lasts about
-    #: 16 ms (docs/contact.md), and a jump all at once leaves the position estimate ahead
-    #: of the truth for the whole contact. 0 applies it in one step, as the paper does.
-    jump_duration: float = 0.016
-    #: Initial standard deviations: position m, velocity m/s, attitude rad, rates rad/s.
-    initial_std: tuple = (0.05, 0.2, 0.05, 0.5)
-    #: Reject a motion-capture pose whose position innovation is an outlier: normalised
-    #: innovation squared (3 dof) above this; 0 = accept every pose (the default). A
-    #: rejected pose is never re-accepted later by special rule (see docs/estimator.md).
-    mocap_gate: float = 0.0
+    collision_jump: bool = param(True, "", "apply the predicted collision jump (false: the "
+                                 "collision-agnostic filter of the baselines)", kind="bool")
+    restitution: float = param(0.8, "", "the impulse model's restitution e", lo=0, hi=1)
+    friction: float = param(0.1, "", "the impulse model's friction mu", lo=0, hi=2)
+    impulse_model: str = param("simultaneous", "", "or \"paper\" (Eq. 5's normalised sum)",
+                               kind="choice", choices=IMPULSE_MODELS)
+    omega_tau: float = param(0.04, "s", "decay of the rate estimate toward the commanded "
+                             "rate (Eq. 9)", lo=0, hi=10, lo_open=True)
+    accel_noise: float = param(0.3, "m/s^2/sqrt(Hz)", "process noise: acceleration",
+                               lo=0, hi=1e4, lo_open=True)
+    attitude_noise: float = param(0.012, "rad/sqrt(s)", "process noise: attitude",
+                                  lo=0, hi=100, lo_open=True)
+    rate_noise: float = param(1.4, "rad/s/sqrt(s)", "process noise: body rates",
+                              lo=0, hi=1e4, lo_open=True)
+    position_noise: float = param(0.0001, "m/sqrt(s)", "process noise: position",
+                                  lo=0, hi=100, lo_open=True)
+    jump_uncertainty: float = param(0.1, "", "relative standard deviation of a predicted "
+                                    "jump, added to P", lo=0, hi=10)
+    jump_duration: float = param(0.016, "s", "spread the predicted jump over this long (~ the "
+                                 "shell's 16 ms contact); 0 = in one step, as the paper",
+                                 lo=0, hi=0.5)
+    initial_std: tuple = param((0.05, 0.2, 0.05, 0.5), "", "initial standard deviations: "
+                               "position m, velocity m/s, attitude rad, rates rad/s",
+                               kind="floats", size=4, lo=0, hi=100, lo_open=True)
+    mocap_gate: float = param(0.0, "", "reject a motion-capture pose whose position NIS (3 "
+                              "dof) exceeds this; 0 = accept every pose", lo=0, hi=1e12)
 
-    def __post_init__(self) -> None:
-        self.initial_std = tuple(float(s) for s in self.initial_std)
-        self.validate()
-
-    def validate(self) -> None:
-        if not isinstance(self.collision_jump, (bool, np.bool_)):
-            raise ValueError("estimator.collision_jump: must be true or false")
-        if not (math.isfinite(self.restitution) and 0 <= self.restitution <= 1):
-            raise ValueError(f"estimator.restitution: must be in [0, 1], got {self.restitution}")
-        if not (math.isfinite(self.friction) and 0 <= self.friction <= 2):
-            raise ValueError(f"estimator.friction: must be in [0, 2], got {self.friction}")
-        if self.impulse_model not in IMPULSE_MODELS:
-            raise ValueError(
-                f"estimator.impulse_model: {self.impulse_model!r} is not one of {list(IMPULSE_MODELS)}"
-            )
-        require_finite(self, "estimator", positive=("omega_tau", "accel_noise", "attitude_noise",
-                                                    "rate_noise", "position_noise"),
-                       non_negative=("jump_uncertainty", "mocap_gate"))
-        if not (math.isfinite(self.jump_duration) and 0 <= self.jump_duration <= 0.5):
-            raise ValueError(f"estimator.jump_duration: must be in [0, 0.5] s, got {self.jump_duration}")
-        if len(self.initial_std) != 4 or not all(math.isfinite(s) and s > 0 for s in self.initial_std):
-            raise ValueError("estimator.initial_std: must be 4 numbers > 0 (p, v, attitude, rates)")
-
-    def as_array(self, dt: float, sensors) -> np.ndarray:
-        """Packed for the kernel (see :data:`EST_LAYOUT`); measurement noise from ``sensors``."""
-        return np.array([
-            1.0 if self.collision_jump else 0.0, self.restitution, self.friction,
-            1.0 if self.impulse_model == "simultaneous" else 0.0,
-            math.exp(-dt / self.omega_tau),
-            self.position_noise**2 * dt, self.accel_noise**2 * dt, self.attitude_noise**2 * dt,
-            self.rate_noise**2 * dt, self.jump_uncertainty,
-            max(sensors.mocap_position_std, 1e-6) ** 2,
-            max(math.radians(sensors.mocap_attitude_std_deg), 1e-6) ** 2,
-            max(1, round(self.jump_duration / dt)),
-            self.mocap_gate,
-        ])
+    def record(self, dt: float, sensors) -> np.record:
+        """What the filter's kernels read at control step ``dt``: discrete process noise,
+        the rate decay, the jump's steps; measurement noise from ``sensors``."""
+        return record(
+            collision_jump=self.collision_jump, restitution=self.restitution,
+            friction=self.friction, simultaneous=self.impulse_model == "simultaneous",
+            omega_decay=math.exp(-dt / self.omega_tau),
+            q_p=self.position_noise**2 * dt, q_v=self.accel_noise**2 * dt,
+            q_theta=self.attitude_noise**2 * dt, q_omega=self.rate_noise**2 * dt,
+            jump_uncertainty=self.jump_uncertainty,
+            r_p=max(sensors.mocap_position_std, 1e-6) ** 2,
+            r_theta=max(math.radians(sensors.mocap_attitude_std_deg), 1e-6) ** 2,
+            jump_steps=max(1, int(round(self.jump_duration / dt))),
+            mocap_gate=self.mocap_gate)
 
     def initial_covariance(self) -> np.ndarray:
         s = np.repeat(np.asarray(self.initial_std), 3)
         return np.diag(s**2)
 
 
-EST_LAYOUT = ("jump", "e", "mu", "simultaneous", "omega_decay", "q_p", "q_v", "q_theta",
-              "q_omega", "jump_rel", "r_p", "r_theta", "jump_steps", "mocap_gate")
+#: A collision jump being applied (Eqs. 5, 7, 9): the predicted change of velocity (world)
+#: and body rates, this step's share of it, and its schedule. One rule for the simulator's
+#: estimate stage and :class:`~.filter.CollisionAwareFilter` (:func:`jump_start`,
+#: :func:`filter_predict`).
+JUMP_STATE = np.dtype([
+    ("dv", np.float64, 3), ("dw_body", np.float64, 3),
+    ("dv_step", np.float64, 3), ("dw_step", np.float64, 3),
+    ("ramp_left", np.int64),  # steps of the jump still to apply
+    ("ramp_first", np.int64),  # steps already past when the news came (their shares at once)
+])
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -161,7 +145,7 @@ def kf_predict(xe, P, a_cmd, w_cmd, kappa, dv, dw_body, ep, dt, T):
             xe[3 + i] += a_cmd[i] * dt  # Eq. 7
     q = xe[6:10]
     quat_mul_exp(q, w0 * dt, w1 * dt, w2 * dt, q)  # Eq. 8
-    a = ep[4]
+    a = ep.omega_decay
     for i in range(3):
         if kappa:
             xe[10 + i] += dw_body[i]  # Eq. 9 on a contact step (SPEC)
@@ -194,14 +178,14 @@ def kf_predict(xe, P, a_cmd, w_cmd, kappa, dv, dw_body, ep, dt, T):
         P[i, 8] = A20 * t0 + A21 * t1 + A22 * t2 + dt * T[i, 11]
     _symmetrize(P)
     for i in range(3):
-        P[i, i] += ep[5]
-        P[3 + i, 3 + i] += ep[6]
-        P[6 + i, 6 + i] += ep[7]
-        P[9 + i, 9 + i] += ep[8]
+        P[i, i] += ep.q_p
+        P[3 + i, 3 + i] += ep.q_v
+        P[6 + i, 6 + i] += ep.q_theta
+        P[9 + i, 9 + i] += ep.q_omega
     if kappa:
         # the jump's own uncertainty: (jump_uncertainty |share|)^2 / share-fraction, i.e.
         # about (jump_uncertainty |jump|)^2 in all over its steps
-        jr2 = ep[9] * ep[9] * ep[12]
+        jr2 = ep.jump_uncertainty * ep.jump_uncertainty * ep.jump_steps
         nv = jr2 * (dv[0] * dv[0] + dv[1] * dv[1] + dv[2] * dv[2])
         nw = jr2 * (dw_body[0] ** 2 + dw_body[1] ** 2 + dw_body[2] ** 2)
         for i in range(3):
@@ -238,7 +222,7 @@ def kf_update_pose(xe, P, z, ep, S, K, dx):
     for a in range(6):
         for b in range(6):
             S[a, b] = P[sel[a], sel[b]]
-        S[a, a] += ep[10] if a < 3 else ep[11]
+        S[a, a] += ep.r_p if a < 3 else ep.r_theta
     # Cholesky of S (in place, lower), then K^T = S^-1 P[sel, :]
     for j in range(6):
         d = S[j, j]
@@ -275,7 +259,7 @@ def kf_update_pose(xe, P, z, ep, S, K, dx):
         nis += u[i] * u[i]
         if i == 2:
             nis_p = nis  # the position block comes first in the Cholesky order
-    if ep[13] > 0.0 and nis_p > ep[13]:
+    if ep.mocap_gate > 0.0 and nis_p > ep.mocap_gate:
         return -nis  # a position outlier: rejected (the pose is not used)
     for i in range(N_ERR):
         s = 0.0
@@ -334,3 +318,38 @@ def kf_update_pose(xe, P, z, ep, S, K, dx):
         for a in range(3):
             P[i, 6 + a] = cols[i, a]
     return nis
+
+
+@njit(cache=True, error_model="numpy")
+def jump_start(js, xe, active, vertices, rod_dirs, mass, inertia_inv, ep, latency_steps, Re,
+               w_world, dw_world):
+    """A contact event on the ``active`` vertices: the impulse model's jump (Eq. 5) from the
+    pre-collision estimate ``xe``, to be spread over the next ``ep.jump_steps`` predictions
+    (1: all at once, as the paper). The contact began about one step plus the tactile
+    latency (``latency_steps``) ago: the shares of those steps come at once. ``Re``,
+    ``w_world``, ``dw_world``: scratch (left at the estimate's attitude, its world rates and
+    the jump's world rates)."""
+    quat_to_rotmat(xe[6:10], Re)
+    for i in range(3):
+        w_world[i] = Re[i, 0] * xe[10] + Re[i, 1] * xe[11] + Re[i, 2] * xe[12]
+    predict_impulse(xe[3:6], w_world, Re, active, vertices, rod_dirs, mass, inertia_inv,
+                    ep.restitution, ep.friction, ep.simultaneous, js.dv, dw_world)
+    for i in range(3):
+        js.dw_body[i] = Re[0, i] * dw_world[0] + Re[1, i] * dw_world[1] + Re[2, i] * dw_world[2]
+    js.ramp_left = ep.jump_steps
+    js.ramp_first = min(latency_steps + 1, ep.jump_steps - 1)
+
+
+@njit(cache=True, error_model="numpy")
+def filter_predict(xe, P, js, a_cmd, w_cmd, ep, dt, T):
+    """One prediction step (Eqs. 6-10) on the previous step's commands, with this step's
+    share of a pending jump ``js`` (``kappa = 1`` while one is pending)."""
+    if js.ramp_left > 0:
+        share, used = jump_share(ep.jump_steps, js.ramp_left, js.ramp_first)
+        js.ramp_left -= used - 1  # and the one below, after the prediction
+        for i in range(3):
+            js.dv_step[i] = share * js.dv[i]
+            js.dw_step[i] = share * js.dw_body[i]
+    kf_predict(xe, P, a_cmd, w_cmd, js.ramp_left > 0, js.dv_step, js.dw_step, ep, dt, T)
+    if js.ramp_left > 0:
+        js.ramp_left -= 1

@@ -7,21 +7,12 @@ The format, every key optional unless marked (README "Scenario format" lists the
     trials = 1                  # trials in the batch, [1, 1000000]
     seed = 0                    # per-trial randomness derives from (seed, trial index)
 
-    [sim]        duration, dt, substeps, log_rate, end_on_ground_contact, actuated, bounds
-    [vehicle]    preset = "tensegrity", then any VehicleParams field
-    [contact]    stiffness, damping, friction, slip_velocity, damping_model
-    [controller] position_wn, position_zeta, attitude_tau, yaw_tau, rate_tau, max_tilt_deg,
-                 max_rate, min_vertical_accel
-    [sensors]    tactile_vertices, tactile_gain, tactile_noise_std, tactile_threshold,
-                 tactile_latency, mocap_rate, mocap_position_std, mocap_attitude_std_deg,
-                 mocap_latency, gyro_noise_std, accel_noise_std
+    [sim] [vehicle] [contact] [controller] [sensors] [estimator] [reflex] [field]
+                 the parameter blocks: every key is its block's declaration
+                 (tactile_recovery.parameters; README "Keys of the parameter tables"),
+                 plus sim.actuated, vehicle.preset and estimator.enabled
     preset = "agnostic" | "accelerometer" | "tactile"   (sets estimator.collision_jump and
                  reflex.trigger; keys given in [estimator] / [reflex] still win)
-    [reflex]     trigger, accel_threshold, alpha_gain, settle_speed, settle_tilt_deg,
-                 settle_time, timeout, after, level_retreat
-    [estimator]  enabled, collision_jump, restitution, friction, impulse_model, omega_tau,
-                 accel_noise, attitude_noise, rate_noise, position_noise, jump_uncertainty,
-                 jump_duration, initial_std, mocap_gate
     [initial]    position, velocity, speed, attitude_rpy_deg, omega, position_jitter,
                  velocity_jitter, yaw_jitter_deg
     [reference]  type = "hover" (position, yaw_deg) or "line" (start, velocity, speed, yaw_deg)
@@ -30,9 +21,6 @@ The format, every key optional unless marked (README "Scenario format" lists the
     [path]       type = "line" (start, end) | "ellipse" (center, semi_axes, yaw_deg) |
                  "spline" (waypoints, closed) | "polynomial" (coefficients) |
                  "lissajous" (center, amplitude, frequency, phase)
-    [field]      speed, kp, kv, kc, samples, newton_steps, integrator, stop_distance,
-                 ramp_accel, tie_fraction, max_accel, tangent_floor, repulsion_offset,
-                 tangent
     [world]      ground = true, ground_height = 0.0
     [[obstacles]] type = "wall" | "halfspace" | "box" | "cylinder" | "sphere" | "compound",
                  its geometry, and jitter = [dx, dy, dz] (uniform per-trial offset)
@@ -48,20 +36,19 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from ..contact.model import DAMPING_MODELS, ContactParams
+from .. import validate as V
+from ..contact.model import ContactParams
 from ..control.cascade import ControllerParams
-from ..control.reflex import AFTER, PRESETS, TRIGGERS, ReflexParams
-from ..estimation.impulse import IMPULSE_MODELS
+from ..control.reflex import PRESETS, ReflexParams
+from ..errors import ConfigError
 from ..estimation.kf import EstimatorParams
-from ..planning.field import INTEGRATORS, TANGENTS, FieldParams
+from ..planning.field import FieldParams
 from ..planning.paths import PATH_TYPES
 from ..sensing.sensors import SensorParams
 from ..math3d import quat_from_euler
-from ..simulation.simulator import SimLog, SimOptions, hover_state, simulate
+from ..simulation.simulator import Batch, SimLog, SimOptions, hover_state, simulate
 from ..vehicle.params import VehicleParams, vehicle_preset
 from ..world.obstacles import Box, Compound, Cylinder, HalfSpace, Sphere, World, rotation_zyx
-from .. import validate as V
-from ..errors import ConfigError
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -74,7 +61,15 @@ TOP_KEYS = ("name", "description", "trials", "seed", "preset", "sim", "vehicle",
 MAX_TRIALS = 1_000_000
 
 
-# --- sections that map onto parameter dataclasses ------------------------------------------
+# --- sections read by their parameter block's own declaration (tactile_recovery.parameters)
+#: scenario table -> its parameter block
+BLOCKS = {"sim": SimOptions, "vehicle": VehicleParams, "contact": ContactParams,
+          "controller": ControllerParams, "sensors": SensorParams, "estimator": EstimatorParams,
+          "reflex": ReflexParams, "field": FieldParams}
+#: keys of a block's table that are not fields of its block
+EXTRA_KEYS = {"sim": ("actuated",), "vehicle": ("preset",), "estimator": ("enabled",)}
+
+
 def _read_fields(table: dict, where: str, spec: dict) -> dict:
     """Read ``table`` against ``spec = {key: reader}``; unknown keys are an error."""
     V.check_keys(table, spec, where)
@@ -85,127 +80,13 @@ def _num(**kw):
     return lambda v, w: V.number(v, w, **kw)
 
 
-def _vec_or_num(n):
-    def read(v, w):
-        return V.vector(v, w, n) if isinstance(v, list) else V.number(v, w)
-    return read
+def _read_block(d: dict, name: str, p: str, **base):
+    """Table ``name`` of document ``d`` as its parameter block, and the table itself (for
+    the keys of :data:`EXTRA_KEYS`, which the caller reads)."""
+    table = V.get_table(d, name, p)
+    return BLOCKS[name].from_table(table, f"{p}{name}", EXTRA_KEYS.get(name, ()), **base), table
 
 
-def _inertia(v, w):
-    if isinstance(v, list) and v and isinstance(v[0], list):
-        return V.matrix(v, w, 3, 3)
-    return V.vector(v, w, 3)
-
-
-def _rods(v, w):
-    if not isinstance(v, list) or not v:
-        raise ConfigError(f"{w}: expected a list of [i, j] vertex pairs, got {v!r}")
-    out = []
-    for i, r in enumerate(v):
-        if not (isinstance(r, list) and len(r) == 2):
-            raise ConfigError(f"{w}[{i}]: expected a pair [i, j], got {r!r}")
-        out.append(tuple(V.number(x, f"{w}[{i}]", 0, 10_000, integer=True) for x in r))
-    return tuple(out)
-
-
-VEHICLE_SPEC = {
-    "preset": lambda v, w: V.choice(v, w, ["tensegrity"]),
-    "mass": _num(lo=0, hi=1000, lo_open=True),
-    "inertia": _inertia,
-    "rod_length": _num(lo=0, hi=100, lo_open=True),
-    "vertices": lambda v, w: V.matrix(v, w, 3),
-    "rods": _rods,
-    "rotor_positions": lambda v, w: V.matrix(v, w, 3, 4),
-    "rotor_spin": lambda v, w: V.vector(v, w, 4),
-    "thrust_min": _vec_or_num(4),
-    "thrust_max": _vec_or_num(4),
-    "yaw_torque_coeff": _num(lo=0, hi=10, lo_open=True),
-    "motor_time_constant": _num(lo=0, hi=10, lo_open=True),
-}
-CONTACT_SPEC = {
-    "stiffness": _num(lo=0, hi=1e9, lo_open=True),
-    "damping": _num(lo=0, hi=1e7),
-    "friction": _num(lo=0, hi=10),
-    "slip_velocity": _num(lo=0, hi=100, lo_open=True),
-    "damping_model": lambda v, w: V.choice(v, w, DAMPING_MODELS),
-}
-CONTROLLER_SPEC = {
-    "position_wn": _num(lo=0, hi=100, lo_open=True),
-    "position_zeta": _num(lo=0, hi=10, lo_open=True),
-    "attitude_tau": _num(lo=0, hi=10, lo_open=True),
-    "yaw_tau": _num(lo=0, hi=100, lo_open=True),
-    "rate_tau": lambda v, w: tuple(
-        V.number(x, f"{w}[{i}]", 0, 10, lo_open=True) for i, x in enumerate(V.vector(v, w, 3))
-    ),
-    "max_tilt_deg": _num(lo=0, hi=89.9, lo_open=True),
-    "max_rate": _num(lo=0, hi=1000, lo_open=True),
-    "min_vertical_accel": _num(lo=0, hi=100, lo_open=True),
-    "torque_lead": _num(lo=0, hi=1),
-}
-def _vertex_list(v, w):
-    if not isinstance(v, list):
-        raise ConfigError(f"{w}: expected a list of vertex indices, got {v!r}")
-    return tuple(V.number(x, f"{w}[{i}]", 0, 10_000, integer=True) for i, x in enumerate(v))
-
-
-SENSOR_SPEC = {
-    "tactile_vertices": _vertex_list,
-    "tactile_gain": _num(lo=0, hi=1e6, lo_open=True),
-    "tactile_noise_std": _num(lo=0, hi=1e6),
-    "tactile_threshold": _num(lo=0, hi=1e6, lo_open=True),
-    "tactile_latency": _num(lo=0, hi=0.126),
-    "mocap_rate": _num(lo=0, hi=1e4, lo_open=True),
-    "mocap_position_std": _num(lo=0, hi=10),
-    "mocap_attitude_std_deg": _num(lo=0, hi=90),
-    "mocap_latency": _num(lo=0, hi=0.126),
-    "gyro_noise_std": _num(lo=0, hi=100),
-    "accel_noise_std": _num(lo=0, hi=1000),
-}
-ESTIMATOR_SPEC = {
-    "enabled": V.boolean,
-    "collision_jump": V.boolean,
-    "restitution": _num(lo=0, hi=1),
-    "friction": _num(lo=0, hi=2),
-    "impulse_model": lambda v, w: V.choice(v, w, IMPULSE_MODELS),
-    "omega_tau": _num(lo=0, hi=10, lo_open=True),
-    "accel_noise": _num(lo=0, hi=1e4, lo_open=True),
-    "attitude_noise": _num(lo=0, hi=100, lo_open=True),
-    "rate_noise": _num(lo=0, hi=1e4, lo_open=True),
-    "position_noise": _num(lo=0, hi=100, lo_open=True),
-    "jump_uncertainty": _num(lo=0, hi=10),
-    "jump_duration": _num(lo=0, hi=0.5),
-    "mocap_gate": _num(lo=0, hi=1e12),
-    "initial_std": lambda v, w: tuple(
-        V.number(x, f"{w}[{i}]", 0, 100, lo_open=True) for i, x in enumerate(V.vector(v, w, 4))
-    ),
-}
-REFLEX_SPEC = {
-    "trigger": lambda v, w: V.choice(v, w, TRIGGERS),
-    "accel_threshold": _num(lo=0, hi=1e4, lo_open=True),
-    "alpha_gain": _num(lo=0, hi=100, lo_open=True),
-    "settle_speed": _num(lo=0, hi=100, lo_open=True),
-    "settle_tilt_deg": _num(lo=0, hi=89.9, lo_open=True),
-    "settle_time": _num(lo=0, hi=100, lo_open=True),
-    "timeout": _num(lo=0, hi=3600, lo_open=True),
-    "after": lambda v, w: V.choice(v, w, AFTER),
-    "level_retreat": V.boolean,
-}
-FIELD_SPEC = {
-    "speed": _num(lo=0, hi=100, lo_open=True),
-    "kp": _num(lo=0, hi=1e6, lo_open=True),
-    "kv": _num(lo=0, hi=1e6, lo_open=True),
-    "kc": _num(lo=0, hi=1e6),
-    "samples": lambda v, w: V.number(v, w, 2, 100_000, integer=True),
-    "newton_steps": lambda v, w: V.number(v, w, 0, 100, integer=True),
-    "integrator": lambda v, w: V.choice(v, w, INTEGRATORS),
-    "stop_distance": _num(lo=0, hi=1e4, lo_open=True),
-    "ramp_accel": _num(lo=0, hi=1e4, lo_open=True),
-    "tie_fraction": _num(lo=0, hi=0.99),
-    "max_accel": _num(lo=0, hi=1e4),
-    "tangent_floor": _num(lo=0, hi=1e3),
-    "repulsion_offset": _num(lo=0, hi=1e3),
-    "tangent": lambda v, w: V.choice(v, w, TANGENTS),
-}
 PATH_SPEC = {
     "line": {"start": V.vector, "end": V.vector},
     "ellipse": {"center": V.vector, "semi_axes": lambda v, w: V.vector(v, w, 2),
@@ -214,15 +95,6 @@ PATH_SPEC = {
     "polynomial": {"coefficients": lambda v, w: V.matrix(v, w, 3)},
     "lissajous": {"center": V.vector, "amplitude": V.vector, "frequency": V.vector,
                   "phase": V.vector},
-}
-SIM_SPEC = {
-    "duration": _num(lo=0, hi=3600, lo_open=True),
-    "dt": _num(lo=0, hi=0.1, lo_open=True),
-    "substeps": lambda v, w: V.number(v, w, 1, 1000, integer=True),
-    "log_rate": _num(lo=0, hi=1e6, lo_open=True),
-    "end_on_ground_contact": V.boolean,
-    "actuated": V.boolean,
-    "bounds": lambda v, w: V.matrix(v, w, 3, 2),
 }
 INITIAL_SPEC = {
     "position": V.vector,
@@ -236,14 +108,6 @@ INITIAL_SPEC = {
                                      enumerate(V.vector(v, w))],
     "yaw_jitter_deg": _num(lo=0, hi=180),
 }
-
-
-def _build(cls, kwargs: dict, prefix: str):
-    """``cls(**kwargs)``; its ValueError (which names the field) prefixed with the file."""
-    try:
-        return cls(**kwargs)
-    except ValueError as exc:
-        raise ConfigError(f"{prefix}{exc}") from None
 
 
 # --- obstacles --------------------------------------------------------------------------
@@ -392,15 +256,24 @@ class Scenario:
             worlds.append(World(obs, ground=self.ground, ground_height=self.ground_height))
         return x0, refs, worlds
 
+    def _kwargs(self, trials: int | None, first: int) -> dict:
+        x0, refs, worlds = self.build(trials, first)
+        return dict(initial_state=x0, reference=refs, vehicle=self.vehicle, world=worlds,
+                    controller=self.controller, contact=self.contact, options=self.sim,
+                    actuated=self.actuated, sensors=self.sensors, estimator=self.estimator,
+                    seed=self.seed, first_trial=first, reflex=self.reflex, path=self.path,
+                    field_params=self.field_params,
+                    max_known=self.reference.get("max_known", 32))
+
     def run(self, trials: int | None = None, first: int = 0) -> SimLog:
         """Fly trials ``first .. first + trials - 1`` (all of them by default)."""
-        x0, refs, worlds = self.build(trials, first)
-        log = simulate(x0, refs, self.vehicle, worlds, self.controller, self.contact, self.sim,
-                       actuated=self.actuated, sensors=self.sensors, estimator=self.estimator,
-                       seed=self.seed, first_trial=first, reflex=self.reflex, path=self.path,
-                       field_params=self.field_params, max_known=self.reference.get("max_known", 32))
+        log = simulate(**self._kwargs(trials, first))
         log.meta.update(scenario=self.name, seed=self.seed)
         return log
+
+    def batch(self, trials: int | None = None, first: int = 0) -> Batch:
+        """The same trials as :meth:`run`, as a :class:`Batch` to advance step by step."""
+        return Batch(**self._kwargs(trials, first))
 
 
 def _scaled(velocity, speed: float, where: str) -> list[float]:
@@ -425,37 +298,30 @@ def scenario_from_dict(d: dict, where: str = "scenario") -> Scenario:
     trials = V.number(d.get("trials", 1), f"{p}trials", 1, MAX_TRIALS, integer=True)
     seed = V.number(d.get("seed", 0), f"{p}seed", 0, 2**63 - 1, integer=True)
 
-    veh = _read_fields(V.get_table(d, "vehicle", p), f"{p}vehicle", VEHICLE_SPEC)
-    base = vehicle_preset(veh.pop("preset", "tensegrity"))
+    vt = V.get_table(d, "vehicle", p)
+    preset = V.choice(vt.get("preset", "tensegrity"), f"{p}vehicle.preset", ["tensegrity"])
+    base = vehicle_preset(preset)
     vkw = {f.name: getattr(base, f.name) for f in fields(VehicleParams)}
-    if "rod_length" in veh and "vertices" not in veh:
+    if "rod_length" in vt and "vertices" not in vt:
         vkw["vertices"] = None  # re-derive the shell from the new rod length
-    vkw.update(veh)
-    vehicle = _build(VehicleParams, vkw, p)
-    contact = _build(ContactParams, _read_fields(V.get_table(d, "contact", p), f"{p}contact",
-                                                 CONTACT_SPEC), p)
-    controller = _build(ControllerParams, _read_fields(V.get_table(d, "controller", p),
-                                                       f"{p}controller", CONTROLLER_SPEC),
-                        p)
-    sensors = _build(SensorParams, _read_fields(V.get_table(d, "sensors", p), f"{p}sensors",
-                                                SENSOR_SPEC), p)
+    vehicle, _ = _read_block(d, "vehicle", p, **vkw)
+    contact, _ = _read_block(d, "contact", p)
+    controller, _ = _read_block(d, "controller", p)
+    sensors, _ = _read_block(d, "sensors", p)
     try:
-        sensors.validate(vehicle.n_vertices)
-    except ValueError as exc:
+        sensors.instrumented(vehicle.n_vertices)
+    except ConfigError as exc:
         raise ConfigError(f"{p}{exc}") from None
     preset = d.get("preset")
     if preset is not None:
         preset = V.choice(preset, f"{p}preset", PRESETS)
     jump, trig = PRESETS[preset] if preset else (True, "none")
-    estkw = {"collision_jump": jump,
-             **_read_fields(V.get_table(d, "estimator", p), f"{p}estimator", ESTIMATOR_SPEC)}
-    enabled = estkw.pop("enabled", True)
-    reflex = _build(ReflexParams, {"trigger": trig, **_read_fields(
-        V.get_table(d, "reflex", p), f"{p}reflex", REFLEX_SPEC)}, p)
-    estimator = _build(EstimatorParams, estkw, p) if enabled else None
-    simkw = _read_fields(V.get_table(d, "sim", p), f"{p}sim", SIM_SPEC)
-    actuated = simkw.pop("actuated", True)
-    sim = _build(SimOptions, simkw, p)
+    estimator, table = _read_block(d, "estimator", p, collision_jump=jump)
+    enabled = V.boolean(table.get("enabled", True), f"{p}estimator.enabled")
+    reflex, _ = _read_block(d, "reflex", p, trigger=trig)
+    estimator = estimator if enabled else None
+    sim, table = _read_block(d, "sim", p)
+    actuated = V.boolean(table.get("actuated", True), f"{p}sim.actuated")
 
     initial = _read_fields(V.get_table(d, "initial", p), f"{p}initial", INITIAL_SPEC)
     if "speed" in initial:
@@ -464,8 +330,7 @@ def scenario_from_dict(d: dict, where: str = "scenario") -> Scenario:
 
     rt = V.get_table(d, "reference", p)
     rtype = V.choice(rt.get("type", "hover"), f"{p}reference.type", ["hover", "line", "path"])
-    path, fieldp = None, _build(FieldParams, _read_fields(V.get_table(d, "field", p),
-                                                          f"{p}field", FIELD_SPEC), p)
+    path, (fieldp, _) = None, _read_block(d, "field", p)
     if rtype != "path" and "path" in d:
         raise ConfigError(f"{p}path: only with reference.type = \"path\"")
     if rtype == "hover":
@@ -545,3 +410,19 @@ def load_scenario(path) -> Scenario:
         raise ConfigError(f"{path}: malformed TOML: {exc}") from None
     d.setdefault("name", path.stem)
     return scenario_from_dict(d, str(path))
+
+
+# --- the README's key tables -----------------------------------------------------------------
+def readme_key_tables(text: str) -> str:
+    """``text`` (the README) with every block's key table between its markers
+    ``<!-- keys:NAME -->`` and ``<!-- /keys:NAME -->`` regenerated from the declarations."""
+    from ..parameters import markdown_table
+
+    for name, cls in BLOCKS.items():
+        start, end = f"<!-- keys:{name} -->", f"<!-- /keys:{name} -->"
+        i, j = text.find(start), text.find(end)
+        if i < 0 or j < i:
+            raise ValueError(f"README: no {start} ... {end} markers")
+        text = text[: i + len(start)] + "\n" + markdown_table(cls) + "\n" + text[j:]
+    return text
+

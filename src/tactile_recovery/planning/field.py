@@ -37,88 +37,58 @@ outward on curved paths, about a centimetre at 4 m/s on a 2 m radius), its speed
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-
 import numpy as np
 from numba import njit
 
-from .._checks import require_finite
+from ..parameters import block, param, record
 from .paths import path_eval, wrap_tau
 
 INTEGRATORS = ("heun", "euler")
-# packed field parameters
 TANGENTS = ("tau", "unit")
-(FP_KP, FP_KV, FP_KC, FP_SPEED, FP_SAMPLES, FP_NEWTON, FP_HEUN, FP_STOP, FP_RAMP, FP_TIE, FP_AMAX,
- FP_FLOOR, FP_OFFSET, FP_UNIT) = range(14)
-FP_SIZE = 14
 #: With a repulsion offset, the gap ``|x - c| - offset`` is floored at this, m.
 MIN_GAP = 1e-3
 
 
-@dataclass
+@block("field")
 class FieldParams:
-    """Vector-field gains (Eqs. 12-15; SPEC section 3 values) and the reference's details."""
+    """Vector-field gains (Eqs. 12-15, the paper's values) and the reference's details."""
 
-    #: v_GF, the field's speed, m/s.
-    speed: float = 1.0
-    kp: float = 10.0
-    kv: float = 0.1
-    kc: float = 2.5
-    #: n, uniform samples of the brute-force nearest-point search (Eq. 12).
-    samples: int = 10
-    #: i, Newton steps after it (Eq. 13).
-    newton_steps: int = 3
-    integrator: str = "heun"
-    #: Open paths: the reference slows down linearly over this much of the last path, m.
-    stop_distance: float = 1.0
-    #: The reference's speed rises at most this fast after take-off and after a reflex, m/s^2.
-    ramp_accel: float = 4.0
-    #: Below this share of the repulsion left by the projection, the push-up tie-break blends in.
-    tie_fraction: float = 0.1
-    #: The reference's velocity turns toward the field at most this fast, m/s^2 (its
-    #: acceleration is fed forward to the cascade); 0 = at once, Eq. 17 as printed.
-    max_accel: float = 8.0
-    #: d_min, m: the tangent term is ``kv / max(d, d_min) h'`` instead of Eq. 15's
-    #: ``kv / d h'``, so a known point on the path can push the reference off it by a finite
-    #: amount; 0 = Eq. 15 as printed (see docs/field.md).
-    tangent_floor: float = 0.0
-    #: R, m: the repulsion of a known point is ``kc / (|x - c| - R)^2`` along ``x - c`` (the
-    #: point inflated by the vehicle's radius: the field steers the centre, the shell touches)
-    #: instead of Eq. 14's ``kc / |x - c|^2``; 0 = as printed (see docs/field.md).
-    repulsion_offset: float = 0.0
-    #: Eq. 15's ``h'``: ``"tau"`` = per unit tau, as printed (its length is the path's
-    #: length, so the tangent term grows with the path); ``"unit"`` = the unit tangent
-    #: ``h' / |h'|`` (per metre of arc: the gains mean the same on any path).
-    tangent: str = "tau"
+    speed: float = param(1.0, "m/s", "v_GF, the field's speed", lo=0, hi=100, lo_open=True)
+    kp: float = param(10.0, "", "Eq. 15: attraction to the nearest point", lo=0, hi=1e6,
+                      lo_open=True)
+    kv: float = param(0.1, "", "Eq. 15: weight of the path velocity", lo=0, hi=1e6,
+                      lo_open=True)
+    kc: float = param(2.5, "", "Eq. 14: repulsion of a known contact point", lo=0, hi=1e6)
+    samples: int = param(10, "", "n, uniform samples of the nearest-point search (Eq. 12)",
+                         kind="int", lo=2, hi=100_000)
+    newton_steps: int = param(3, "", "i, Newton steps after it (Eq. 13)", kind="int",
+                              lo=0, hi=100)
+    integrator: str = param("heun", "", "the reference's integrator (euler: Eq. 16 as "
+                            "printed)", kind="choice", choices=INTEGRATORS)
+    stop_distance: float = param(1.0, "m", "an open path's reference slows down linearly "
+                                 "over this much of the path's end", lo=0, hi=1e4, lo_open=True)
+    ramp_accel: float = param(4.0, "m/s^2", "the reference's speed ramp after take-off and "
+                              "after each reflex (1e9: no ramp)", lo=0, hi=1e9, lo_open=True)
+    tie_fraction: float = param(0.1, "", "a contact point straight ahead: the push-up blends "
+                                "in below this share of the repulsion", lo=0, hi=1,
+                                hi_open=True)
+    max_accel: float = param(8.0, "m/s^2", "v_des turns toward the field at most this fast "
+                             "(fed forward); 0 = at once, Eq. 17 as printed", lo=0, hi=1e4)
+    tangent_floor: float = param(0.0, "m", "d_min: Eq. 15's tangent as kv / max(d, d_min) h' "
+                                 "(0 = as printed; docs/field.md)", lo=0, hi=1e3)
+    repulsion_offset: float = param(0.0, "m", "R: repulsion kc / (|x - c| - R)^2, the point "
+                                    "inflated by R (0 = Eq. 14 as printed)", lo=0, hi=1e3)
+    tangent: str = param("tau", "", "Eq. 15's h' per unit tau (as printed; its length is the "
+                         "path's), or the unit tangent", kind="choice", choices=TANGENTS)
 
-    def __post_init__(self) -> None:
-        self.validate()
-
-    def validate(self) -> None:
-        require_finite(self, "field", positive=("speed", "kp", "kv", "stop_distance", "ramp_accel"),
-                       non_negative=("kc", "tie_fraction", "max_accel", "tangent_floor",
-                                     "repulsion_offset"))
-        for key, lo, hi in (("samples", 2, 100_000), ("newton_steps", 0, 100)):
-            v = getattr(self, key)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not lo <= v <= hi:
-                raise ValueError(f"field.{key}: must be an integer in [{lo}, {hi}], got {v!r}")
-        if self.integrator not in INTEGRATORS:
-            raise ValueError(f"field.integrator: must be one of {list(INTEGRATORS)}, got {self.integrator!r}")
-        if self.tangent not in TANGENTS:
-            raise ValueError(f"field.tangent: must be one of {list(TANGENTS)}, got {self.tangent!r}")
-        if self.tie_fraction >= 1:
-            raise ValueError(f"field.tie_fraction: must be in [0, 1), got {self.tie_fraction}")
-
-    def as_array(self) -> np.ndarray:
-        a = np.zeros(FP_SIZE)
-        a[FP_KP], a[FP_KV], a[FP_KC], a[FP_SPEED] = self.kp, self.kv, self.kc, self.speed
-        a[FP_SAMPLES], a[FP_NEWTON] = self.samples, self.newton_steps
-        a[FP_HEUN] = 1.0 if self.integrator == "heun" else 0.0
-        a[FP_STOP], a[FP_RAMP], a[FP_TIE], a[FP_AMAX] = (self.stop_distance, self.ramp_accel,
-                                                         self.tie_fraction, self.max_accel)
-        a[FP_FLOOR], a[FP_OFFSET] = self.tangent_floor, self.repulsion_offset
-        a[FP_UNIT] = 1.0 if self.tangent == "unit" else 0.0
-        return a
+    def record(self) -> np.record:
+        """What the field's kernels read."""
+        return record(kp=self.kp, kv=self.kv, kc=self.kc, speed=self.speed,
+                      samples=self.samples, newton_steps=self.newton_steps,
+                      heun=self.integrator == "heun", stop_distance=self.stop_distance,
+                      ramp_accel=self.ramp_accel, tie_fraction=self.tie_fraction,
+                      max_accel=self.max_accel, tangent_floor=self.tangent_floor,
+                      repulsion_offset=self.repulsion_offset, unit_tangent=self.tangent == "unit")
 
     def beta(self, h_max: float) -> float:
         """Eq. 26's rate ``v_GF sqrt(kp / (kv h'_max))`` (see docs/field.md for what it bounds)."""
@@ -185,29 +155,29 @@ def field_eval(path, x, known, n_known, fp, out):
     h = np.empty(3)
     d1 = np.empty(3)
     d2 = np.empty(3)
-    tau = nearest_tau(path, x, int(fp[FP_SAMPLES]), int(fp[FP_NEWTON]), h, d1, d2)
-    kp, kv, kc, tie, off = fp[FP_KP], fp[FP_KV], fp[FP_KC], fp[FP_TIE], fp[FP_OFFSET]
+    tau = nearest_tau(path, x, fp.samples, fp.newton_steps, h, d1, d2)
+    kp, kv, kc, tie, off = fp.kp, fp.kv, fp.kc, fp.tie_fraction, fp.repulsion_offset
     r0, r1, r2 = h[0] - x[0], h[1] - x[1], h[2] - x[2]
     d = np.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
     at_end = path[1] == 0.0 and tau >= 1.0
     tangent = 0.0 if at_end else kv
-    if fp[FP_UNIT] != 0.0:  # the unit tangent instead of h' per unit tau
+    if fp.unit_tangent:  # the unit tangent instead of h' per unit tau
         hn = np.sqrt(d1[0] * d1[0] + d1[1] * d1[1] + d1[2] * d1[2])
         if hn > 1e-300:
             tangent /= hn
     # Eq. 15's bracket times m = d (or max(d, d_min) with a tangent floor, whose bracket has
     # kv / max(d, d_min)): the same direction, finite on the path
-    m = max(d, fp[FP_FLOOR])
+    m = max(d, fp.tangent_floor)
     b0 = kp * m * r0 + tangent * d1[0]
     b1 = kp * m * r1 + tangent * d1[1]
     b2 = kp * m * r2 + tangent * d1[2]
     bn = np.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
-    scale = fp[FP_SPEED]
+    scale = fp.speed
     if path[1] == 0.0:  # open: slow down over the last stop_distance of path
         speed_d1 = np.sqrt(d1[0] ** 2 + d1[1] ** 2 + d1[2] ** 2)
         remaining = (1.0 - tau) * speed_d1 + (d if at_end else 0.0)
-        if remaining < fp[FP_STOP]:
-            scale *= remaining / fp[FP_STOP]
+        if remaining < fp.stop_distance:
+            scale *= remaining / fp.stop_distance
     if bn <= 1e-300:
         out[0] = 0.0
         out[1] = 0.0
@@ -264,7 +234,7 @@ def reference_step(path, known, n_known, fp, dt, p_des, v_des, yaw, speed_cap, a
     speed cap and writes ``tau_min`` of the old ``p_des`` into ``yaw[1]``.
     """
     tau = field_eval(path, p_des, known, n_known, fp, g1)
-    if fp[FP_HEUN] != 0.0:
+    if fp.heun:
         for i in range(3):
             xm[i] = p_des[i] + dt * g1[i]
         field_eval(path, xm, known, n_known, fp, g2)
@@ -275,7 +245,7 @@ def reference_step(path, known, n_known, fp, dt, p_des, v_des, yaw, speed_cap, a
     if gn > speed_cap:
         f = speed_cap / gn
     # v_des turns toward the field at most max_accel (0: at once, Eq. 17 as printed)
-    amax = fp[FP_AMAX]
+    amax = fp.max_accel
     an = 0.0
     for i in range(3):
         a_ff[i] = (f * g1[i] - v_des[i]) / dt
@@ -290,7 +260,7 @@ def reference_step(path, known, n_known, fp, dt, p_des, v_des, yaw, speed_cap, a
     if v_des[0] * v_des[0] + v_des[1] * v_des[1] > 1e-6:
         yaw[0] = np.arctan2(v_des[1], v_des[0])  # Eq. 18
     yaw[1] = tau
-    return min(speed_cap + fp[FP_RAMP] * dt, fp[FP_SPEED])
+    return min(speed_cap + fp.ramp_accel * dt, fp.speed)
 
 
 @njit(cache=True, error_model="numpy")
@@ -334,7 +304,7 @@ def field(path, points, known=None, params: FieldParams | None = None):
     n_known = 0 if known is None or len(known) == 0 else kn.shape[0]
     out = np.empty_like(pts)
     taus = np.empty(pts.shape[0])
-    field_many(arr, pts, kn, n_known, params.as_array(), out, taus)
+    field_many(arr, pts, kn, n_known, params.record(), out, taus)
     return out
 
 
@@ -350,7 +320,7 @@ class FieldReference:
     def __init__(self, path, params: FieldParams | None = None, max_known: int = 64):
         self.params = params or FieldParams()
         self.path = path.pack() if hasattr(path, "pack") else np.asarray(path, dtype=float)
-        self._fp = self.params.as_array()
+        self._fp = self.params.record()
         self.known = np.zeros((max_known, 3))
         self.n_known = 0
         self.p_des = np.zeros(3)

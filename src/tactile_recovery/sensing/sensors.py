@@ -19,90 +19,73 @@ Randomness is per trial: each trial owns a xoroshiro128+ stream seeded from
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-
 import numpy as np
 from numba import njit
 
-from .._checks import require_finite
+from ..errors import ConfigError
 from ..math3d import quat_mul_exp
+from ..parameters import block, param, record
 
 _U64 = np.uint64
 
 
-@dataclass
+#: Longest sensor latency, s: far beyond any touch sensor or motion-capture system (a few ms).
+MAX_LATENCY = 0.25
+
+
+@block("sensors")
 class SensorParams:
-    """Noise, rates and latencies of the sensors (SI units; fields in mT)."""
+    """Noise, rates and latencies of the sensors (SI units; magnetic fields in mT)."""
 
-    #: Vertices that carry a tactile sensor (all 12 by default; the prototype: [1, 3]).
-    tactile_vertices: tuple = tuple(range(12))
-    #: Field deviation per newton of contact force at a dome, mT/N.
-    tactile_gain: float = 1.0
-    #: Hall-sensor noise per axis, mT.
-    tactile_noise_std: float = 0.05
-    #: Contact when the deviation exceeds this, mT (0.5 mT ~ 0.5 N of contact force).
-    tactile_threshold: float = 0.5
-    #: Delay from contact to the estimator, s (0 idealised; a few ms for the prototype).
-    tactile_latency: float = 0.0
-    mocap_rate: float = 200.0
-    mocap_position_std: float = 0.001
-    mocap_attitude_std_deg: float = 0.5
-    mocap_latency: float = 0.0
-    gyro_noise_std: float = 0.01
-    accel_noise_std: float = 0.1
-
-    def __post_init__(self) -> None:
-        self.tactile_vertices = tuple(int(i) for i in self.tactile_vertices)
-        self.validate()
-
-    def validate(self, n_vertices: int = 12) -> None:
-        require_finite(self, "sensors", positive=("tactile_gain", "tactile_threshold", "mocap_rate"),
-                       non_negative=("tactile_noise_std", "tactile_latency", "mocap_position_std",
-                                     "mocap_attitude_std_deg", "mocap_latency", "gyro_noise_std",
-                                     "accel_noise_std"))
-        if len(set(self.tactile_vertices)) != len(self.tactile_vertices) or not all(
-            0 <= i < n_vertices for i in self.tactile_vertices
-        ):
-            raise ValueError(
-                f"sensors.tactile_vertices: must be distinct vertex indices in [0, {n_vertices - 1}]"
-            )
+    tactile_vertices: tuple = param(tuple(range(12)), "", "vertices that carry a tactile "
+                                    "sensor (the prototype: [1, 3])", kind="ints",
+                                    lo=0, hi=10_000)
+    tactile_gain: float = param(1.0, "mT/N", "field deviation per newton of contact force",
+                                lo=0, hi=1e6, lo_open=True)
+    tactile_noise_std: float = param(0.05, "mT", "Hall-sensor noise per axis", lo=0, hi=1e6)
+    tactile_threshold: float = param(0.5, "mT", "contact when the deviation exceeds it "
+                                     "(Eq. 27; 0.5 mT ~ 0.5 N)", lo=0, hi=1e6, lo_open=True)
+    tactile_latency: float = param(0.0, "s", "delay from contact to the estimator (0 "
+                                   "idealised; a few ms for the prototype)",
+                                   lo=0, hi=MAX_LATENCY)
+    mocap_rate: float = param(200.0, "Hz", "motion-capture pose rate, at most the control "
+                              "rate", lo=0, hi=1e4, lo_open=True)
+    mocap_position_std: float = param(0.001, "m", "motion-capture position noise", lo=0, hi=10)
+    mocap_attitude_std_deg: float = param(0.5, "deg", "motion-capture attitude noise",
+                                          lo=0, hi=90)
+    mocap_latency: float = param(0.0, "s", "delay of a motion-capture pose",
+                                 lo=0, hi=MAX_LATENCY)
+    gyro_noise_std: float = param(0.01, "rad/s", "gyroscope noise", lo=0, hi=100)
+    accel_noise_std: float = param(0.1, "m/s^2", "accelerometer noise", lo=0, hi=1000)
 
     def false_positive_rate(self) -> float:
         """Probability per sample that noise alone fires one tactile sensor."""
         return tactile_false_positive_rate(self.tactile_threshold, self.tactile_noise_std)
 
-    def delay_steps(self, latency: float, dt: float, key: str) -> int:
-        steps = round(latency / dt)
-        if steps > MAX_DELAY_STEPS:
-            raise ValueError(f"sensors.{key}: at most {MAX_DELAY_STEPS} control steps "
-                             f"({MAX_DELAY_STEPS * dt:g} s), got {latency}")
-        return steps
-
-    def as_array(self, dt: float, n_vertices: int) -> np.ndarray:
-        """Packed for the kernel: see :data:`SENSOR_LAYOUT`."""
+    def instrumented(self, n_vertices: int) -> np.ndarray:
+        """Per vertex of a shell of ``n_vertices``: does it carry a tactile sensor."""
         if max(self.tactile_vertices, default=0) >= n_vertices:
-            raise ValueError(f"sensors.tactile_vertices: the vehicle has {n_vertices} vertices")
+            raise ConfigError(f"sensors.tactile_vertices: must be distinct vertex indices in "
+                              f"[0, {n_vertices - 1}] (the vehicle's {n_vertices}), got "
+                              f"{list(self.tactile_vertices)}")
+        mask = np.zeros(n_vertices, dtype=np.bool_)
+        mask[list(self.tactile_vertices)] = True
+        return mask
+
+    def record(self, dt: float) -> np.record:
+        """What the sensor kernels read at control step ``dt``: latencies in steps, the
+        motion-capture samples per step, the attitude noise in radians."""
         if self.mocap_rate * dt > 1.0:
-            raise ValueError(f"sensors.mocap_rate: at most the control rate {1 / dt:g} Hz")
-        mask = np.zeros(n_vertices)
-        mask[list(self.tactile_vertices)] = 1.0
-        return np.concatenate([
-            [self.tactile_gain, self.tactile_noise_std, self.tactile_threshold,
-             self.delay_steps(self.tactile_latency, dt, "tactile_latency"),
-             self.mocap_rate * dt, self.mocap_position_std,
-             math.radians(self.mocap_attitude_std_deg),
-             self.delay_steps(self.mocap_latency, dt, "mocap_latency"),
-             self.gyro_noise_std, self.accel_noise_std, self.false_positive_rate()],
-            mask,
-        ])
-
-
-#: Index of each packed sensor parameter (then one 0/1 per vertex: instrumented or not).
-SENSOR_LAYOUT = ("gain", "noise", "threshold", "tactile_delay_steps", "mocap_per_step",
-                 "mocap_pos_std", "mocap_att_std", "mocap_delay_steps", "gyro_std", "accel_std",
-                 "false_positive_rate")
-N_SENSOR_SCALARS = len(SENSOR_LAYOUT)
-MAX_DELAY_STEPS = 63
+            raise ConfigError(f"sensors.mocap_rate: at most the control rate {1 / dt:g} Hz")
+        return record(
+            tactile_gain=self.tactile_gain, tactile_noise_std=self.tactile_noise_std,
+            tactile_threshold=self.tactile_threshold,
+            tactile_delay_steps=int(round(self.tactile_latency / dt)),
+            mocap_per_step=self.mocap_rate * dt, mocap_position_std=self.mocap_position_std,
+            mocap_attitude_std=math.radians(self.mocap_attitude_std_deg),
+            mocap_delay_steps=int(round(self.mocap_latency / dt)),
+            gyro_noise_std=self.gyro_noise_std, accel_noise_std=self.accel_noise_std,
+            false_positive_rate=self.false_positive_rate())
 
 
 def tactile_false_positive_rate(threshold: float, noise_std: float) -> float:
@@ -151,18 +134,19 @@ def rand_normal(s):
 
 
 @njit(cache=True, error_model="numpy")
-def tactile_read(vforce, sp, rng, out):
+def tactile_read(vforce, sp, instrumented, rng, out):
     """Eq. 27: ``out[i] = |gain f_i + noise| > threshold`` on instrumented vertices.
 
     Without contact force only the noise can fire a sensor: that is drawn as one Bernoulli
     trial with the false-positive rate (the same distribution, 6x fewer draws), and not at
     all when the rate is below 1e-15.
     """
-    gain, noise, thr, p_fp = sp[0], sp[1], sp[2], sp[10]
+    gain, noise, thr = sp.tactile_gain, sp.tactile_noise_std, sp.tactile_threshold
+    p_fp = sp.false_positive_rate
     V = vforce.shape[0]
     for i in range(V):
         out[i] = False
-        if sp[N_SENSOR_SCALARS + i] == 0.0:
+        if not instrumented[i]:
             continue
         if vforce[i, 0] == 0.0 and vforce[i, 1] == 0.0 and vforce[i, 2] == 0.0:
             if p_fp > 1e-15:
@@ -174,11 +158,10 @@ def tactile_read(vforce, sp, rng, out):
         out[i] = b0 * b0 + b1 * b1 + b2 * b2 > thr * thr
 
 
-
 @njit(cache=True, error_model="numpy")
 def mocap_read(x, sp, rng, z):
     """Pose measurement ``z = [p (3), q (4)]`` of the true state row ``x`` with noise."""
-    ps, qs = sp[5], sp[6]
+    ps, qs = sp.mocap_position_std, sp.mocap_attitude_std
     for i in range(3):
         z[i] = x[i] + ps * rand_normal(rng)
     # attitude: q (x) Exp(n), n ~ N(0, qs^2 I) a body-frame rotation vector
@@ -189,7 +172,7 @@ def mocap_read(x, sp, rng, z):
 @njit(cache=True, error_model="numpy")
 def imu_read(x, R, mass, contact_force, sp, rng, gyro, accel):
     """Gyroscope (body rates) and accelerometer (body specific force, contact included)."""
-    gs, acs = sp[8], sp[9]
+    gs, acs = sp.gyro_noise_std, sp.accel_noise_std
     thrust = x[13] + x[14] + x[15] + x[16]
     for i in range(3):
         gyro[i] = x[10 + i] + gs * rand_normal(rng)

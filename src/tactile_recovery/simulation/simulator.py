@@ -1,15 +1,21 @@
-"""Python entry point of the simulator: :func:`simulate` and the :class:`SimLog` it returns."""
+"""Python entry points of the simulator: :func:`simulate` (whole trials, the :class:`SimLog`
+it returns) and :class:`Batch` (one control step at a time)."""
 
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import validate as V
+from ..errors import ConfigError
+from ..parameters import as_array, block, param, record
+
 from ..contact.model import ContactParams
 from ..control.cascade import ControllerParams
-from ..control.reflex import MAX_EVENTS, ReflexParams
+from ..control.reflex import EVENT_SIZE, MAX_EVENTS, ReflexParams
 from ..estimation.kf import EST_SIZE, EstimatorParams
 from ..planning.field import FieldParams
 from ..planning.paths import pack_paths
@@ -17,39 +23,64 @@ from ..sensing.sensors import SensorParams, trial_seeds
 from ..vehicle.dynamics import STATE_SIZE, VehicleArrays
 from ..vehicle.params import VehicleParams
 from ..world.obstacles import PackedWorld, World, pack
-from .loop import STATUS_NAMES, simulate_kernel
+from .loop import (LOOP_STATE, STATUS_NAMES, LogArrays, ParamsKernel, RouteKernel,
+                   TrialArrays, VehicleKernel, WorldKernel, init_kernel, simulate_kernel,
+                   step_kernel)
 
 #: Largest log :func:`simulate` will allocate.
 MAX_LOG_BYTES = 8 * 2**30
 
 
-@dataclass
+def _bounds(v, where: str) -> np.ndarray:
+    data = v.tolist() if isinstance(v, np.ndarray) else v
+    b = np.array(V.matrix([list(r) if isinstance(r, (list, tuple)) else r for r in data]
+                          if isinstance(data, (list, tuple)) else data, where, 3, 2))
+    if not np.all(b[0] < b[1]):
+        raise ConfigError(f"{where}: must be [[xmin, ymin, zmin], [xmax, ymax, zmax]] with "
+                          "min < max")
+    return b
+
+
+@block("sim")
 class SimOptions:
     """How the loop runs."""
 
-    duration: float = 3.0
-    #: Control (and logging base) step, s. 2 ms = 500 Hz.
-    dt: float = 0.002
-    #: Physics substeps per control step.
-    substeps: int = 4
-    #: Log rate, Hz; must divide the control rate. Rows aggregate the steps between them.
-    log_rate: float = 500.0
-    #: End a trial when a shell vertex touches the ground plane.
-    end_on_ground_contact: bool = True
-    #: Also log the filter's full covariance (T, B, 12, 12) as ``SimLog.est_cov``.
-    log_covariance: bool = False
-    #: Random disturbances on the true vehicle (gusts, unmodelled forces): white noise of
-    #: this density on the linear acceleration, m/s^2/sqrt(Hz), and on the angular
-    #: acceleration, rad/s^2/sqrt(Hz); applied as a velocity kick each control step.
-    disturbance_accel: float = 0.0
-    disturbance_angular: float = 0.0
-    #: Axis-aligned box ``[[xmin, ymin, zmin], [xmax, ymax, zmax]]`` the centre must stay in.
-    bounds: np.ndarray = field(default_factory=lambda: np.array([[-100.0, -100.0, -10.0],
-                                                                  [100.0, 100.0, 100.0]]))
+    duration: float = param(3.0, "s", "simulated time of each trial, at least dt",
+                            lo=0, hi=3600, lo_open=True)
+    dt: float = param(0.002, "s", "control (and logging base) step; 2 ms = 500 Hz",
+                      lo=0, hi=0.1, lo_open=True)
+    substeps: int = param(4, "", "physics steps per control step", kind="int", lo=1, hi=1000)
+    log_rate: float = param(500.0, "Hz", "log rows per second; must divide the control "
+                            "rate (a row aggregates the steps it covers)",
+                            lo=0, hi=1e6, lo_open=True)
+    end_on_ground_contact: bool = param(True, "", "end a trial when a shell vertex touches "
+                                        "the ground", kind="bool")
+    log_covariance: bool = param(False, "", "also log the filter's full covariance (T, B, "
+                                 "12, 12) as SimLog.est_cov (Python only; not saved)",
+                                 kind="bool", toml=False)
+    disturbance_accel: float = param(0.0, "m/s^2/sqrt(Hz)", "white-noise gusts on the true "
+                                     "vehicle's linear acceleration (a velocity kick each "
+                                     "control step)", lo=0, hi=1000)
+    disturbance_angular: float = param(0.0, "rad/s^2/sqrt(Hz)", "the same on its angular "
+                                       "acceleration", lo=0, hi=1000)
+    bounds: np.ndarray = param(np.array([[-100.0, -100.0, -10.0], [100.0, 100.0, 100.0]]),
+                               "m", "the box [[xmin, ymin, zmin], [xmax, ymax, zmax]] the "
+                               "centre must stay in", kind="custom", reader=_bounds,
+                               range_text="min < max per axis")
 
-    def __post_init__(self) -> None:
-        self.bounds = np.asarray(self.bounds, dtype=float)
-        self.validate()
+    def check(self) -> None:
+        if self.duration < self.dt:
+            raise ConfigError(f"sim.duration: must be at least dt = {self.dt:g} s, "
+                              f"got {self.duration}")
+        rate = 1.0 / self.dt
+        if self.log_rate > rate:
+            raise ConfigError(f"sim.log_rate: at most the control rate {rate:g} Hz, "
+                              f"got {self.log_rate:g}")
+        ratio = rate / self.log_rate
+        if abs(ratio - round(ratio)) > 1e-9 * ratio:
+            raise ConfigError(
+                f"sim.log_rate: {self.log_rate:g} Hz must divide the control rate {rate:g} Hz"
+            )
 
     @property
     def n_steps(self) -> int:
@@ -59,27 +90,13 @@ class SimOptions:
     def log_every(self) -> int:
         return int(round(1.0 / (self.dt * self.log_rate)))
 
-    def validate(self) -> None:
-        if not (math.isfinite(self.dt) and 0 < self.dt <= 0.1):
-            raise ValueError(f"sim.dt: must be in (0, 0.1] s, got {self.dt}")
-        if not (math.isfinite(self.duration) and self.dt <= self.duration <= 3600):
-            raise ValueError(f"sim.duration: must be in [dt, 3600] s, got {self.duration}")
-        if not (isinstance(self.substeps, (int, np.integer)) and 1 <= self.substeps <= 1000):
-            raise ValueError(f"sim.substeps: must be an integer in [1, 1000], got {self.substeps}")
-        rate = 1.0 / self.dt
-        if not (math.isfinite(self.log_rate) and 0 < self.log_rate <= rate):
-            raise ValueError(f"sim.log_rate: must be in (0, {rate:g}] Hz, got {self.log_rate}")
-        ratio = rate / self.log_rate
-        if abs(ratio - round(ratio)) > 1e-9 * ratio:
-            raise ValueError(
-                f"sim.log_rate: {self.log_rate:g} Hz must divide the control rate {rate:g} Hz"
-            )
-        for key in ("disturbance_accel", "disturbance_angular"):
-            v = getattr(self, key)
-            if not (math.isfinite(v) and 0 <= v <= 1000):
-                raise ValueError(f"sim.{key}: must be in [0, 1000], got {v}")
-        if self.bounds.shape != (2, 3) or not np.all(self.bounds[0] < self.bounds[1]):
-            raise ValueError("sim.bounds: must be [[xmin, ymin, zmin], [xmax, ymax, zmax]] with min < max")
+    def record(self, actuated: bool, use_estimator: bool) -> np.record:
+        """What the loop reads: steps, the disturbance kicks' standard deviations per step."""
+        return record(dt=self.dt, n_steps=self.n_steps, substeps=self.substeps,
+                      log_every=self.log_every, end_on_ground=self.end_on_ground_contact,
+                      actuated=bool(actuated), use_estimator=bool(use_estimator),
+                      kick_v=self.disturbance_accel * math.sqrt(self.dt),
+                      kick_w=self.disturbance_angular * math.sqrt(self.dt))
 
 
 @dataclass
@@ -245,6 +262,150 @@ def hover_state(vehicle: VehicleParams, position, yaw: float = 0.0, velocity=(0.
     return x
 
 
+def kernel_params(options, vehicle, controller, contact, sensors, estimator, reflex, field,
+                  actuated: bool, use_estimator: bool) -> ParamsKernel:
+    """Every parameter block's kernel record, at the control step ``options.dt`` (each in a
+    one-element array)."""
+    return ParamsKernel(
+        sim=as_array(options.record(actuated, use_estimator)), contact=as_array(contact.record()),
+        controller=as_array(controller.record(vehicle.motor_time_constant + options.dt / 2)),
+        sensors=as_array(sensors.record(options.dt)),
+        estimator=as_array(estimator.record(options.dt, sensors)),
+        reflex=as_array(reflex.record(options.dt)), field=as_array(field.record()))
+
+
+def vehicle_kernel(vehicle: VehicleParams, sensors: SensorParams) -> VehicleKernel:
+    """The vehicle as the kernels read it, with the sensors' instrumented vertices."""
+    va = VehicleArrays(vehicle)
+    return VehicleKernel(as_array(va.record()), va.inertia, va.inertia_inv, va.alloc, va.alloc_inv,
+                         va.thrust_min, va.thrust_max, va.vertices, va.rod_dirs,
+                         sensors.instrumented(vehicle.n_vertices))
+
+
+def trial_arrays(x, xe, P, rng, pr: ParamsKernel, n_vertices: int, known, n_known,
+                 hover_thrust: float) -> TrialArrays:
+    """The per-trial arrays a batch carries from step to step, zero state (one row each);
+    the outside command (controller ``"rates"``) at hover: ``[hover_thrust, 0, 0, 0]``."""
+    B = x.shape[0]
+    command = np.zeros((B, 4))
+    command[:, 0] = hover_thrust
+    V = n_vertices
+    td = int(pr.sensors[0]["tactile_delay_steps"]) + 1
+    md = int(pr.sensors[0]["mocap_delay_steps"]) + 1
+    return TrialArrays(
+        x=x, xe=xe, P=P, rng=rng, loop=np.zeros(B, dtype=LOOP_STATE),
+        status=np.zeros(B, dtype=np.int8), t_end=np.zeros(B), gyro=np.zeros((B, 3)),
+        accel=np.zeros((B, 3)), command=command,
+        tact_now=np.zeros((B, V), dtype=np.bool_), tact_ring=np.zeros((B, td, V), dtype=np.bool_),
+        active=np.zeros((B, V), dtype=np.bool_), mocap_ring=np.zeros((B, md, 7)),
+        mocap_due=np.zeros((B, md), dtype=np.bool_), vforce_sum=np.zeros((B, V, 3)),
+        flags_max=np.zeros((B, V), dtype=np.int8),
+        events=np.full((B, MAX_EVENTS, EVENT_SIZE), np.nan), n_events=np.zeros(B, dtype=np.int64),
+        known=known, n_known=n_known)
+
+
+def log_arrays(T: int, B: int, V: int, covariance: bool = False) -> LogArrays:
+    """An empty log of ``T`` rows for ``B`` trials of a ``V``-vertex vehicle."""
+    return LogArrays(
+        state=np.zeros((T, B, STATE_SIZE)), acc=np.zeros((T, B, 3)), rate=np.zeros((T, B, 3)),
+        thrust=np.zeros((T, B)), fcmd=np.zeros((T, B, 4)),
+        flags=np.zeros((T, B, V), dtype=np.uint8), vforce=np.zeros((T, B, V, 3)),
+        force=np.zeros((T, B, 3)), status=np.zeros((T, B), dtype=np.int8),
+        est=np.zeros((T, B, EST_SIZE)), pdiag=np.zeros((T, B, 12)),
+        tact=np.zeros((T, B, V), dtype=np.uint8), gyro=np.zeros((T, B, 3)),
+        accel=np.zeros((T, B, 3)), events=np.zeros((T, B), dtype=np.int16),
+        jump=np.zeros((T, B, 6)),
+        pfull=np.zeros((T, B, 12, 12) if covariance else (0, 1, 12, 12)),
+        reflex=np.zeros((T, B), dtype=np.uint8), ref=np.zeros((T, B, 8)))
+
+
+#: What :func:`_setup` builds: the parameters checked and every array a batch needs.
+Setup = namedtuple("Setup", "options vehicle params vehicle_kernel world route trials rows "
+                   "use_estimator")
+
+
+def _setup(initial_state, reference, vehicle, world, controller, contact, options, actuated,
+           sensors, estimator, seed, first_trial, initial_estimate, reflex, path, field_params,
+           known_points, max_known, log_rows=None) -> Setup:
+    """Check :func:`simulate`'s arguments and build the kernels' data (``log_rows``: the log's
+    rows, default the whole run's)."""
+    vehicle = vehicle or VehicleParams()
+    controller = controller or ControllerParams()
+    contact = contact or ContactParams()
+    options = options or SimOptions()
+    sensors = sensors or SensorParams()
+    reflex = reflex or ReflexParams()
+    world = World() if world is None else world
+    x = np.array(np.atleast_2d(initial_state), dtype=float)
+    if x.shape[1] != STATE_SIZE:
+        raise ValueError(f"initial_state: rows must have {STATE_SIZE} entries, got {x.shape[1]}")
+    B = x.shape[0]
+    ref = np.atleast_2d(np.asarray(reference, dtype=float))
+    if ref.shape[1] != 7:
+        raise ValueError(f"reference: rows must be [p0 (3), velocity (3), yaw], got {ref.shape[1]}")
+    ref = np.broadcast_to(ref, (B, 7)).copy()  # writable: numba types readonly arrays apart
+    if not (np.isfinite(x).all() and np.isfinite(ref).all()):
+        raise ValueError("initial_state/reference: must be finite")
+    q_norm = np.linalg.norm(x[:, 6:10], axis=1)
+    if np.any(q_norm < 1e-9):
+        raise ValueError("initial_state: quaternion must be non-zero")
+    x[:, 6:10] /= q_norm[:, None]
+    if not actuated:
+        x[:, 13:17] = 0.0
+    on_path = path is not None
+    if on_path:
+        plist = path if isinstance(path, (list, tuple)) else [path] * B
+        if len(plist) != B:
+            raise ValueError(f"path: one per trial expected ({B}), got {len(plist)}")
+        paths = pack_paths(plist)
+    else:
+        paths = np.zeros((B, 1))
+    if not (isinstance(max_known, (int, np.integer)) and 1 <= max_known <= 10_000):
+        raise ValueError(f"max_known: must be an integer in [1, 10000], got {max_known!r}")
+    known = np.zeros((B, max_known, 3))
+    n_known = np.zeros(B, dtype=np.int64)
+    if known_points is not None:
+        klist = known_points if isinstance(known_points, list) else [known_points] * B
+        if len(klist) != B:
+            raise ValueError(f"known_points: one array per trial expected ({B}), got {len(klist)}")
+        for b, kp in enumerate(klist):
+            a = np.asarray(kp, dtype=float).reshape(-1, 3)
+            if a.shape[0] > max_known or not np.isfinite(a).all():
+                raise ValueError(f"known_points: at most {max_known} finite points per trial")
+            known[b, : a.shape[0]] = a
+            n_known[b] = a.shape[0]
+    packed = world if isinstance(world, PackedWorld) else pack(world)
+    kinds, groups, prims = packed.broadcast(B)
+    use_est = estimator is not None
+    est = estimator or EstimatorParams()
+    xe = np.empty((B, EST_SIZE))
+    xe[:, 0:13] = x[:, 0:13]
+    if initial_estimate is not None:
+        xe[:] = np.broadcast_to(np.asarray(initial_estimate, dtype=float), (B, EST_SIZE))
+        if not np.isfinite(xe).all():
+            raise ValueError("initial_estimate: must be finite")
+        xe[:, 6:10] /= np.linalg.norm(xe[:, 6:10], axis=1)[:, None]
+    n_steps, log_every = options.n_steps, options.log_every
+    T = -(-n_steps // log_every) if log_rows is None else log_rows
+    V = vehicle.n_vertices
+    log_bytes = T * B * (8 * (STATE_SIZE + 14 + 48) + 3 + V * 26 + 1152 * options.log_covariance)
+    if log_bytes > MAX_LOG_BYTES:
+        raise ValueError(
+            f"sim.log_rate: the log of {B} trials x {T} rows would take {log_bytes / 2**30:.1f} "
+            f"GiB (limit {MAX_LOG_BYTES / 2**30:.0f}); lower sim.log_rate or the trial count"
+        )
+    pr = kernel_params(options, vehicle, controller, contact, sensors, est, reflex,
+                       field_params or FieldParams(), actuated, use_est)
+    veh = vehicle_kernel(vehicle, sensors)
+    wk = WorldKernel(kinds, groups, prims, packed.n_groups, packed.ground_group,
+                     options.bounds.copy())
+    route = RouteKernel(on_path, ref, paths)
+    tr = trial_arrays(x, xe, np.repeat(est.initial_covariance()[None], B, axis=0),
+                      trial_seeds(seed, first_trial, B), pr, V, known, n_known,
+                      vehicle.hover_thrust())
+    return Setup(options, vehicle, pr, veh, wk, route, tr, T, use_est)
+
+
 def simulate(
     initial_state,
     reference,
@@ -290,117 +451,18 @@ def simulate(
     list of ``(K_b, 3)``; after each reflex that succeeded its contact location joins its
     trial's points, up to ``max_known``.
     """
-    vehicle = vehicle or VehicleParams()
-    controller = controller or ControllerParams()
-    contact = contact or ContactParams()
-    options = options or SimOptions()
-    sensors = sensors or SensorParams()
-    reflex = reflex or ReflexParams()
-    world = World() if world is None else world
-    x = np.array(np.atleast_2d(initial_state), dtype=float)
-    if x.shape[1] != STATE_SIZE:
-        raise ValueError(f"initial_state: rows must have {STATE_SIZE} entries, got {x.shape[1]}")
-    B = x.shape[0]
-    ref = np.atleast_2d(np.asarray(reference, dtype=float))
-    if ref.shape[1] != 7:
-        raise ValueError(f"reference: rows must be [p0 (3), velocity (3), yaw], got {ref.shape[1]}")
-    ref = np.broadcast_to(ref, (B, 7)).copy()  # writable: numba types readonly arrays apart
-    if not (np.isfinite(x).all() and np.isfinite(ref).all()):
-        raise ValueError("initial_state/reference: must be finite")
-    q_norm = np.linalg.norm(x[:, 6:10], axis=1)
-    if np.any(q_norm < 1e-9):
-        raise ValueError("initial_state: quaternion must be non-zero")
-    x[:, 6:10] /= q_norm[:, None]
-    if not actuated:
-        x[:, 13:17] = 0.0
-    on_path = path is not None
-    if on_path:
-        plist = path if isinstance(path, (list, tuple)) else [path] * B
-        if len(plist) != B:
-            raise ValueError(f"path: one per trial expected ({B}), got {len(plist)}")
-        paths = pack_paths(plist)
-    else:
-        paths = np.zeros((B, 1))
-    fparams = field_params or FieldParams()
-    if not (isinstance(max_known, (int, np.integer)) and 1 <= max_known <= 10_000):
-        raise ValueError(f"max_known: must be an integer in [1, 10000], got {max_known!r}")
-    known = np.zeros((B, max_known, 3))
-    n_known = np.zeros(B, dtype=np.int64)
-    if known_points is not None:
-        klist = known_points if isinstance(known_points, list) else [known_points] * B
-        if len(klist) != B:
-            raise ValueError(f"known_points: one array per trial expected ({B}), got {len(klist)}")
-        for b, kp in enumerate(klist):
-            a = np.asarray(kp, dtype=float).reshape(-1, 3)
-            if a.shape[0] > max_known or not np.isfinite(a).all():
-                raise ValueError(f"known_points: at most {max_known} finite points per trial")
-            known[b, : a.shape[0]] = a
-            n_known[b] = a.shape[0]
-    packed = world if isinstance(world, PackedWorld) else pack(world)
-    kinds, groups, prims = packed.broadcast(B)
-    va = VehicleArrays(vehicle)
-    n_steps, log_every = options.n_steps, options.log_every
-    sp = np.concatenate([sensors.as_array(options.dt, vehicle.n_vertices),
-                         [options.disturbance_accel * math.sqrt(options.dt),
-                          options.disturbance_angular * math.sqrt(options.dt)]])
-    use_est = estimator is not None
-    est = estimator or EstimatorParams()
-    ep = est.as_array(options.dt, sensors)
-    xe = np.empty((B, EST_SIZE))
-    xe[:, 0:13] = x[:, 0:13]
-    if initial_estimate is not None:
-        xe[:] = np.broadcast_to(np.asarray(initial_estimate, dtype=float), (B, EST_SIZE))
-        if not np.isfinite(xe).all():
-            raise ValueError("initial_estimate: must be finite")
-        xe[:, 6:10] /= np.linalg.norm(xe[:, 6:10], axis=1)[:, None]
-    P = np.repeat(est.initial_covariance()[None], B, axis=0)
-    rng = trial_seeds(seed, first_trial, B)
-    T = -(-n_steps // log_every)
-    V = va.vertices.shape[0]
-    log_bytes = T * B * (8 * (STATE_SIZE + 14 + 48) + 3 + V * 26 + 1152 * options.log_covariance)
-    if log_bytes > MAX_LOG_BYTES:
-        raise ValueError(
-            f"sim.log_rate: the log of {B} trials x {T} rows would take {log_bytes / 2**30:.1f} "
-            f"GiB (limit {MAX_LOG_BYTES / 2**30:.0f}); lower sim.log_rate or the trial count"
-        )
-    L = dict(
-        state=np.zeros((T, B, STATE_SIZE)),
-        acc=np.zeros((T, B, 3)),
-        rate=np.zeros((T, B, 3)),
-        thrust=np.zeros((T, B)),
-        fcmd=np.zeros((T, B, 4)),
-        flags=np.zeros((T, B, V), dtype=np.uint8),
-        vforce=np.zeros((T, B, V, 3)),
-        force=np.zeros((T, B, 3)),
-        status=np.zeros((T, B), dtype=np.int8),
-        est=np.zeros((T, B, EST_SIZE)),
-        pdiag=np.zeros((T, B, 12)),
-        tact=np.zeros((T, B, V), dtype=np.uint8),
-        gyro=np.zeros((T, B, 3)),
-        accel=np.zeros((T, B, 3)),
-        events=np.zeros((T, B), dtype=np.int16),
-        jump=np.zeros((T, B, 6)),
-        pfull=np.zeros((T, B, 12, 12) if options.log_covariance else (0, 1, 12, 12)),
-        reflex=np.zeros((T, B), dtype=np.uint8),
-        ref=np.zeros((T, B, 8)),
-    )
-    events = np.full((B, MAX_EVENTS, 13), np.nan)
-    n_events = np.zeros(B, dtype=np.int64)
-    status = np.zeros(B, dtype=np.int8)
-    t_end = np.zeros(B)
-    veh = (va.scalars(), va.inertia, va.inertia_inv, va.alloc, va.alloc_inv, va.thrust_min,
-           va.thrust_max, va.vertices, va.rod_dirs)
-    logs = (L["state"], L["acc"], L["rate"], L["thrust"], L["fcmd"], L["flags"], L["vforce"],
-            L["force"], L["status"], L["est"], L["pdiag"], L["tact"], L["gyro"], L["accel"],
-            L["events"], L["jump"], L["pfull"], L["reflex"], L["ref"])
-    simulate_kernel(
-        x, status, t_end, n_steps, options.dt, options.substeps, log_every, veh,
-        (kinds, groups, prims, packed.n_groups), contact.as_array(), packed.ground_group,
-        controller.as_array(vehicle.motor_time_constant + options.dt / 2), ref,
-        options.bounds.copy(), options.end_on_ground_contact,
-        actuated, use_est, sp, ep, reflex.as_array(options.dt), rng, xe, P, logs, events,
-        n_events, (on_path, paths, fparams.as_array(), known, n_known),
-    )
+    su = _setup(initial_state, reference, vehicle, world, controller, contact, options,
+                actuated, sensors, estimator, seed, first_trial, initial_estimate, reflex, path,
+                field_params, known_points, max_known)
+    options, vehicle = su.options, su.vehicle
+    tr, T, log_every, use_est = su.trials, su.rows, options.log_every, su.use_estimator
+    B = tr.x.shape[0]
+    logs = log_arrays(T, B, vehicle.n_vertices, options.log_covariance)
+    simulate_kernel(su.params, su.vehicle_kernel, su.world, su.route, tr, logs)
+    L = logs._asdict()
+    status, t_end, events, n_events = tr.status, tr.t_end, tr.events, tr.n_events
+    x, paths, on_path, known, n_known = tr.x, su.route.paths, su.route.on_path, tr.known, tr.n_known
+    kinds, groups, prims = su.world.kinds, su.world.groups, su.world.prims
     S = L["state"]
     E = L["est"] if use_est else S[..., 0:EST_SIZE]  # without a filter: the truth
     return SimLog(
@@ -446,9 +508,94 @@ def simulate(
         world_prims=prims,
         meta={"dt": options.dt, "substeps": options.substeps, "log_rate": options.log_rate,
               "estimator": use_est, "seed": seed,
-              "ground": packed.ground_group >= 0},
+              "ground": su.world.ground_group >= 0},
         est_cov=L["pfull"] if options.log_covariance else None,
         vertices=vehicle.vertices.copy(),
         rods=np.array(vehicle.rods, dtype=np.int64).reshape(-1, 2),
         rotor_positions=vehicle.rotor_positions.copy(),
     )
+
+
+class Batch:
+    """A batch of trials advanced one control step at a time, every trial together, by the
+    same compiled stages as :func:`simulate` (bit-identical to it step for step), with the
+    state kept in arrays between calls: for environments, fault injection and outer loops.
+
+    >>> batch = Batch(x0, ref, vehicle, world, estimator=EstimatorParams(), reflex=reflex)
+    >>> while batch.running.any():
+    ...     batch.step()                  # one control step of every running trial
+    ...     batch.state, batch.estimate   # (B, 17) true state, (B, 13) the filter's estimate
+    ...     batch.last["tact"]            # what the step logged (row 0 of simulate's log)
+
+    Takes :func:`simulate`'s arguments; ``options.duration`` is the trials' length (a trial
+    completes after ``options.n_steps`` steps). The arrays are the batch's own: read them,
+    copy them before changing them.
+    """
+
+    def __init__(self, initial_state, reference, vehicle=None, world=None, controller=None,
+                 contact=None, options=None, actuated: bool = True, sensors=None,
+                 estimator=None, seed: int = 0, first_trial: int = 0, initial_estimate=None,
+                 reflex=None, path=None, field_params=None, known_points=None,
+                 max_known: int = 32):
+        self._su = _setup(initial_state, reference, vehicle, world, controller, contact,
+                          options, actuated, sensors, estimator, seed, first_trial,
+                          initial_estimate, reflex, path, field_params, known_points, max_known,
+                          log_rows=1)
+        su = self._su
+        self._logs = log_arrays(1, su.trials.x.shape[0], su.vehicle.n_vertices, False)
+        init_kernel(su.params, su.vehicle_kernel, su.world, su.route, su.trials)
+
+    def step(self, n: int = 1) -> None:
+        """Advance every running trial by ``n`` control steps."""
+        su = self._su
+        for _ in range(int(n)):
+            step_kernel(su.params, su.vehicle_kernel, su.world, su.route, su.trials, self._logs)
+
+    @property
+    def n_trials(self) -> int:
+        return int(self._su.trials.x.shape[0])
+
+    @property
+    def command(self) -> np.ndarray:
+        """``(B, 4)`` the outside command ``[thrust N, wx, wy, wz rad/s]`` that controller
+        ``"rates"`` flies (write into it between steps; it starts at hover)."""
+        return self._su.trials.command
+
+    @property
+    def steps(self) -> np.ndarray:
+        """``(B,)`` control steps each trial has taken."""
+        return self._su.trials.loop["step"]
+
+    @property
+    def time(self) -> np.ndarray:
+        """``(B,)`` each trial's simulated time, s."""
+        return self.steps * self._su.options.dt
+
+    @property
+    def state(self) -> np.ndarray:
+        """``(B, 17)`` the true states (vehicle.dynamics layout)."""
+        return self._su.trials.x
+
+    @property
+    def estimate(self) -> np.ndarray:
+        """``(B, 13)`` the filter's estimates ``[p, v, q, omega]`` (unused without one)."""
+        return self._su.trials.xe
+
+    @property
+    def status(self) -> np.ndarray:
+        """``(B,)`` status codes (:data:`~.loop.STATUS_NAMES`; 0 while running)."""
+        return self._su.trials.status
+
+    @property
+    def running(self) -> np.ndarray:
+        return self._su.trials.status == 0
+
+    @property
+    def last(self) -> dict:
+        """What the last step logged, per trial: :data:`~.loop.LOG_FIELDS` -> ``(B, ...)``."""
+        return {k: v[0] for k, v in self._logs._asdict().items() if k != "pfull"}
+
+    @property
+    def reflex_events(self) -> np.ndarray:
+        """``(B, MAX_EVENTS, EVENT_SIZE)`` the reflexes so far (``SimLog.reflex_events``)."""
+        return self._su.trials.events

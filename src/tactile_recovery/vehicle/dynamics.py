@@ -20,7 +20,8 @@ import numpy as np
 from numba import njit
 
 from ..contact.model import shell_contact
-from ..math3d import quat_normalize, quat_to_rotmat
+from ..math3d import GRAVITY, quat_normalize, quat_to_rotmat
+from ..parameters import record
 
 STATE_SIZE = 17
 P, V, Q, W, F = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13), slice(13, 17)
@@ -47,9 +48,10 @@ class VehicleArrays:
         self.thrust_max = _c(vp.thrust_max)
         self.motor_tau = float(vp.motor_time_constant)
 
-    def scalars(self) -> np.ndarray:
-        """``[mass, shell_radius, motor_tau, gravity]``."""
-        return np.array([self.mass, self.shell_radius, self.motor_tau, 9.81])
+    def record(self) -> np.record:
+        """The vehicle's scalars as the kernels read them (the arrays are attributes)."""
+        return record(mass=self.mass, shell_radius=self.shell_radius,
+                      motor_time_constant=self.motor_tau, gravity=GRAVITY)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -62,7 +64,8 @@ def rigid_body_derivative(x, f_cmd, scal, inertia, inertia_inv, alloc, vertices,
     flags; returns True when a vertex touches the ground. ``R`` (3x3) and ``wbuf`` (3) are
     scratch.
     """
-    mass, shell_radius, motor_tau, g = scal[0], scal[1], scal[2], scal[3]
+    mass, shell_radius = scal.mass, scal.shell_radius
+    motor_tau, g = scal.motor_time_constant, scal.gravity
     quat_to_rotmat(x[6:10], R)
     w0, w1, w2 = x[10], x[11], x[12]
     # world-frame angular velocity for the vertex velocities

@@ -1,17 +1,21 @@
 """Vehicle parameters: mass, inertia, the tensegrity shell, rotors and motors.
 
-Defaults are SPEC section 3 (the paper's prototype, Table 3). Every field can be overridden
-from a scenario's ``[vehicle]`` table. Body axes run along the shell's rods; the body x axis
+Defaults are the paper's prototype (Table 3; shell and rotor geometry of the authors'
+prototypes, docs/deviations.md). Every field can be overridden from a scenario's
+``[vehicle]`` table. Body axes run along the shell's rods; the body x axis
 points forward (toward the two front vertices, 1 and 3), z up.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import numpy as np
 
-#: Vertex layout of the icosahedral tensegrity, in units of the rod length (SPEC section 3):
+from .. import validate as V
+from ..errors import ConfigError
+from ..math3d import GRAVITY
+from ..parameters import block, param
+
+#: Vertex layout of the icosahedral tensegrity, in units of the rod length:
 #: vertex ``i`` sits at ``l * (U[i] - 0.5)``.
 ICOSAHEDRON_U = np.array(
     [
@@ -42,7 +46,7 @@ def rod_directions(vertices: np.ndarray, rods) -> np.ndarray:
         dirs[a], dirs[b] = d, -d
     if np.isnan(dirs).any():
         missing = sorted(set(np.nonzero(np.isnan(dirs).any(axis=1))[0].tolist()))
-        raise ValueError(f"vehicle.rods: vertices {missing} are on no rod")
+        raise ConfigError(f"vehicle.rods: vertices {missing} are on no rod")
     return dirs
 
 
@@ -74,73 +78,102 @@ def _default_rotors() -> np.ndarray:
     )
 
 
-@dataclass
+def _inertia(v, where: str) -> np.ndarray:
+    """3 numbers (the diagonal) or a 3x3 matrix, symmetric positive definite."""
+    a = np.asarray(v.tolist() if isinstance(v, np.ndarray) else v, dtype=object)
+    if a.shape == (3,):
+        m = np.diag(V.vector(list(a), where, 3))
+    elif a.shape == (3, 3):
+        m = np.array(V.matrix([list(r) for r in a], where, 3, 3))
+    else:
+        raise ConfigError(f"{where}: expected 3 numbers (the diagonal) or a 3x3 matrix, got {v!r}")
+    if not np.allclose(m, m.T) or np.linalg.eigvalsh(m).min() <= 0:
+        raise ConfigError(f"{where}: must be symmetric positive definite")
+    return m
+
+
+def _points(rows):
+    def read(v, where: str) -> np.ndarray:
+        data = v.tolist() if isinstance(v, np.ndarray) else v
+        if isinstance(data, (list, tuple)):
+            data = [list(r) if isinstance(r, (list, tuple)) else r for r in data]
+        return np.array(V.matrix(data, where, 3, rows), dtype=float)
+    return read
+
+
+def _rods(v, where: str) -> tuple:
+    data = v.tolist() if isinstance(v, np.ndarray) else v
+    if not isinstance(data, (list, tuple)) or not data:
+        raise ConfigError(f"{where}: expected a list of [i, j] vertex pairs, got {v!r}")
+    out = []
+    for i, r in enumerate(data):
+        if not (isinstance(r, (list, tuple)) and len(r) == 2):
+            raise ConfigError(f"{where}[{i}]: expected a pair [i, j], got {r!r}")
+        out.append(tuple(V.number(int(x) if isinstance(x, np.integer) else x, f"{where}[{i}]",
+                                  0, 10_000, integer=True) for x in r))
+    return tuple(out)
+
+
+def _spin(v, where: str) -> np.ndarray:
+    a = np.asarray(v, dtype=float) if isinstance(v, (list, tuple, np.ndarray)) else None
+    if a is None or a.shape != (4,) or not np.all(np.abs(a) == 1):
+        raise ConfigError(f"{where}: must be 4 values, each +1 or -1, got {v!r}")
+    return a
+
+
+@block("vehicle")
 class VehicleParams:
-    """Rigid-body, shell and actuator parameters of one vehicle (SI units, body frame)."""
+    """Rigid-body, shell and actuator parameters of one vehicle (SI units, body frame; the
+    paper's prototype, Table 3)."""
 
-    mass: float = 0.321
-    inertia: np.ndarray = field(default_factory=lambda: np.diag([6.21e-4, 9.62e-4, 9.22e-4]))
-    rod_length: float = 0.22
-    #: (12, 3) shell vertices; ``None`` derives them from ``rod_length``.
-    vertices: np.ndarray | None = None
-    rods: tuple = ICOSAHEDRON_RODS
-    rotor_positions: np.ndarray = field(default_factory=_default_rotors)
-    #: +1 where a rotor's reaction yaw torque is +z (body) per newton of thrust, -1 otherwise.
-    rotor_spin: np.ndarray = field(default_factory=lambda: np.array([1.0, -1.0, 1.0, -1.0]))
-    thrust_min: np.ndarray = field(default_factory=lambda: np.full(4, 0.08))
-    thrust_max: np.ndarray = field(default_factory=lambda: np.full(4, 2.6))
-    #: Yaw reaction torque per unit thrust, m.
-    yaw_torque_coeff: float = 0.009975
-    #: First-order motor thrust time constant, s.
-    motor_time_constant: float = 0.02
+    mass: float = param(0.321, "kg", "mass", lo=0, hi=1000, lo_open=True)
+    inertia: np.ndarray = param(np.diag([6.21e-4, 9.62e-4, 9.22e-4]), "kg m^2", "3 numbers "
+                                "(the diagonal, body axes along the rods) or a 3x3 matrix",
+                                kind="custom", reader=_inertia,
+                                range_text="symmetric positive definite")
+    rod_length: float = param(0.22, "m", "the shell's rod length; re-derives the 12 vertices "
+                              "unless vertices is given", lo=0, hi=100, lo_open=True)
+    vertices: np.ndarray | None = param(None, "m", "shell vertices [[x, y, z], ...] (default: "
+                                        "the icosahedral tensegrity of rod_length)",
+                                        kind="custom", reader=_points(None), optional=True,
+                                        range_text="rows of 3 numbers")
+    rods: tuple = param(ICOSAHEDRON_RODS, "", "vertex pairs; each vertex's outward rod "
+                        "direction is its n_c", kind="custom", reader=_rods,
+                        range_text="pairs of vertex indices, every vertex on one")
+    rotor_positions: np.ndarray = param(_default_rotors(), "m", "4 rotor centres (front-left, "
+                                        "rear-left, rear-right, front-right)", kind="custom",
+                                        reader=_points(4), range_text="4 rows of 3 numbers")
+    rotor_spin: np.ndarray = param(np.array([1.0, -1.0, 1.0, -1.0]), "", "+1 where a rotor's "
+                                   "reaction yaw torque is +z per newton", kind="custom",
+                                   reader=_spin, range_text="4 values, each +1 or -1")
+    thrust_min: np.ndarray = param(np.full(4, 0.08), "N", "lowest motor thrust, one number "
+                                   "or 4", kind="floats", size=4, scalar_ok=True, array=True,
+                                   lo=0, hi=1e4)
+    thrust_max: np.ndarray = param(np.full(4, 2.6), "N", "highest motor thrust, one number "
+                                   "or 4", kind="floats", size=4, scalar_ok=True, array=True,
+                                   lo=0, hi=1e4, lo_open=True)
+    yaw_torque_coeff: float = param(0.009975, "m", "yaw reaction torque per newton of thrust",
+                                    lo=0, hi=10, lo_open=True)
+    motor_time_constant: float = param(0.02, "s", "first-order motor thrust lag",
+                                       lo=0, hi=10, lo_open=True)
 
-    def __post_init__(self) -> None:
-        self.inertia = np.asarray(self.inertia, dtype=float)
-        if self.inertia.shape == (3,):
-            self.inertia = np.diag(self.inertia)
+    def check(self) -> None:
+        """The rules that join fields (the shell, the motors' range, the allocation)."""
         if self.vertices is None:
             self.vertices = tensegrity_vertices(self.rod_length)
-        self.vertices = np.asarray(self.vertices, dtype=float)
-        self.rotor_positions = np.asarray(self.rotor_positions, dtype=float)
-        n_rot = self.rotor_positions.shape[0]
-        self.rotor_spin = np.asarray(self.rotor_spin, dtype=float)
-        self.thrust_min = np.broadcast_to(np.asarray(self.thrust_min, dtype=float), (n_rot,)).copy()
-        self.thrust_max = np.broadcast_to(np.asarray(self.thrust_max, dtype=float), (n_rot,)).copy()
-        self.rods = tuple(tuple(int(i) for i in r) for r in self.rods)
-        self.validate()
-
-    def validate(self) -> None:
-        """Raise ``ValueError`` naming the field when a parameter is physically impossible."""
-        if not (np.isfinite(self.mass) and self.mass > 0):
-            raise ValueError(f"vehicle.mass: must be a positive number, got {self.mass}")
-        if self.inertia.shape != (3, 3) or not np.isfinite(self.inertia).all():
-            raise ValueError("vehicle.inertia: must be 3 positive numbers (diagonal) or a 3x3 matrix")
-        if not np.allclose(self.inertia, self.inertia.T) or np.linalg.eigvalsh(self.inertia).min() <= 0:
-            raise ValueError("vehicle.inertia: must be symmetric positive definite")
-        if self.vertices.ndim != 2 or self.vertices.shape[1] != 3 or len(self.vertices) < 1:
-            raise ValueError("vehicle.vertices: must be a list of [x, y, z] points")
-        n_rot = self.rotor_positions.shape[0]
-        if self.rotor_positions.shape != (4, 3):
-            raise ValueError("vehicle.rotor_positions: must be 4 points [x, y, z] (a quadrotor)")
-        if self.rotor_spin.shape != (n_rot,) or not np.all(np.abs(self.rotor_spin) == 1):
-            raise ValueError("vehicle.rotor_spin: must be 4 values, each +1 or -1")
-        if np.any(self.thrust_min < 0) or np.any(self.thrust_max <= self.thrust_min):
-            raise ValueError("vehicle.thrust_min/thrust_max: need 0 <= thrust_min < thrust_max")
-        if self.thrust_max.sum() <= self.mass * 9.81:
-            raise ValueError(
+        if np.any(self.thrust_max <= self.thrust_min):
+            raise ConfigError("vehicle.thrust_min/thrust_max: need thrust_min < thrust_max")
+        if self.thrust_max.sum() <= self.mass * GRAVITY:
+            raise ConfigError(
                 f"vehicle.thrust_max: total {self.thrust_max.sum():.2f} N cannot lift "
                 f"{self.mass} kg"
             )
-        if not self.motor_time_constant > 0:
-            raise ValueError("vehicle.motor_time_constant: must be > 0 s")
-        if not self.yaw_torque_coeff > 0:
-            raise ValueError("vehicle.yaw_torque_coeff: must be > 0 m")
         for r in self.rods:
-            if len(r) != 2 or not all(0 <= i < len(self.vertices) for i in r):
-                raise ValueError(f"vehicle.rods: {list(r)} is not a pair of vertex indices")
+            if not all(0 <= i < len(self.vertices) for i in r):
+                raise ConfigError(f"vehicle.rods: {list(r)} is not a pair of vertex indices")
         rod_directions(self.vertices, self.rods)  # raises on vertices without a rod
         if np.linalg.matrix_rank(self.allocation_matrix()) < 4:
-            raise ValueError("vehicle.rotor_positions/rotor_spin: allocation matrix is singular")
+            raise ConfigError("vehicle.rotor_positions/rotor_spin: allocation matrix is singular")
 
     # Derived quantities ---------------------------------------------------------------
     @property
@@ -180,12 +213,12 @@ class VehicleParams:
         )
 
     def hover_thrust(self) -> float:
-        return self.mass * 9.81
+        return self.mass * GRAVITY
 
 
 def vehicle_preset(name: str) -> VehicleParams:
     """A named vehicle preset. ``tensegrity``: the paper's prototype with sensors everywhere."""
     if name == "tensegrity":
         return VehicleParams()
-    raise ValueError(f"vehicle.preset: unknown preset {name!r} (allowed: 'tensegrity')")
+    raise ConfigError(f"vehicle.preset: unknown preset {name!r} (allowed: 'tensegrity')")
 
