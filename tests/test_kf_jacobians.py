@@ -1,0 +1,166 @@
+"""The filter's hand-unrolled linear algebra against dense numpy, and its Jacobians against
+finite differences of the nominal model (slow reference twins, here only)."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from tactile_recovery.estimation.kf import (EST_SIZE, N_ERR, EstimatorParams, kf_predict,
+                                            kf_update_pose)
+from tactile_recovery.sensing.sensors import SensorParams
+
+DT = 0.002
+EST = EstimatorParams()
+EP = EST.record(DT, SensorParams())
+
+
+def _quat(rotvec) -> np.ndarray:
+    x, y, z, w = Rotation.from_rotvec(rotvec).as_quat()
+    return np.array([w, x, y, z])
+
+
+def _rot(q) -> Rotation:
+    return Rotation.from_quat([q[1], q[2], q[3], q[0]])
+
+
+def _state(rng) -> np.ndarray:
+    xe = np.zeros(EST_SIZE)
+    xe[0:3] = rng.normal(0, 1, 3)
+    xe[3:6] = rng.normal(0, 2, 3)
+    xe[6:10] = _quat(rng.normal(0, 0.8, 3))
+    xe[10:13] = rng.normal(0, 3, 3)
+    return xe
+
+
+def _spd(rng, n=N_ERR) -> np.ndarray:
+    a = rng.normal(0, 0.1, (n, n))
+    return a @ a.T + 0.01 * np.eye(n)
+
+
+def _skew(w) -> np.ndarray:
+    return np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+
+
+def _predict(xe, a_cmd, w_cmd, kappa=False, dv=np.zeros(3), dw=np.zeros(3)):
+    x, P = xe.copy(), np.eye(N_ERR)
+    kf_predict(x, P, a_cmd, w_cmd, kappa, dv, dw, EP, DT, np.empty((N_ERR, N_ERR)))
+    return x
+
+
+def _error(x, ref) -> np.ndarray:
+    """Error state of ``x`` about ``ref``: dp, dv, dtheta (body, R = R_ref Exp(dtheta)), dw."""
+    dth = (_rot(ref[6:10]).inv() * _rot(x[6:10])).as_rotvec()
+    return np.concatenate([x[0:3] - ref[0:3], x[3:6] - ref[3:6], dth, x[10:13] - ref[10:13]])
+
+
+def _perturbed(xe, d) -> np.ndarray:
+    x = xe.copy()
+    x[0:3] += d[0:3]
+    x[3:6] += d[3:6]
+    x[6:10] = _quat((_rot(xe[6:10]) * Rotation.from_rotvec(d[6:9])).as_rotvec())
+    x[10:13] += d[9:12]
+    return x
+
+
+def _F(xe, kappa=False) -> np.ndarray:
+    """The error-state Jacobian of Eqs. 6-9 (the kernel's block structure, written densely)."""
+    w = xe[10:13]
+    d = 1.0 if kappa else EP.omega_decay
+    F = np.eye(N_ERR)
+    F[0:3, 3:6] = DT * np.eye(3)
+    F[6:9, 6:9] = np.eye(3) - _skew(w * DT)
+    F[6:9, 9:12] = DT * np.eye(3)
+    F[9:12, 9:12] = d * np.eye(3)
+    return F
+
+
+@pytest.mark.parametrize("kappa", [False, True])
+def test_covariance_prediction_is_F_P_Ft_plus_Q(kappa):
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        xe, P = _state(rng), _spd(rng)
+        dv, dw = rng.normal(0, 1, 3), rng.normal(0, 1, 3)
+        F = _F(xe, kappa)
+        Q = np.diag(np.repeat([EP.q_p, EP.q_v, EP.q_theta, EP.q_omega], 3))
+        want = F @ P @ F.T + Q
+        if kappa:
+            jr2 = EP.jump_uncertainty**2 * EP.jump_steps
+            want[3:6, 3:6] += jr2 * (dv @ dv) * np.eye(3)
+            want[9:12, 9:12] += jr2 * (dw @ dw) * np.eye(3)
+        got = P.copy()
+        kf_predict(xe.copy(), got, rng.normal(0, 3, 3), rng.normal(0, 3, 3), kappa, dv, dw, EP,
+                   DT, np.empty((N_ERR, N_ERR)))
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
+
+
+def test_prediction_jacobian_matches_finite_differences_of_the_nominal_model():
+    rng = np.random.default_rng(2)
+    h = 1e-6
+    for _ in range(5):
+        xe = _state(rng)
+        a_cmd, w_cmd = rng.normal(0, 3, 3), rng.normal(0, 3, 3)
+        base = _predict(xe, a_cmd, w_cmd)
+        J = np.empty((N_ERR, N_ERR))
+        for j in range(N_ERR):
+            d = np.zeros(N_ERR)
+            d[j] = h
+            plus = _error(_predict(_perturbed(xe, d), a_cmd, w_cmd), base)
+            minus = _error(_predict(_perturbed(xe, -d), a_cmd, w_cmd), base)
+            J[:, j] = (plus - minus) / (2 * h)
+        # F is the first-order (in dt) Jacobian: the attitude block's exact value differs by
+        # O((|w| dt)^2) ~ 1e-4 at |w| ~ 5 rad/s
+        np.testing.assert_allclose(J, _F(xe), atol=2e-4 * max(1.0, np.abs(xe[10:13]).max() / 5))
+
+
+def test_pose_residual_jacobian_is_the_selection_H():
+    """The residual [z_p - p, Log(q^-1 z_q)] changes with the error state as -H, H the rows
+    of dp and dtheta (what kf_update_pose uses implicitly)."""
+    rng = np.random.default_rng(3)
+    h = 1e-6
+    H = np.zeros((6, N_ERR))
+    H[0:3, 0:3] = np.eye(3)
+    H[3:6, 6:9] = np.eye(3)
+    for _ in range(5):
+        xe = _state(rng)
+        z = np.concatenate([xe[0:3], xe[6:10]])  # the pose itself: zero residual
+
+        def residual(x):
+            return np.concatenate([z[0:3] - x[0:3],
+                                   (_rot(x[6:10]).inv() * _rot(z[3:7])).as_rotvec()])
+
+        J = np.empty((6, N_ERR))
+        for j in range(N_ERR):
+            d = np.zeros(N_ERR)
+            d[j] = h
+            J[:, j] = (residual(_perturbed(xe, d)) - residual(_perturbed(xe, -d))) / (2 * h)
+        np.testing.assert_allclose(J, -H, atol=1e-8)
+
+
+def test_pose_update_is_the_dense_kalman_update_and_reset():
+    rng = np.random.default_rng(4)
+    H = np.zeros((6, N_ERR))
+    H[0:3, 0:3] = np.eye(3)
+    H[3:6, 6:9] = np.eye(3)
+    R = np.diag(np.repeat([EP.r_p, EP.r_theta], 3))
+    for _ in range(5):
+        xe, P = _state(rng), _spd(rng)
+        z = np.concatenate([xe[0:3] + rng.normal(0, 0.05, 3),
+                            _quat((_rot(xe[6:10]) * Rotation.from_rotvec(rng.normal(0, 0.05, 3)))
+                                  .as_rotvec())])
+        r = np.concatenate([z[0:3] - xe[0:3], (_rot(xe[6:10]).inv() * _rot(z[3:7])).as_rotvec()])
+        S = H @ P @ H.T + R
+        K = P @ H.T @ np.linalg.inv(S)
+        dx = K @ r
+        P_want = (np.eye(N_ERR) - K @ H) @ P
+        G = np.eye(N_ERR)
+        G[6:9, 6:9] = np.eye(3) - _skew(0.5 * dx[6:9])
+        P_want = G @ P_want @ G.T
+        x_want = _perturbed(xe, dx)
+        x, Pk = xe.copy(), P.copy()
+        nis = kf_update_pose(x, Pk, z, EP, np.empty((6, 6)), np.empty((N_ERR, 6)),
+                             np.empty(N_ERR))
+        assert nis == pytest.approx(r @ np.linalg.solve(S, r), rel=1e-9)
+        np.testing.assert_allclose(Pk, 0.5 * (P_want + P_want.T), rtol=1e-9, atol=1e-14)
+        np.testing.assert_allclose(x[0:6], x_want[0:6], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(x[10:13], x_want[10:13], rtol=1e-12, atol=1e-12)
+        assert np.abs(_error(x, x_want)[6:9]).max() < 1e-12

@@ -1,0 +1,111 @@
+"""The loop's stages serve two drivers: a batch stepped one control step at a time equals the
+whole-trial kernel step for step, and the controller seam (controller.type) reaches the
+filter's prediction."""
+
+import numpy as np
+import pytest
+
+from tactile_recovery import HalfSpace, SimOptions, VehicleParams, World, hover_state
+from tactile_recovery.control.cascade import ControllerParams
+from tactile_recovery.control.reflex import ReflexParams
+from tactile_recovery.estimation.kf import EstimatorParams
+from tactile_recovery.experiments.scenario import load_scenario
+from tactile_recovery.sensing.sensors import SensorParams
+from tactile_recovery.simulation import Batch, simulate
+from tactile_recovery.simulation.loop import LOG_FIELDS
+
+VEH = VehicleParams()
+
+
+def _wall_flight(n=3):
+    x0 = np.array([hover_state(VEH, [-0.6, 0.1 * k, 1.0], velocity=[3.0 + k, 0, 0])
+                   for k in range(n)])
+    ref = np.column_stack([x0[:, 0:3], x0[:, 3:6], np.zeros(n)])
+    world = World([HalfSpace([0.0, 0.0, 0.0], [-1.0, 0.0, 0.0])])
+    kw = dict(options=SimOptions(duration=0.6), estimator=EstimatorParams(),
+              sensors=SensorParams(tactile_latency=0.004, mocap_latency=0.004),
+              reflex=ReflexParams(trigger="tactile"), seed=5)
+    return x0, ref, world, kw
+
+
+def _log_row(log, name):
+    """The SimLog array that holds kernel log field ``name`` (state, est: joined columns)."""
+    if name == "state":
+        return np.concatenate([log.position, log.velocity, log.quaternion, log.omega,
+                               log.motor_thrust], axis=-1)
+    if name == "est":
+        return np.concatenate([log.est_position, log.est_velocity, log.est_quaternion,
+                               log.est_omega], axis=-1)
+    if name == "ref":
+        return np.concatenate([log.ref_position, log.ref_velocity, log.ref_yaw[..., None],
+                               log.ref_tau[..., None]], axis=-1)
+    names = {"acc": "acc_cmd", "rate": "rate_cmd", "thrust": "thrust_cmd", "fcmd": "motor_cmd",
+             "flags": "contact_flags", "vforce": "vertex_force", "force": "contact_force",
+             "status": "row_status", "pdiag": "est_cov_diag", "tact": "tactile",
+             "gyro": "gyro", "accel": "accel", "events": "contact_events", "jump": "jump",
+             "reflex": "reflex_active"}
+    return getattr(log, names[name])
+
+
+def test_a_stepped_batch_equals_the_whole_trial_kernel_step_for_step():
+    x0, ref, world, kw = _wall_flight()
+    log = simulate(x0, ref, VEH, world, **kw)
+    batch = Batch(x0, ref, VEH, world, **kw)
+    assert log.n_reflex_events.min() >= 1  # the flight has impacts, jumps and reflexes
+    n = log.time.shape[0]
+    for k in range(n):
+        batch.step()
+        last = batch.last
+        for name in LOG_FIELDS:
+            if name == "pfull":
+                continue
+            want = _log_row(log, name)[k]
+            got = last[name]
+            assert np.array_equal(got, want), (name, k)
+    np.testing.assert_array_equal(batch.state, log.final_state)
+    np.testing.assert_array_equal(batch.status, log.status)
+    np.testing.assert_array_equal(batch.reflex_events, log.reflex_events)
+    assert not batch.running.any()
+    np.testing.assert_allclose(batch.time, log.t_end)
+    batch.step()  # every trial has ended: nothing changes
+    np.testing.assert_array_equal(batch.state, log.final_state)
+
+
+def test_a_stepped_path_scenario_equals_its_run():
+    sc = load_scenario("fig6-concave")
+    sc.sim = SimOptions(duration=1.0, log_rate=500.0, dt=sc.sim.dt)
+    log = sc.run(trials=2)
+    batch = sc.batch(trials=2)
+    batch.step(log.time.shape[0])
+    np.testing.assert_array_equal(batch.state, log.final_state)
+    np.testing.assert_array_equal(batch.last["est"][:, 0:3], log.est_position[-1])
+    np.testing.assert_array_equal(batch.steps, [log.time.shape[0]] * 2)
+    np.testing.assert_array_equal(batch.last["ref"][:, 0:3], log.ref_position[-1])
+
+
+def test_rates_controller_holds_what_it_is_given_and_the_filter_predicts_with_it():
+    """controller.type = "rates": the thrust and body rates of Batch.command are flown by the
+    rate loop; the acceleration and rate commands it returns are what the filter predicts
+    with (acc = R e3 T / m - g e3)."""
+    x0 = hover_state(VEH, [0.0, 0.0, 2.0])
+    kw = dict(controller=ControllerParams(type="rates"), estimator=EstimatorParams(),
+              options=SimOptions(duration=1.0))
+    batch = Batch(np.tile(x0, (2, 1)), [0, 0, 2.0, 0, 0, 0, 0], VEH, World(ground=False), **kw)
+    batch.command[1] = [VEH.hover_thrust() * 1.2, 0.0, 0.0, 1.0]  # climb, yaw at 1 rad/s
+    batch.step(250)  # 0.5 s
+    hover, climb = batch.state
+    assert np.abs(hover[0:3] - [0, 0, 2.0]).max() < 0.01  # hover thrust, zero rates: stays
+    assert climb[2] > 2.0 + 0.5 * 0.2 * 9.81 * 0.5**2 * 0.8  # 0.2 g up for 0.5 s
+    assert climb[12] == pytest.approx(1.0, abs=0.05)  # the yaw rate it was given
+    last = batch.last
+    np.testing.assert_allclose(last["rate"][1], [0.0, 0.0, 1.0])
+    assert last["acc"][1, 2] == pytest.approx(0.2 * 9.81, rel=0.02)
+    # the filter's velocity follows the commanded acceleration between mocap updates
+    assert batch.estimate[1, 5] == pytest.approx(climb[5], abs=0.05)
+
+
+def test_unknown_controller_type_is_one_line():
+    from tactile_recovery.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"controller.type: 'pid' is not one of"):
+        ControllerParams(type="pid")
