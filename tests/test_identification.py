@@ -9,7 +9,7 @@ import pytest
 
 from tactile_recovery import VehicleParams
 from tactile_recovery.cli import main
-from tactile_recovery.estimation.identification import (
+from tactile_recovery.experiments.identification import (
     COLUMNS,
     generate_collisions,
     identify,

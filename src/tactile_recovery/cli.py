@@ -238,7 +238,7 @@ def _attitude(text: str):
 
 
 def cmd_collisions(args) -> int:
-    from .estimation.identification import generate_collisions, write_parquet
+    from .experiments.identification import generate_collisions, write_parquet
 
     if args.speed_min > args.speed_max:
         raise ConfigError(f"--speed-min: {args.speed_min:g} is above --speed-max {args.speed_max:g}")
@@ -264,7 +264,7 @@ def cmd_collisions(args) -> int:
 
 
 def cmd_identify(args) -> int:
-    from .estimation.identification import identify, read_collisions
+    from .experiments.identification import identify, read_collisions
 
     cols = read_collisions(args.data)
     try:

@@ -34,9 +34,9 @@ import numpy as np
 
 from ..contact.model import ContactParams
 from ..errors import ConfigError
+from ..estimation.impulse import IMPULSE_MODELS, impulse_batch
 from ..math3d import GRAVITY, quat_from_euler, rotmat
 from ..vehicle.params import VehicleParams
-from .impulse import IMPULSE_MODELS, impulse_batch
 
 _XYZ = ("x", "y", "z")
 _STATE_COLUMNS = (
