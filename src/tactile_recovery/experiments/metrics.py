@@ -185,10 +185,10 @@ def path_summaries(log, vertices: np.ndarray, laps: int = 1) -> list[dict]:
             done = np.flatnonzero((prog >= laps) & alive)
         else:
             end = log.path[b]
-            from ..planning.paths import _eval_many
+            from ..planning.paths import eval_many
 
             hh = np.empty((1, 3, 3))
-            _eval_many(end, np.array([1.0]), hh)
+            eval_many(end, np.array([1.0]), hh)
             done = np.flatnonzero((np.linalg.norm(log.position[:, b] - hh[0, 0], axis=1)
                                    < ARRIVE_RADIUS) & alive)
         rec["path_completed"] = bool(done.size)

@@ -81,7 +81,7 @@ def path_eval(path, tau, h, d1, d2):
 
 
 @njit(cache=True, error_model="numpy")
-def _eval_many(path, taus, out):
+def eval_many(path, taus, out):
     h = np.empty(3)
     d1 = np.empty(3)
     d2 = np.empty(3)
@@ -104,7 +104,7 @@ class Path:
         """``(h, h', h'')`` at the given ``tau`` values, each ``(N, 3)``."""
         taus = np.atleast_1d(np.asarray(tau, dtype=float))
         out = np.empty((taus.shape[0], 3, 3))
-        _eval_many(self.pack(), taus, out)
+        eval_many(self.pack(), taus, out)
         return out[:, 0], out[:, 1], out[:, 2]
 
     def points(self, n: int = 400) -> np.ndarray:

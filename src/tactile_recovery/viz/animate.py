@@ -230,10 +230,10 @@ class _TrialData:
             self.strings = np.zeros((0, 2), dtype=np.int64)
         self.path = None
         if log.path.shape[1] > 0:
-            from ..planning.paths import _eval_many
+            from ..planning.paths import eval_many
 
             pts = np.empty((800, 3, 3))
-            _eval_many(np.asarray(log.path[b], dtype=float), np.linspace(0.0, 1.0, 800), pts)
+            eval_many(np.asarray(log.path[b], dtype=float), np.linspace(0.0, 1.0, 800), pts)
             self.path = pts[:, 0]
         self.known, self.known_since = self._known_points(log, b)
         self.packed = log.packed_world()

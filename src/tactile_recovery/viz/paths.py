@@ -17,10 +17,10 @@ def _plt():
 
 
 def _path_points(packed_path, n: int = 600) -> np.ndarray:
-    from ..planning.paths import _eval_many
+    from ..planning.paths import eval_many
 
     out = np.empty((n, 3, 3))
-    _eval_many(np.asarray(packed_path, dtype=float), np.linspace(0.0, 1.0, n), out)
+    eval_many(np.asarray(packed_path, dtype=float), np.linspace(0.0, 1.0, n), out)
     return out[:, 0]
 
 
