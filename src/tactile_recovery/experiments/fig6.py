@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from .bundled import scenario_path
-from .metrics import path_records
+from .metrics import json_safe, path_records
 from .scenario import load_scenario
 
 SCENARIOS = ("fig6-ellipse", "fig6-concave", "fig8-prototype")
@@ -126,16 +126,6 @@ def reproduce_fig6(out_dir, trials: int | None = None, scenarios=SCENARIOS) -> d
               "already knew. Means over trials; time to complete over the trials that "
               "completed.", "", f"Wall time {wall:.1f} s."]
     (out / "fig6.md").write_text("\n".join(lines) + "\n")
-    summary = _json_safe(summary)  # NaN (no trial completed) -> null: strict JSON
+    summary = json_safe(summary)  # NaN (no trial completed) -> null: strict JSON
     (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
     return summary
-
-
-def _json_safe(x):
-    if isinstance(x, dict):
-        return {k: _json_safe(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return [_json_safe(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x

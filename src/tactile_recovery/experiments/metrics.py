@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..math3d import rotmat, tilt_angle
@@ -12,6 +14,13 @@ def vertex_heights(log, vertices: np.ndarray) -> np.ndarray:
     """World z of every shell vertex, ``(T, B, V)``."""
     R = rotmat(log.quaternion)  # (T, B, 3, 3)
     return log.position[..., 2:3] + np.einsum("tbj,vj->tbv", R[..., 2, :], vertices)
+
+
+def alive_rows(log, b: int) -> np.ndarray:
+    """``(T,)`` mask of the log rows before trial ``b`` ended (row 0 always)."""
+    m = log.time < log.t_end[b] - 1e-12
+    m[0] = True
+    return m
 
 
 def _first(mask: np.ndarray) -> int | None:
@@ -38,8 +47,7 @@ def trial_summaries(log, vertices: np.ndarray) -> list[dict]:
     speed = np.linalg.norm(log.velocity, axis=-1)
     fmag = np.linalg.norm(log.contact_force, axis=-1)
     for b in range(log.n_trials):
-        alive = log.time < log.t_end[b] - 1e-12
-        alive[0] = True
+        alive = alive_rows(log, b)
         obstacle = (log.contact_flags[:, b] == 1).any(axis=1) & alive
         k = _first(obstacle)
         rec = {
@@ -177,8 +185,7 @@ def path_summaries(log, vertices: np.ndarray, laps: int = 1) -> list[dict]:
     out = []
     for b in range(log.n_trials):
         rec = base[b]
-        alive = log.time < log.t_end[b] - 1e-12
-        alive[0] = True
+        alive = alive_rows(log, b)
         prog, dist = path_progress(log, b)
         closed = log.path[b][1] != 0.0
         if closed:
@@ -244,3 +251,15 @@ def path_records(log, scenario) -> list[dict]:
             flat[key] = np.nan if rec[key] is None else rec[key]
         out.append(flat)
     return out
+
+
+def json_safe(x):
+    """``x`` with every non-finite float in its dicts and lists replaced by ``None``: strict
+    JSON (a NaN mean of no trials becomes ``null``)."""
+    if isinstance(x, dict):
+        return {k: json_safe(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [json_safe(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x

@@ -34,7 +34,8 @@ import numpy as np
 
 from .bundled import CAMPAIGN_DIR
 from .fig6 import PAPER as FIG6_PAPER
-from .fig6 import _json_safe, reproduce_fig6
+from .fig6 import reproduce_fig6
+from .metrics import json_safe
 from .table2 import CONTROLLERS, PAPER_MAX_SPEED, reproduce_table2
 
 FIG7_CAMPAIGN = CAMPAIGN_DIR / "prototype-fig7.toml"
@@ -93,7 +94,7 @@ def reproduce_all(out_dir, trials: int | None = None, workers: int | None = None
     doc = build_report(results, meta, out)
     (out / "REPORT.md").write_text(render_markdown(doc), encoding="utf-8")
     (out / "report.html").write_text(render_html(doc, out), encoding="utf-8")
-    summary = _json_safe({"experiments": results, "metadata": meta})
+    summary = json_safe({"experiments": results, "metadata": meta})
     (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
     _say(progress, f"done in {meta['wall_s']['total']:.0f} s")
     return summary

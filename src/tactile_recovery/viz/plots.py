@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..experiments.metrics import alive_rows
 from ..math3d import euler_from_quat
 
 MAX_OVERLAY = 20
@@ -30,12 +31,6 @@ def _pyplot():
     import matplotlib.pyplot as plt
 
     return plt
-
-
-def _alive(log, b):
-    m = log.time < log.t_end[b] - 1e-12
-    m[0] = True
-    return m
 
 
 def _row_dt(log) -> float:
@@ -60,7 +55,7 @@ def reflex_spans(log, b: int) -> list[tuple[float, float]]:
     the first inactive row (the end of the log or the trial's end, whichever comes first).
     Rows after the trial ended do not count.
     """
-    mask = np.asarray(log.reflex_active[:, b], dtype=bool) & _alive(log, b)
+    mask = np.asarray(log.reflex_active[:, b], dtype=bool) & alive_rows(log, b)
     t_last = min(float(log.time[-1]) + _row_dt(log), float(log.t_end[b]))
     return [(float(log.time[k0]), float(log.time[k1]) if k1 < log.time.size else t_last)
             for k0, k1 in active_spans(mask)]
@@ -80,7 +75,7 @@ class Phases:
 
 def trial_phases(log, b: int) -> Phases:
     """The contact events, reflex triggers, reflex-active spans and early end of trial ``b``."""
-    alive = _alive(log, b)
+    alive = alive_rows(log, b)
     rows = np.flatnonzero((np.asarray(log.contact_events[:, b]) > 0) & alive)
     n = min(int(log.n_reflex_events[b]), log.reflex_events.shape[1])
     trig = np.asarray(log.reflex_events[b, :n, 0], dtype=float)
@@ -142,7 +137,7 @@ def _series_plot(plt, log, data, labels, unit, title, path, trials, commands=Non
     focus = phases.trial if phases is not None else None
     focus_color = "0.3"
     for b in trials:
-        m = _alive(log, b)
+        m = alive_rows(log, b)
         alpha = 1.0 if len(trials) == 1 or b == focus else max(0.25, 1.0 / len(trials) ** 0.5)
         lw, z = (1.6, 3) if b == focus and len(trials) > 1 else (1.2, 2)
         for i, ax in enumerate(axes):
@@ -248,7 +243,7 @@ def _estimate_plot(plt, log, b, path, phases):
     """The estimate (dashed) against the truth for trial ``b``: 4 quantities x 3 axes."""
     from matplotlib.lines import Line2D
 
-    m = _alive(log, b)
+    m = alive_rows(log, b)
     t = log.time[m]
     rows = _estimate_rows(log, b, m)
     fig, axes = plt.subplots(4, 3, figsize=(13, 9.5), sharex=True)
@@ -279,7 +274,7 @@ def _estimate_error_plot(plt, log, b, path, phases):
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
-    m = _alive(log, b)
+    m = alive_rows(log, b)
     t = log.time[m]
     rows = _estimate_rows(log, b, m)
     fig, axes = plt.subplots(4, 3, figsize=(13, 9.5), sharex=True)

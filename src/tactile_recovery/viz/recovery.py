@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .plots import _alive, reflex_spans
+from ..experiments.metrics import alive_rows
+from .plots import reflex_spans
 
 
 def _first_contact_row(log, b: int) -> int:
@@ -40,7 +41,7 @@ def plot_recoveries(logs, labels, path, b: int = 0) -> Path:
         k0 = _first_contact_row(log, b)
         t = log.time - log.time[k0]
         t_last = max(t_last, float(t[-1]))
-        alive = _alive(log, b)
+        alive = alive_rows(log, b)
         p = (log.position[:, b] - log.position[k0, b]) @ axis
         pe = (log.est_position[:, b] - log.position[k0, b]) @ axis
         v = log.velocity[:, b] @ axis
