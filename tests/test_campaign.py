@@ -15,13 +15,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from tactile_recovery.cli import main
-from tactile_recovery.experiments.campaign import (
-    _submit_all,
-    _worker_threads,
-    cell_seed,
-    load_campaign,
-    run_campaign,
-)
+from tactile_recovery.experiments.campaign import cell_seed, load_campaign, run_campaign
+from tactile_recovery.experiments.runners import _submit_all, _worker_threads
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -20,9 +20,11 @@ values) -- not of its index -- and trial ``k`` of a cell is the scenario's trial
 every number depends on the trial's identity only: not on the chunking, the workers, the
 machine (local or Dask), nor on interruptions.
 
-:func:`run_campaign` writes ``DIR/campaign.json`` (the campaign as loaded), one Parquet file
-per work unit in ``DIR/parts`` (each written atomically; finished ones are skipped on a
-rerun) and, at the end, all of them combined in ``DIR/trials.parquet``.
+:func:`run_campaign` runs the work units (:mod:`~tactile_recovery.experiments.runners`) and
+writes ``DIR/campaign.json`` (the campaign as loaded), one Parquet file per work unit in
+``DIR/parts`` (each written atomically; finished ones are skipped on a rerun) and, at the
+end, all of them combined in ``DIR/trials.parquet``
+(:mod:`~tactile_recovery.experiments.store`).
 """
 
 from __future__ import annotations
@@ -36,15 +38,14 @@ import json
 import math
 import os
 import re
-import signal
 import sys
 import time
-import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from .. import validate as V
 from ..errors import ConfigError
+from . import runners, store
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -303,9 +304,9 @@ def load_campaign(path) -> Campaign:
                     document=d)
 
 
-# --- work units -------------------------------------------------------------------------
 def work_units(campaign: Campaign, trials: int | None = None) -> list[dict]:
-    """Every work unit, in (cell, first trial) order: plain dicts for :func:`run_unit`."""
+    """Every work unit, in (cell, first trial) order: plain dicts for
+    :func:`~tactile_recovery.experiments.runners.run_unit`."""
     n_total = campaign.trials if trials is None else trials
     units = []
     for cell in campaign.cells:
@@ -319,114 +320,7 @@ def work_units(campaign: Campaign, trials: int | None = None) -> list[dict]:
     return units
 
 
-def part_name(cell: int, first: int, n: int) -> str:
-    return f"cell-{cell:04d}-trials-{first:06d}-{first + n - 1:06d}.parquet"
-
-
-def run_unit(unit: dict) -> list[dict]:
-    """Run one work unit: trials ``first .. first + n - 1`` of one cell. A pure function of
-    ``unit``; returns one flat record per trial with the campaign's columns first."""
-    from .metrics import campaign_records
-    from .scenario import scenario_from_dict
-
-    sc = scenario_from_dict(copy.deepcopy(unit["document"]), unit["where"])
-    try:
-        log = sc.run(trials=unit["n"], first=unit["first"])
-    except ValueError as exc:  # limits the scenario reader cannot see (e.g. the log size)
-        if isinstance(exc, ConfigError):
-            raise
-        raise ConfigError(f"{unit['where']}: {exc}") from None
-    rows = []
-    for k, rec in enumerate(campaign_records(log, sc)):
-        row = {"campaign": unit["campaign"], "cell": unit["cell"]}
-        row.update(unit["columns"])
-        row["trial"] = unit["first"] + k
-        row["seed"] = unit["seed"]
-        for key, v in rec.items():
-            if key == "trial":
-                continue
-            if key in row:
-                raise ConfigError(f"{unit['file']}: grid.{key}: the name "
-                                  f"of a result column; name the entry otherwise")
-            row[key] = v
-        rows.append(row)
-    return rows
-
-
-def _part_table(rows: list[dict], campaign: Campaign):
-    import pyarrow as pa
-
-    types = {"campaign": pa.string(), "cell": pa.int64(), "trial": pa.int64(),
-             "seed": pa.int64()}
-    kinds = {"bool": pa.bool_(), "int": pa.int64(), "float": pa.float64(), "str": pa.string(),
-             "json": pa.string()}
-    types.update({c.name: kinds[c.kind] for c in campaign.grid})
-    names = list(rows[0])
-    arrays = [pa.array([r[n] for r in rows], type=types.get(n)) for n in names]
-    return pa.Table.from_arrays(arrays, names=names)
-
-
-# --- files ------------------------------------------------------------------------------
-def _fsync_dir(folder: Path) -> None:
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:  # pragma: no cover (not on every platform)
-        return
-    try:
-        os.fsync(fd)
-    except OSError:  # pragma: no cover
-        pass
-    finally:
-        os.close(fd)
-
-
-def _tmp_name(path: Path) -> Path:
-    return path.with_name(f".{path.name}.{os.getpid()}-{uuid.uuid4().hex[:8]}.tmp")
-
-
-def _atomic_write(path: Path, write) -> None:
-    """``write(file)`` into a temporary file beside ``path``, fsync, then rename it over."""
-    tmp = _tmp_name(path)
-    try:
-        with open(tmp, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
-    _fsync_dir(path.parent)
-
-
-def _write_parquet(table, path: Path) -> None:
-    import pyarrow.parquet as pq
-
-    _atomic_write(path, lambda f: pq.write_table(table, f))
-
-
-def _source_hash() -> str:
-    pkg = Path(__file__).resolve().parents[1]
-    digest = hashlib.sha1()
-    for p in sorted(pkg.rglob("*.py")):
-        digest.update(str(p.relative_to(pkg)).encode())
-        digest.update(p.read_bytes())
-    return digest.hexdigest()[:16]
-
-
-def _versions() -> dict:
-    import numba
-    import numpy
-    import pyarrow
-
-    from .. import __version__
-
-    return {"tactile_recovery": __version__, "source": _source_hash(),
-            "python": sys.version.split()[0], "numpy": numpy.__version__,
-            "numba": numba.__version__, "pyarrow": pyarrow.__version__}
-
-
+# --- running ----------------------------------------------------------------------------
 def _differences(old: dict, new: dict) -> str:
     what = []
     for key in ("name", "scenario", "seed", "trials", "chunk", "grid"):
@@ -459,13 +353,11 @@ def _prepare_folder(out: Path, campaign: Campaign, trials: int) -> dict:
     else:
         doc = {**ident, "file": str(campaign.path), "scenario_file": str(campaign.scenario_path),
                "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-               "versions": _versions()}
+               "versions": store.versions()}
         text = json.dumps(doc, indent=2) + "\n"
-        _atomic_write(manifest, lambda f: f.write(text.encode()))
+        store.atomic_write(manifest, lambda f: f.write(text.encode()))
     for folder in (out, out / "parts"):  # temp files of a run that was killed
-        for stale in folder.glob(".*.tmp"):
-            with contextlib.suppress(OSError):
-                stale.unlink()
+        store.remove_temp_files(folder)
     return old_versions
 
 
@@ -488,7 +380,6 @@ def _folder_lock(out: Path):
         os.close(fd)
 
 
-# --- progress ---------------------------------------------------------------------------
 def _clock(seconds: float) -> str:
     if not math.isfinite(seconds):
         return "?"
@@ -539,82 +430,6 @@ class _Progress:
             self.stream.flush()
 
 
-# --- running ----------------------------------------------------------------------------
-@contextlib.contextmanager
-def _environ(**values):
-    old = {k: os.environ.get(k) for k in values}
-    os.environ.update(values)
-    try:
-        yield
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
-
-def _init_worker() -> None:
-    """Pool initializer. ``NUMBA_NUM_THREADS`` is read when numba is imported, which
-    happens while this function is unpickled in the child (it lives in this package), so
-    the parent also sets it in the environment the children are spawned with; here it is
-    set again for anything the worker starts, and numba is told to use one thread. Ctrl-C
-    is the parent's to handle: it cancels the work and ends the workers."""
-    os.environ["NUMBA_NUM_THREADS"] = "1"
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    import numba
-
-    numba.set_num_threads(1)
-
-
-def _worker_threads(_=None) -> tuple:
-    """(NUMBA_NUM_THREADS as numba read it, numba's thread count) in this process."""
-    import numba
-
-    return numba.config.NUMBA_NUM_THREADS, numba.get_num_threads()
-
-
-def _submit_all(workers: int, fn, items):
-    """A "spawn" process pool of ``workers`` one-thread numba workers, ``fn`` submitted for
-    every item: ``(pool, {future: item})``."""
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
-
-    ctx = mp.get_context("spawn")
-    # the children read NUMBA_NUM_THREADS when they import numba: spawn them with it set
-    # (submit starts the processes; the parent compiles nothing meanwhile)
-    with _environ(NUMBA_NUM_THREADS="1"):
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker)
-        futures = {pool.submit(fn, item): item for item in items}
-    return pool, futures
-
-
-def _run_local(todo, workers, write):
-    if workers <= 1:
-        for unit in todo:
-            write(unit, run_unit(unit))
-        return
-    from concurrent.futures import as_completed
-
-    pool, futures = _submit_all(workers, run_unit, todo)
-    try:
-        for fut in as_completed(futures):
-            write(futures[fut], fut.result())
-    except BaseException:
-        for fut in futures:
-            fut.cancel()
-        procs = list(getattr(pool, "_processes", {}).values())
-        pool.shutdown(wait=False, cancel_futures=True)
-        for p in procs:  # a running chunk is lost anyway: do not wait for it
-            with contextlib.suppress(Exception):
-                p.terminate()
-        for p in procs:
-            with contextlib.suppress(Exception):
-                p.join(5)
-        raise
-    pool.shutdown()
-
-
 def _dask_client(dask):
     try:
         from dask.distributed import Client
@@ -626,24 +441,6 @@ def _dask_client(dask):
         return Client(dask, timeout="20s"), True
     except (OSError, TimeoutError, ValueError) as exc:
         raise ConfigError(f"--dask: cannot connect to {dask}: {exc}") from None
-
-
-def _run_dask(todo, client, write, key_prefix):
-    from dask.distributed import as_completed
-
-    futures = {}
-    try:
-        for u in todo:
-            key = f"{key_prefix}-cell{u['cell']:04d}-{u['first']:06d}"
-            futures[client.submit(run_unit, u, key=key, pure=False)] = u
-        for fut in as_completed(list(futures)):
-            rows = fut.result()
-            write(futures.pop(fut), rows)
-            fut.release()
-    except BaseException:
-        with contextlib.suppress(Exception):
-            client.cancel(list(futures))
-        raise
 
 
 @dataclass
@@ -681,9 +478,6 @@ def execute(campaign, out_dir, trials=None, workers=None, dask=None,
 
 
 def _execute(campaign, out, n_trials, workers, client, progress, t0) -> CampaignResult:
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
     parts = out / "parts"
     try:
         parts.mkdir(parents=True, exist_ok=True)
@@ -691,40 +485,38 @@ def _execute(campaign, out, n_trials, workers, client, progress, t0) -> Campaign
         raise ConfigError(f"--out: cannot create {parts}: {exc.strerror or exc}") from None
     with _folder_lock(out):
         old_versions = _prepare_folder(out, campaign, n_trials)
-        if old_versions is not None and old_versions.get("source") not in (None, _source_hash()):
+        if old_versions is not None and old_versions.get("source") not in (None, store.source_hash()):
             print(f"sweep: warning: the package source changed since {out} was started; "
                   f"its finished parts come from the old code", file=sys.stderr)
         units = work_units(campaign, n_trials)
-        todo = [u for u in units if not (parts / part_name(u["cell"], u["first"], u["n"])).exists()]
+        todo = [u for u in units if not (parts / store.part_name(u["cell"], u["first"], u["n"])).exists()]
         skipped = len(units) - len(todo)
         bar = _Progress(campaign.name, len(units), skipped, sum(u["n"] for u in todo),
                         progress and bool(todo))
 
         def write(unit, rows):
-            path = parts / part_name(unit["cell"], unit["first"], unit["n"])
-            _write_parquet(_part_table(rows, campaign), path)
+            path = parts / store.part_name(unit["cell"], unit["first"], unit["n"])
+            store.write_parquet(store.part_table(rows, campaign.grid), path)
             bar.update(unit["n"])
 
         try:
             if client is not None:
                 key = hashlib.sha1(json.dumps(campaign.identity(n_trials), sort_keys=True)
                                    .encode()).hexdigest()[:12]
-                _run_dask(todo, client, write, f"tactile-recovery-{key}")
+                runners.run_dask(todo, client, write, f"tactile-recovery-{key}")
             else:
-                _run_local(todo, min(workers, len(todo)), write)
+                runners.run_local(todo, min(workers, len(todo)), write)
         except KeyboardInterrupt:
             bar.close()
             finished = sum(1 for u in units
-                           if (parts / part_name(u["cell"], u["first"], u["n"])).exists())
+                           if (parts / store.part_name(u["cell"], u["first"], u["n"])).exists())
             print(f"sweep: interrupted; {finished} of {len(units)} chunks are in {parts}: run "
                   f"the same command again to resume", file=sys.stderr)
             raise
         bar.close()
 
-        tables = [pq.read_table(parts / part_name(u["cell"], u["first"], u["n"])) for u in units]
-        table = pa.concat_tables(tables, promote_options="permissive")
-        table = table.sort_by([("cell", "ascending"), ("trial", "ascending")])
-        _write_parquet(table, out / "trials.parquet")
+        table = store.combine([parts / store.part_name(u["cell"], u["first"], u["n"])
+                               for u in units], out / "trials.parquet")
     return CampaignResult(table=table, cells=len(campaign.cells), trials=n_trials,
                           units=len(units), skipped=skipped, wall_s=time.perf_counter() - t0,
                           path=out / "trials.parquet")
