@@ -15,6 +15,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from tactile_recovery.cli import main
+from tactile_recovery.errors import ConfigError
 from tactile_recovery.experiments.campaign import cell_seed, load_campaign, run_campaign
 from tactile_recovery.experiments.runners import _submit_all, _worker_threads
 
@@ -102,7 +103,7 @@ def reference(files):
     """The tiny campaign (2 x 2 cells, 5 trials each, chunks of 2), in this process."""
     d, write = files
     path = write("tiny.toml", campaign_text())
-    table = run_campaign(path, d / "ref", workers=1, progress=False)
+    table = run_campaign(path, d / "ref", workers=1)
     return path, table
 
 
@@ -136,13 +137,12 @@ def test_cells_columns_and_seeds(reference):
 def test_same_seed_same_table_other_seed_other_noise(files, reference):
     d, write = files
     _, ref = reference
-    again = run_campaign(write("again.toml", campaign_text()), d / "again", workers=1, progress=False)
+    again = run_campaign(write("again.toml", campaign_text()), d / "again", workers=1)
     assert same(again, ref)
     assert same(pq.read_table(d / "again" / "trials.parquet"), pq.read_table(d / "ref" / "trials.parquet"))
     speeds = ref.column("impact_speed").to_pylist()
     assert len(set(speeds[:5])) == 5  # the trials of a cell differ from each other
-    other = run_campaign(write("other.toml", campaign_text(seed=2)), d / "other", workers=1,
-                         progress=False)
+    other = run_campaign(write("other.toml", campaign_text(seed=2)), d / "other", workers=1)
     assert other.column("impact_speed").to_pylist() != speeds
 
 
@@ -150,7 +150,7 @@ def test_adding_a_grid_value_leaves_the_other_cells_as_they_were(files, referenc
     d, write = files
     _, ref = reference
     more = run_campaign(write("more.toml", campaign_text(stiffness="[5000.0, 6000.0, 7000.0]")),
-                        d / "more", workers=1, progress=False)
+                        d / "more", workers=1)
     assert more.num_rows == 30
     drop = ["cell"]
     old = ref.filter(ref["contact.stiffness"].to_numpy() == 7000.0).drop(drop)
@@ -161,9 +161,9 @@ def test_adding_a_grid_value_leaves_the_other_cells_as_they_were(files, referenc
 def test_workers_and_chunking_do_not_change_the_table(files, reference):
     d, write = files
     _, ref = reference
-    two = run_campaign(write("tiny.toml", campaign_text()), d / "two", workers=2, progress=False)
+    two = run_campaign(write("tiny.toml", campaign_text()), d / "two", workers=2)
     assert same(two, ref)
-    c5 = run_campaign(write("c5.toml", campaign_text(chunk=5)), d / "c5", workers=1, progress=False)
+    c5 = run_campaign(write("c5.toml", campaign_text(chunk=5)), d / "c5", workers=1)
     assert same(c5, ref)
     assert len(list((d / "c5" / "parts").glob("*.parquet"))) == 4
     assert len(list((d / "ref" / "parts").glob("*.parquet"))) == 12
@@ -200,7 +200,7 @@ def _wait_for_a_part(proc, out, timeout=300):
 def test_killed_then_resumed_equals_uninterrupted(files):
     d, write = files
     path = write("slow.toml", 'scenario = "scenarios/slow.toml"\ntrials = 30\nchunk = 5\n')
-    whole = run_campaign(path, d / "whole", workers=1, progress=False)  # also warms the cache
+    whole = run_campaign(path, d / "whole", workers=1)  # also warms the cache
     out = d / "killed"
     proc = subprocess.Popen(_sweep_cmd(path, out, "--workers", "1"), cwd=d,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
@@ -248,8 +248,7 @@ def test_dask_cluster_gives_the_same_table(files, reference, tmp_path, capsys):
     path, ref = reference
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   dashboard_address=None) as cluster:
-        table = run_campaign(path, tmp_path / "dask", dask=cluster.scheduler_address,
-                             progress=False)
+        table = run_campaign(path, tmp_path / "dask", dask=cluster.scheduler_address)
         assert same(table, ref)
         # a rerun skips every finished part: nothing is submitted
         rc = main(["sweep", str(path), "--out", str(tmp_path / "dask"), "--dask",
@@ -265,8 +264,9 @@ def test_cli_sweep_prints_a_summary(files, reference, capsys):
     path, _ = reference
     rc = main(["sweep", str(path), "--out", str(d / "cli"), "--workers", "1", "--trials", "3"])
     assert rc == 0
-    out = capsys.readouterr().out
+    out, err = capsys.readouterr()
     assert "tiny: 4 cell(s) x 3 trial(s) = 12 trials" in out
+    assert err.splitlines()[-1].startswith("sweep tiny: 8/8 chunks, ")  # the progress line
     assert str(d / "cli" / "trials.parquet") in out
     meta = json.loads((d / "cli" / "campaign.json").read_text())
     assert meta["campaign"]["trials"] == 3 and len(meta["cells"]) == 4
@@ -310,6 +310,15 @@ def test_malformed_campaigns_exit_2_with_one_line(files, case, capsys):
     assert len(err) == 1, err
     assert err[0].startswith("tactile-recovery: error: ") and key in err[0], err[0]
     assert str(path) in err[0]
+
+
+def test_bad_arguments_are_named_as_the_caller_knows_them(reference, tmp_path, capsys):
+    path, _ = reference
+    with pytest.raises(ConfigError, match=r"^workers: expected an integer >= 1, got 0$"):
+        run_campaign(path, tmp_path / "w", workers=0)
+    assert main(["sweep", str(path), "--out", str(path)]) == 2  # a file, not a folder
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"tactile-recovery: error: --out: cannot create {path / 'parts'}")
 
 
 def test_missing_campaign_file_is_one_line(tmp_path, capsys):

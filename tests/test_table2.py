@@ -22,7 +22,7 @@ preset = ["agnostic", "accelerometer", "tactile"]
 speed = {{ paths = ["initial.speed", "reference.speed"], values = [1.0, 4.0] }}
 ''')
     out = tmp_path / "t2"
-    summary = reproduce_table2(out, campaign=camp, workers=1, progress=False)
+    summary = reproduce_table2(out, campaign=camp, workers=1)
     for name in ("trials.parquet", "table2.csv", "table2.md", "table2.png", "summary.json"):
         assert (out / name).stat().st_size > 0, name
     assert json.loads((out / "summary.json").read_text()) == summary

@@ -15,8 +15,11 @@ from pathlib import Path
 
 from . import __version__
 from .errors import ConfigError
+from .experiments.campaign import ArgumentError, CampaignInterrupted, Progress
 
 EXIT_BAD_INPUT = 2
+#: The option of each argument an :class:`ArgumentError` can name.
+OPTIONS = {"out_dir": "--out", "trials": "--trials", "workers": "--workers", "dask": "--dask"}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -326,8 +329,9 @@ def cmd_sweep(args) -> int:
     from .experiments.campaign import execute, load_campaign
 
     campaign = load_campaign(campaign_path(args.campaign))
-    r = execute(campaign, args.out, trials=args.trials, workers=args.workers, dask=args.dask,
-                progress=not args.quiet)
+    with _Progress(args.quiet) as progress:
+        r = execute(campaign, args.out, trials=args.trials, workers=args.workers, dask=args.dask,
+                    progress=progress)
     counts = {}
     for status in r.table.column("status").to_pylist():
         counts[status] = counts.get(status, 0) + 1
@@ -336,6 +340,66 @@ def cmd_sweep(args) -> int:
           f"in {r.wall_s:.2f} s{done}: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
     print(f"wrote {r.path} (parts in {Path(args.out) / 'parts'})")
     return 0
+
+
+def _clock(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return "?"
+    s = round(seconds)
+    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
+
+
+class _Progress(Progress):
+    """Progress on stderr: the experiments ``reproduce all`` begins, warnings, and a campaign's
+    chunks done/total, trials/s and ETA -- one line updated in place on a terminal, plain
+    lines at most every ``every`` seconds otherwise. ``quiet``: the warnings only. A context
+    manager: leaving it ends the line in place."""
+
+    def __init__(self, quiet: bool, stream=None, every: float = 5.0):
+        self.quiet = quiet
+        self.stream = stream or sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.every = every if not self.tty else 0.2
+        self.last = -math.inf
+        self.shown = False
+
+    def step(self, text: str) -> None:
+        if not self.quiet:
+            self.close()
+            print(f"reproduce all: {text}", file=self.stream, flush=True)
+
+    def warning(self, text: str) -> None:
+        self.close()
+        print(f"sweep: warning: {text}", file=self.stream)
+
+    def chunk(self, name, done, total, trials, trials_left, elapsed) -> None:
+        now = time.perf_counter()
+        if self.quiet or (now - self.last < self.every and done < total):
+            return
+        self.last = now
+        rate = trials / elapsed if elapsed > 0 and trials else 0.0
+        eta = (trials_left - trials) / rate if rate else math.inf
+        line = f"sweep {name}: {done}/{total} chunks, {rate:.1f} trials/s, ETA {_clock(eta)}"
+        if self.tty:
+            self.stream.write("\r" + line + "\033[K")
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+        self.shown = True
+
+    def close(self) -> None:
+        """End the line in place; the next campaign's progress starts afresh."""
+        if self.tty and self.shown:
+            self.stream.write("\n")
+            self.stream.flush()
+        self.last = -math.inf
+        self.shown = False
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 def _output_folder(path) -> Path:
@@ -353,9 +417,11 @@ def cmd_reproduce(args) -> int:
     if args.experiment == "all":
         from .experiments.report import reproduce_all
 
-        summary = reproduce_all(out, trials=args.trials, workers=args.workers,
-                                progress=not args.quiet, animation=not args.no_animation,
-                                command=" ".join(["tactile-recovery", *args.argv]))
+        with _Progress(args.quiet) as progress:
+            summary = reproduce_all(out, trials=args.trials, workers=args.workers,
+                                    progress=progress, animation=not args.no_animation,
+                                    command=" ".join(["tactile-recovery", *args.argv]))
+            progress.step(f"done in {summary['metadata']['wall_s']['total']:.0f} s")
         print(f"wrote {out / 'REPORT.md'}, {out / 'report.html'} and {out / 'summary.json'} "
               f"({summary['metadata']['wall_s']['total']:.0f} s)")
         return 0
@@ -370,8 +436,9 @@ def cmd_reproduce(args) -> int:
     if args.experiment == "fig7":
         from .experiments.report import reproduce_fig7
 
-        summary = reproduce_fig7(out, trials=args.trials, workers=args.workers,
-                                 progress=not args.quiet, animation=not args.no_animation)
+        with _Progress(args.quiet) as progress:
+            summary = reproduce_fig7(out, trials=args.trials, workers=args.workers,
+                                     progress=progress, animation=not args.no_animation)
         print((out / "fig7.md").read_text())
         print(f"wrote {out / 'fig7.csv'}, fig7.md, fig7.png, fig7_flights.png, the example "
               f"logs{'' if args.no_animation else ', recovery.gif'} and summary.json "
@@ -379,8 +446,9 @@ def cmd_reproduce(args) -> int:
         return 0
     from .experiments.table2 import reproduce_table2
 
-    summary = reproduce_table2(out, trials=args.trials, workers=args.workers,
-                               progress=not args.quiet)
+    with _Progress(args.quiet) as progress:
+        summary = reproduce_table2(out, trials=args.trials, workers=args.workers,
+                                   progress=progress)
     print((out / "table2.md").read_text())
     print(f"wrote {out / 'table2.csv'}, table2.md, table2.png, summary.json "
           f"({summary['wall_s']:.1f} s)")
@@ -423,9 +491,13 @@ def main(argv=None) -> int:
     try:
         return args.func(args)
     except ConfigError as exc:
-        print(f"tactile-recovery: error: {exc}", file=sys.stderr)
+        text = exc.message(OPTIONS[exc.argument]) if isinstance(exc, ArgumentError) else exc
+        print(f"tactile-recovery: error: {text}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
+        if isinstance(exc, CampaignInterrupted):
+            print(f"sweep: interrupted; {exc.done} of {exc.total} chunks are in {exc.parts}: run "
+                  f"the same command again to resume", file=sys.stderr)
         print("tactile-recovery: interrupted", file=sys.stderr)
         return 130
 

@@ -321,6 +321,45 @@ def work_units(campaign: Campaign, trials: int | None = None) -> list[dict]:
 
 
 # --- running ----------------------------------------------------------------------------
+class Progress:
+    """What a run reports as it goes, for its caller to show (the command line prints it on
+    stderr). This one shows nothing."""
+
+    def step(self, text: str) -> None:
+        """A part of a longer run begins (an experiment of ``reproduce_all``)."""
+
+    def warning(self, text: str) -> None:
+        """Something the run goes on despite."""
+
+    def chunk(self, name: str, done: int, total: int, trials: int, trials_left: int,
+              elapsed: float) -> None:
+        """Campaign ``name`` finished a chunk: ``done`` of ``total`` (those of earlier runs
+        included), ``trials`` of the ``trials_left`` it had to run, ``elapsed`` s into it."""
+
+
+class ArgumentError(ConfigError):
+    """A bad argument of :func:`execute`: ``argument``, the parameter's name, and what is
+    wrong with it. :meth:`message` names the argument as the caller knows it (the command
+    line: by its option)."""
+
+    def __init__(self, argument: str, text: str, use_new: bool = False):
+        self.argument, self.text, self.use_new = argument, text, use_new
+        super().__init__(self.message(argument))
+
+    def message(self, name: str) -> str:
+        """``name: text``, then ``; use a new name`` for an output folder that cannot be used."""
+        return f"{name}: {self.text}" + (f"; use a new {name}" if self.use_new else "")
+
+
+class CampaignInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a campaign: ``done`` of ``total`` chunks are in ``parts``, kept for a
+    rerun."""
+
+    def __init__(self, done: int, total: int, parts: Path):
+        super().__init__(f"{done} of {total} chunks are in {parts}")
+        self.done, self.total, self.parts = done, total, parts
+
+
 def _differences(old: dict, new: dict) -> str:
     what = []
     for key in ("name", "scenario", "seed", "trials", "chunk", "grid"):
@@ -345,10 +384,10 @@ def _prepare_folder(out: Path, campaign: Campaign, trials: int) -> dict:
         try:
             old = json.loads(manifest.read_text(encoding="utf-8"))
         except (OSError, ValueError):
-            raise ConfigError(f"--out: {manifest} is not a campaign.json; use a new --out") from None
+            raise ArgumentError("out_dir", f"{manifest} is not a campaign.json", use_new=True) from None
         if {k: old.get(k) for k in ident} != ident:
-            raise ConfigError(f"--out: {out} holds a different campaign ({_differences(old, ident)});"
-                              f" use a new --out")
+            raise ArgumentError("out_dir", f"{out} holds a different campaign "
+                                f"({_differences(old, ident)})", use_new=True)
         old_versions = old.get("versions", {})
     else:
         doc = {**ident, "file": str(campaign.path), "scenario_file": str(campaign.scenario_path),
@@ -374,73 +413,23 @@ def _folder_lock(out: Path):
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
-            raise ConfigError(f"--out: {out} is in use by another sweep") from None
+            raise ArgumentError("out_dir", f"{out} is in use by another sweep") from None
         yield
     finally:
         os.close(fd)
-
-
-def _clock(seconds: float) -> str:
-    if not math.isfinite(seconds):
-        return "?"
-    s = round(seconds)
-    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
-
-
-class _Progress:
-    """chunks done/total, trials/s, ETA: one line updated in place on a terminal, plain lines
-    at most every ``every`` seconds otherwise."""
-
-    def __init__(self, name, total, done, trials_left, enabled, stream=None, every=5.0):
-        self.name, self.total, self.done = name, total, done
-        self.trials_left, self.trials = trials_left, 0
-        self.enabled = enabled
-        self.stream = stream or sys.stderr
-        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
-        self.every = every if not self.tty else 0.2
-        self.t0 = time.perf_counter()
-        self.last = -math.inf
-        self.shown = False
-
-    def line(self) -> str:
-        dt = time.perf_counter() - self.t0
-        rate = self.trials / dt if dt > 0 and self.trials else 0.0
-        eta = (self.trials_left - self.trials) / rate if rate else math.inf
-        return (f"sweep {self.name}: {self.done}/{self.total} chunks, {rate:.1f} trials/s, "
-                f"ETA {_clock(eta)}")
-
-    def update(self, n: int, force: bool = False) -> None:
-        self.done += 1
-        self.trials += n
-        now = time.perf_counter()
-        if not self.enabled or (not force and now - self.last < self.every
-                                and self.done < self.total):
-            return
-        self.last = now
-        if self.tty:
-            self.stream.write("\r" + self.line() + "\033[K")
-        else:
-            self.stream.write(self.line() + "\n")
-        self.stream.flush()
-        self.shown = True
-
-    def close(self) -> None:
-        if self.enabled and self.tty and self.shown:
-            self.stream.write("\n")
-            self.stream.flush()
 
 
 def _dask_client(dask):
     try:
         from dask.distributed import Client
     except ImportError:
-        raise ConfigError("--dask: dask is not installed; pip install 'tactile-recovery[dask]'") from None
+        raise ArgumentError("dask", "dask is not installed; pip install 'tactile-recovery[dask]'") from None
     if not isinstance(dask, str):
         return dask, False  # an existing Client
     try:
         return Client(dask, timeout="20s"), True
     except (OSError, TimeoutError, ValueError) as exc:
-        raise ConfigError(f"--dask: cannot connect to {dask}: {exc}") from None
+        raise ArgumentError("dask", f"cannot connect to {dask}: {exc}") from None
 
 
 @dataclass
@@ -455,22 +444,24 @@ class CampaignResult:
 
 
 def execute(campaign, out_dir, trials=None, workers=None, dask=None,
-            progress=True) -> CampaignResult:
-    """:func:`run_campaign` with the run's numbers (for the command line's summary)."""
+            progress: Progress | None = None) -> CampaignResult:
+    """:func:`run_campaign` with the run's numbers (for the command line's summary). A bad
+    argument is an :class:`ArgumentError`; Ctrl-C a :class:`CampaignInterrupted`."""
     t0 = time.perf_counter()
     if not isinstance(campaign, Campaign):
         campaign = load_campaign(campaign)
     n_trials = campaign.trials if trials is None else trials
     if not isinstance(n_trials, int) or isinstance(n_trials, bool) or not 1 <= n_trials <= MAX_TRIALS:
-        raise ConfigError(f"--trials: expected an integer in [1, {MAX_TRIALS}], got {n_trials!r}")
+        raise ArgumentError("trials", f"expected an integer in [1, {MAX_TRIALS}], got {n_trials!r}")
     workers = (os.cpu_count() or 1) if workers is None else workers
     if not isinstance(workers, int) or workers < 1:
-        raise ConfigError(f"--workers: expected an integer >= 1, got {workers!r}")
+        raise ArgumentError("workers", f"expected an integer >= 1, got {workers!r}")
     client = own = None
     if dask is not None:  # fail early: before any folder is made
         client, own = _dask_client(dask)
     try:
-        return _execute(campaign, Path(out_dir), n_trials, workers, client, progress, t0)
+        return _execute(campaign, Path(out_dir), n_trials, workers, client, progress or Progress(),
+                        t0)
     finally:
         if own:
             with contextlib.suppress(Exception):
@@ -482,22 +473,24 @@ def _execute(campaign, out, n_trials, workers, client, progress, t0) -> Campaign
     try:
         parts.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise ConfigError(f"--out: cannot create {parts}: {exc.strerror or exc}") from None
+        raise ArgumentError("out_dir", f"cannot create {parts}: {exc.strerror or exc}") from None
     with _folder_lock(out):
         old_versions = _prepare_folder(out, campaign, n_trials)
         if old_versions is not None and old_versions.get("source") not in (None, store.source_hash()):
-            print(f"sweep: warning: the package source changed since {out} was started; "
-                  f"its finished parts come from the old code", file=sys.stderr)
+            progress.warning(f"the package source changed since {out} was started; its "
+                             f"finished parts come from the old code")
         units = work_units(campaign, n_trials)
         todo = [u for u in units if not (parts / store.part_name(u["cell"], u["first"], u["n"])).exists()]
         skipped = len(units) - len(todo)
-        bar = _Progress(campaign.name, len(units), skipped, sum(u["n"] for u in todo),
-                        progress and bool(todo))
+        left = sum(u["n"] for u in todo)
+        done, ran, t_run = skipped, 0, time.perf_counter()
 
         def write(unit, rows):
+            nonlocal done, ran
             path = parts / store.part_name(unit["cell"], unit["first"], unit["n"])
             store.write_parquet(store.part_table(rows, campaign.grid), path)
-            bar.update(unit["n"])
+            done, ran = done + 1, ran + unit["n"]
+            progress.chunk(campaign.name, done, len(units), ran, left, time.perf_counter() - t_run)
 
         try:
             if client is not None:
@@ -507,13 +500,9 @@ def _execute(campaign, out, n_trials, workers, client, progress, t0) -> Campaign
             else:
                 runners.run_local(todo, min(workers, len(todo)), write)
         except KeyboardInterrupt:
-            bar.close()
             finished = sum(1 for u in units
                            if (parts / store.part_name(u["cell"], u["first"], u["n"])).exists())
-            print(f"sweep: interrupted; {finished} of {len(units)} chunks are in {parts}: run "
-                  f"the same command again to resume", file=sys.stderr)
-            raise
-        bar.close()
+            raise CampaignInterrupted(finished, len(units), parts) from None
 
         table = store.combine([parts / store.part_name(u["cell"], u["first"], u["n"])
                                for u in units], out / "trials.parquet")
@@ -522,13 +511,15 @@ def _execute(campaign, out, n_trials, workers, client, progress, t0) -> Campaign
                           path=out / "trials.parquet")
 
 
-def run_campaign(campaign, out_dir, trials=None, workers=None, dask=None, progress=True):
+def run_campaign(campaign, out_dir, trials=None, workers=None, dask=None,
+                 progress: Progress | None = None):
     """Run every work unit of ``campaign`` (a :class:`Campaign` or a campaign file) not yet in
     ``out_dir/parts``, then combine all of them into ``out_dir/trials.parquet``.
 
     ``trials`` overrides the trials per cell; ``workers`` (default: the CPU count) local
     processes, ``workers=1`` in this process; ``dask``: a scheduler address (or a
-    ``dask.distributed.Client``) to run the units on instead. Returns the combined table,
-    sorted by (cell, trial). A KeyboardInterrupt leaves the finished parts for a rerun.
+    ``dask.distributed.Client``) to run the units on instead; ``progress``: a
+    :class:`Progress` told of every finished chunk. Returns the combined table, sorted by
+    (cell, trial). A KeyboardInterrupt leaves the finished parts for a rerun.
     """
     return execute(campaign, out_dir, trials, workers, dask, progress).table

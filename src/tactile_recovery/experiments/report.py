@@ -26,13 +26,13 @@ import os
 import platform
 import re
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 from .bundled import CAMPAIGN_DIR
+from .campaign import Progress
 from .fig6 import PAPER as FIG6_PAPER
 from .fig6 import reproduce_fig6
 from .metrics import json_safe
@@ -47,39 +47,37 @@ ANIMATION_WINDOW = (-0.4, 1.6)
 
 
 # --- the run ------------------------------------------------------------------------------
-def _say(progress: bool, text: str) -> None:
-    if progress:
-        print(f"reproduce all: {text}", file=sys.stderr, flush=True)
-
-
 def reproduce_all(out_dir, trials: int | None = None, workers: int | None = None,
-                  progress: bool = True, animation: bool = True, command: str | None = None) -> dict:
+                  progress: Progress | None = None, animation: bool = True,
+                  command: str | None = None) -> dict:
     """Run every experiment into ``out_dir`` and write the report; returns the summary.
 
     ``trials``: per campaign cell and per path scenario (default: each one's own, 100).
     Re-running into the same folder resumes the campaigns (their finished chunks are kept).
+    ``progress`` is told of every experiment begun and every campaign chunk finished.
     ``command``: the command line to record in the report (the CLI passes its own).
     """
     t0 = time.perf_counter()
+    progress = progress or Progress()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     meta = run_metadata(trials, command)
     walls: dict = {}
     results: dict = {}
 
-    _say(progress, "Table 2 (head-on wall impacts, three controllers)")
+    progress.step("Table 2 (head-on wall impacts, three controllers)")
     t = time.perf_counter()
     results["table2"] = reproduce_table2(out / "table2", trials=trials, workers=workers,
                                          progress=progress)
     walls["table2"] = time.perf_counter() - t
 
-    _say(progress, "Figure 7 (the prototype's recovery)")
+    progress.step("Figure 7 (the prototype's recovery)")
     t = time.perf_counter()
     results["fig7"] = reproduce_fig7(out / "fig7", trials=trials, workers=workers,
                                      progress=progress, animation=animation)
     walls["fig7"] = time.perf_counter() - t
 
-    _say(progress, "Figures 6 and 8 (path recovery)")
+    progress.step("Figures 6 and 8 (path recovery)")
     t = time.perf_counter()
     results["fig6"] = reproduce_fig6(out / "fig6", trials=trials)
     walls["fig6"] = time.perf_counter() - t
@@ -96,12 +94,11 @@ def reproduce_all(out_dir, trials: int | None = None, workers: int | None = None
     (out / "report.html").write_text(render_html(doc, out), encoding="utf-8")
     summary = json_safe({"experiments": results, "metadata": meta})
     (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
-    _say(progress, f"done in {meta['wall_s']['total']:.0f} s")
     return summary
 
 
 def reproduce_fig7(out_dir, trials: int | None = None, workers: int | None = None,
-                   progress: bool = True, animation: bool = True) -> dict:
+                   progress: Progress | None = None, animation: bool = True) -> dict:
     """Figure 7: the prototype campaign tabulated like Table 2, then :func:`fig7_examples`;
     ``summary.json`` holds both (``"examples"``)."""
     t0 = time.perf_counter()

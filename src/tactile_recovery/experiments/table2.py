@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from .bundled import CAMPAIGN_DIR
-from .campaign import execute, load_campaign
+from .campaign import Progress, execute, load_campaign
 
 CONTROLLERS = ("agnostic", "accelerometer", "tactile")
 #: The paper's Table 2: each controller recovered every trial up to this speed (m/s).
@@ -175,10 +175,11 @@ def _plot(rows, ctrls, path: Path) -> None:
 
 
 def reproduce_table2(out_dir, trials: int | None = None, workers: int | None = None,
-                     campaign=None, progress: bool = True, stem: str = "table2",
+                     campaign=None, progress: Progress | None = None, stem: str = "table2",
                      title: str = TITLE, paper: dict | None = None, seed: int | None = None) -> dict:
     """Run Table 2's campaign (or ``campaign``) into ``out_dir`` and write its table,
-    figure and summary (``summary["seed"]``: the campaign's seed)."""
+    figure and summary (``summary["seed"]``: the campaign's seed); ``progress`` is told of
+    every finished chunk."""
     t0 = time.perf_counter()
     camp = load_campaign(campaign or DEFAULT_CAMPAIGN)
     r = execute(camp, out_dir, trials=trials, workers=workers, progress=progress)
