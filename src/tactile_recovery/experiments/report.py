@@ -31,19 +31,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .bundled import CAMPAIGN_DIR
+from . import fig7
 from .campaign import Progress
 from .fig6 import PAPER as FIG6_PAPER
 from .fig6 import reproduce_fig6
 from .metrics import json_safe
 from .table2 import CONTROLLERS, PAPER_MAX_SPEED, reproduce_table2
-
-FIG7_CAMPAIGN = CAMPAIGN_DIR / "prototype-fig7.toml"
-FIG7_TITLE = "Figure 7: the prototype's recovery (two front sensors, 4 ms latency)"
-#: The paper's Figure 7: five flights at 2.3-3.7 m/s, all recovered.
-FIG7_PAPER = {"tactile": "3.7 m/s (five flights, 2.3-3.7 m/s, all recovered)"}
-#: The animation: this long a window around the impact of the fastest example flight.
-ANIMATION_WINDOW = (-0.4, 1.6)
 
 
 # --- the run ------------------------------------------------------------------------------
@@ -99,13 +92,14 @@ def reproduce_all(out_dir, trials: int | None = None, workers: int | None = None
 
 def reproduce_fig7(out_dir, trials: int | None = None, workers: int | None = None,
                    progress: Progress | None = None, animation: bool = True) -> dict:
-    """Figure 7: the prototype campaign tabulated like Table 2, then :func:`fig7_examples`;
-    ``summary.json`` holds both (``"examples"``)."""
+    """Figure 7 (:mod:`~tactile_recovery.experiments.fig7`): the prototype campaign
+    tabulated like Table 2, then :func:`fig7_examples`; ``summary.json`` holds both
+    (``"examples"``)."""
     t0 = time.perf_counter()
     out = Path(out_dir)
-    summary = reproduce_table2(out, trials=trials, workers=workers, campaign=FIG7_CAMPAIGN,
-                               progress=progress, stem="fig7", title=FIG7_TITLE,
-                               paper=FIG7_PAPER)
+    summary = reproduce_table2(out, trials=trials, workers=workers, campaign=fig7.CAMPAIGN,
+                               progress=progress, stem="fig7", title=fig7.TITLE,
+                               paper=fig7.PAPER)
     summary["examples"] = fig7_examples(out, animation=animation)
     summary["wall_s"] = round(time.perf_counter() - t0, 2)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -113,39 +107,24 @@ def reproduce_fig7(out_dir, trials: int | None = None, workers: int | None = Non
 
 
 def fig7_examples(out: Path, animation: bool = True) -> dict:
-    """One flight per speed of the Figure 7 campaign: logs, the Figure-7-style plot, and an
-    animation of the fastest. Returns ``{"speeds": [...], "recovered": [...], ...}``."""
-    import copy
-
+    """Figure 7's example flights (:func:`~tactile_recovery.experiments.fig7.fly_examples`)
+    drawn like the paper's Figure 7, and an animation of the fastest. Returns
+    ``{"speeds": [...], "recovered": [...], ...}``."""
     from ..viz.recovery import plot_recoveries
-    from .campaign import load_campaign
-    from .metrics import campaign_records
-    from .scenario import scenario_from_dict
 
-    camp = load_campaign(FIG7_CAMPAIGN)
-    logs, speeds, recovered, t_hits = [], [], [], []
-    for cell in camp.cells:
-        sc = scenario_from_dict(copy.deepcopy(cell.document), cell.where)
-        log = sc.run(1)
-        speed = float(cell.values["speed"])
-        folder = out / f"example-{speed:.1f}"
-        folder.mkdir(parents=True, exist_ok=True)
-        log.save(folder / "log.npz")
-        logs.append(log)
-        speeds.append(speed)
-        rec = campaign_records(log, sc)[0]
-        recovered.append(bool(rec["success_paper"]))
-        t_hits.append(0.0 if np.isnan(rec["first_contact_time"]) else rec["first_contact_time"])
-    plot_recoveries(logs, [f"{s:.1f} m/s" for s in speeds], out / "fig7_flights.png")
-    result = {"speeds": speeds, "recovered": recovered, "plot": "fig7_flights.png"}
+    examples = fig7.fly_examples(out)
+    speeds = [e.speed for e in examples]
+    plot_recoveries([e.log for e in examples], [f"{s:.1f} m/s" for s in speeds],
+                    out / "fig7_flights.png")
+    result = {"speeds": speeds, "recovered": [e.recovered for e in examples],
+              "plot": "fig7_flights.png"}
     if animation:
         from ..viz.animate import animate
 
         k = int(np.argmax(speeds))
-        t_hit = t_hits[k]
-        start = max(0.0, t_hit + ANIMATION_WINDOW[0])
-        end = min(float(logs[k].time[-1]), t_hit + ANIMATION_WINDOW[1])
-        animate(logs[k], out / "recovery.gif", trial=0, start=start, end=end, camera="fit")
+        start, end = examples[k].animation_window()
+        animate(examples[k].log, out / "recovery.gif", trial=0, start=start, end=end,
+                camera="fit")
         result.update(animation="recovery.gif", animation_speed=speeds[k],
                       animation_window=[round(start, 3), round(end, 3)])
     return result
