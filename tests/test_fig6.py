@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pyarrow.parquet as pq
 
-from tactile_recovery.experiments.fig6 import reproduce_fig6
+from tactile_recovery.reproduce import reproduce_fig6
 from tactile_recovery.simulation.simulator import SimLog
 
 

@@ -4,7 +4,7 @@ import json
 from pathlib import Path
 
 from tactile_recovery.cli import main
-from tactile_recovery.experiments.table2 import reproduce_table2
+from tactile_recovery.reproduce import reproduce_table2
 
 ROOT = Path(__file__).resolve().parents[1]
 

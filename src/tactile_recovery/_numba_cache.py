@@ -4,8 +4,8 @@ numba's ``cache=True`` invalidates a cached kernel only when the file that defin
 changes, not when a function it calls (in another module) does: an edited contact model
 would silently keep running the old compiled code. Keying the cache folder by the hash of
 every source file that compiled code can reach makes any such edit start a fresh cache.
-The layers above the simulator (experiments, viz, the command line) hold no compiled code
-and nothing below imports them, so editing them keeps the cache. A ``NUMBA_CACHE_DIR`` set
+The layers above the simulator (experiments, viz, reproduce, the command line) hold no
+compiled code and nothing below imports them, so editing them keeps the cache. A ``NUMBA_CACHE_DIR`` set
 by the user wins.
 """
 
@@ -17,7 +17,7 @@ from pathlib import Path
 
 
 # top-level names (subpackages or modules) that no compiled kernel can reach
-_NOT_COMPILED = ("experiments", "viz", "cli.py", "__main__.py")
+_NOT_COMPILED = ("experiments", "viz", "reproduce.py", "cli.py", "__main__.py")
 
 
 def configure() -> None:

@@ -415,7 +415,7 @@ def _output_folder(path) -> Path:
 def cmd_reproduce(args) -> int:
     out = _output_folder(args.out)
     if args.experiment == "all":
-        from .experiments.report import reproduce_all
+        from .reproduce import reproduce_all
 
         with _Progress(args.quiet) as progress:
             summary = reproduce_all(out, trials=args.trials, workers=args.workers,
@@ -426,7 +426,7 @@ def cmd_reproduce(args) -> int:
               f"({summary['metadata']['wall_s']['total']:.0f} s)")
         return 0
     if args.experiment == "fig6":
-        from .experiments.fig6 import reproduce_fig6
+        from .reproduce import reproduce_fig6
 
         summary = reproduce_fig6(out, trials=args.trials)
         print((out / "fig6.md").read_text())
@@ -434,7 +434,7 @@ def cmd_reproduce(args) -> int:
               f"({summary['wall_s']:.1f} s)")
         return 0
     if args.experiment == "fig7":
-        from .experiments.report import reproduce_fig7
+        from .reproduce import reproduce_fig7
 
         with _Progress(args.quiet) as progress:
             summary = reproduce_fig7(out, trials=args.trials, workers=args.workers,
@@ -444,7 +444,7 @@ def cmd_reproduce(args) -> int:
               f"logs{'' if args.no_animation else ', recovery.gif'} and summary.json "
               f"({summary['wall_s']:.1f} s)")
         return 0
-    from .experiments.table2 import reproduce_table2
+    from .reproduce import reproduce_table2
 
     with _Progress(args.quiet) as progress:
         summary = reproduce_table2(out, trials=args.trials, workers=args.workers,

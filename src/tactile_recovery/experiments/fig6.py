@@ -1,7 +1,9 @@
-"""Figure 6 (and the prototype's Figure 8) from one command: path recovery Monte Carlo.
+"""Figure 6 (and the prototype's Figure 8): path recovery Monte Carlo.
 
-``reproduce_fig6(out_dir, trials)`` flies ``scenarios/fig6-ellipse.toml``,
-``fig6-concave.toml`` and ``fig8-prototype.toml`` (``trials`` each, default 100) and writes:
+:func:`run_scenario` flies ``scenarios/fig6-ellipse.toml``, ``fig6-concave.toml`` or
+``fig8-prototype.toml`` (``trials`` trials, default 100) and :func:`write_outputs` writes up
+all of them. With the plots :func:`tactile_recovery.reproduce.reproduce_fig6` adds
+(:mod:`~tactile_recovery.viz.paths`), the folder holds:
 
 * ``trials.parquet`` -- one row per trial (column ``scenario``): success (no ground contact,
   the trial ran to its end and the path was completed), collisions in all, per lap and with
@@ -55,9 +57,7 @@ def _write_parquet(rows: list[dict], path: Path) -> None:
 
 
 def run_scenario(name_or_path, out: Path, trials: int | None = None):
-    """Fly one path scenario, save its log and plots; returns (records, summary)."""
-    from ..viz.paths import plot_field, plot_flights
-
+    """Fly one path scenario and save its log; returns (scenario, log, records, summary)."""
     p = scenario_path(name_or_path)
     sc = load_scenario(p)
     if sc.reference.get("type") != "path":
@@ -71,8 +71,6 @@ def run_scenario(name_or_path, out: Path, trials: int | None = None):
         r["scenario"] = sc.name
     (out / sc.name).mkdir(parents=True, exist_ok=True)
     log.save(out / sc.name / "log.npz")
-    plot_flights(log, out / f"{sc.name}_flights.png", sc.name)
-    plot_field(log, out / f"{sc.name}_field.png", sc.field_params, 0, sc.name)
     laps = int(sc.reference.get("laps", 1))
     summary = {
         "success_rate": float(np.mean([r["success"] for r in recs])),
@@ -90,20 +88,13 @@ def run_scenario(name_or_path, out: Path, trials: int | None = None):
         "laps": laps,
         "seed": sc.seed,
     }
-    return recs, summary
+    return sc, log, recs, summary
 
 
-def reproduce_fig6(out_dir, trials: int | None = None, scenarios=SCENARIOS) -> dict:
-    """Run the path-recovery scenarios into ``out_dir``; returns the summary."""
-    t0 = time.perf_counter()
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    rows: list[dict] = []
-    per: dict = {}
-    for name in scenarios:
-        recs, summ = run_scenario(name, out, trials)
-        rows += recs
-        per[Path(name).stem if Path(name).suffix else name] = summ
+def write_outputs(rows: list[dict], per: dict, out: Path, t0: float) -> dict:
+    """Write ``trials.parquet`` (``rows``: every scenario's records), ``fig6.md`` and
+    ``summary.json`` (``per``: each scenario's summary) into ``out``, with the wall time
+    since ``t0`` (``time.perf_counter()``); returns the summary."""
     _write_parquet(rows, out / "trials.parquet")
     wall = time.perf_counter() - t0
     summary = {"scenarios": per, "wall_s": round(wall, 2)}

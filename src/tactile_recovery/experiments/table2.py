@@ -1,6 +1,6 @@
-"""Table 2 from one command: run the campaign, tabulate success per speed and controller.
+"""Table 2: run the campaign, tabulate success per speed and controller.
 
-``reproduce_table2(out_dir, trials)`` runs ``campaigns/table2.toml`` (or the campaign given)
+``run_table2(out_dir, trials)`` runs ``campaigns/table2.toml`` (or the campaign given)
 through :mod:`~tactile_recovery.experiments.campaign` and writes next to its
 ``trials.parquet``:
 
@@ -9,12 +9,14 @@ through :mod:`~tactile_recovery.experiments.campaign` and writes next to its
   again at the end: speed < 0.3 m/s and tilt < 10 deg), median peak tilt, median lowest
   vertex, median recovery time, median velocity-estimate error 20 ms after the impact;
 * ``table2.md`` -- success rates per speed and controller beside the paper's outcome;
-* ``table2.png`` -- success rate against speed, both criteria;
 * ``summary.json`` -- ``{"success_rate": {controller: {speed: rate}}, "hover_rate": {...},
   "max_speed_all_recovered": {controller: speed}, "trials_per_cell": n, "seed": s0,
   "wall_s": s}`` (``seed``: the campaign seed).
   (speeds as strings like "0.5"; ``max_speed_all_recovered`` is the highest speed up to
   which every cell recovered all its trials by the paper's criterion, ``null`` if none).
+
+:func:`tactile_recovery.reproduce.reproduce_table2` adds ``table2.png``
+(:mod:`~tactile_recovery.viz.success`).
 """
 
 from __future__ import annotations
@@ -68,6 +70,11 @@ def tabulate(table) -> list[dict]:
     return rows
 
 
+def controllers(rows) -> list[str]:
+    """The controllers of ``rows``, in Table 2's order."""
+    return [c for c in CONTROLLERS if any(r["controller"] == c for r in rows)]
+
+
 def max_speed_all_recovered(rows, controller: str, key: str = "success_rate"):
     best = None
     for r in sorted((r for r in rows if r["controller"] == controller), key=lambda r: r["speed"]):
@@ -86,7 +93,7 @@ TITLE = "Table 2: collision recovery success per speed and controller"
 
 def write_outputs(rows, out: Path, trials_per_cell: int, wall_s: float, stem: str = "table2",
                   title: str = TITLE, paper: dict | None = None, seed: int | None = None) -> dict:
-    """Write ``<stem>.csv``, ``<stem>.md``, ``<stem>.png`` and ``summary.json`` into ``out``.
+    """Write ``<stem>.csv``, ``<stem>.md`` and ``summary.json`` into ``out``.
 
     ``paper`` maps a controller to the paper's outcome (a speed in m/s, or a text)."""
     paper = PAPER_MAX_SPEED if paper is None else paper
@@ -95,7 +102,7 @@ def write_outputs(rows, out: Path, trials_per_cell: int, wall_s: float, stem: st
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    ctrls = [c for c in CONTROLLERS if any(r["controller"] == c for r in rows)]
+    ctrls = controllers(rows)
     speeds = sorted({r["speed"] for r in rows})
     by = {(r["controller"], r["speed"]): r for r in rows}
     summary = {
@@ -141,7 +148,6 @@ def write_outputs(rows, out: Path, trials_per_cell: int, wall_s: float, stem: st
                      f"{'none' if h is None else f'{h:.1f} m/s'} | {_paper_text(paper.get(c))} |")
     lines += ["", f"Wall time {wall_s:.1f} s."]
     (out / f"{stem}.md").write_text("\n".join(lines) + "\n")
-    _plot(rows, ctrls, out / f"{stem}.png")
     return summary
 
 
@@ -151,38 +157,15 @@ def _paper_text(v) -> str:
     return f"{v:.1f} m/s" if isinstance(v, (int, float)) else str(v)
 
 
-def _plot(rows, ctrls, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
-    for ax, key, title in ((axes[0], "success_rate", "no ground contact (paper)"),
-                           (axes[1], "hover_rate", "hovering at the end (ours)")):
-        for c in ctrls:
-            rs = sorted((r for r in rows if r["controller"] == c), key=lambda r: r["speed"])
-            ax.plot([r["speed"] for r in rs], [100 * r[key] for r in rs], "o-", label=c)
-        ax.set_title(title)
-        ax.set_ylim(-5, 105)
-        ax.set_xlabel("collision speed [m/s]")
-        ax.grid(alpha=0.3)
-    axes[0].set_ylabel("trials recovered [%]")
-    axes[0].legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def reproduce_table2(out_dir, trials: int | None = None, workers: int | None = None,
-                     campaign=None, progress: Progress | None = None, stem: str = "table2",
-                     title: str = TITLE, paper: dict | None = None, seed: int | None = None) -> dict:
-    """Run Table 2's campaign (or ``campaign``) into ``out_dir`` and write its table,
-    figure and summary (``summary["seed"]``: the campaign's seed); ``progress`` is told of
-    every finished chunk."""
+def run_table2(out_dir, trials: int | None = None, workers: int | None = None, campaign=None,
+               progress: Progress | None = None, stem: str = "table2", title: str = TITLE,
+               paper: dict | None = None) -> tuple[list[dict], dict]:
+    """Run Table 2's campaign (or ``campaign``) into ``out_dir`` and write its tables and
+    summary (``summary["seed"]``: the campaign's seed); ``progress`` is told of every
+    finished chunk. Returns the rows of :func:`tabulate` and the summary."""
     t0 = time.perf_counter()
     camp = load_campaign(campaign or DEFAULT_CAMPAIGN)
     r = execute(camp, out_dir, trials=trials, workers=workers, progress=progress)
     rows = tabulate(r.table)
-    return write_outputs(rows, Path(out_dir), r.trials, time.perf_counter() - t0, stem=stem,
-                         title=title, paper=paper, seed=camp.seed)
+    return rows, write_outputs(rows, Path(out_dir), r.trials, time.perf_counter() - t0,
+                               stem=stem, title=title, paper=paper, seed=camp.seed)

@@ -1,0 +1,213 @@
+"""Every experiment of the paper from one command, written up beside the paper's outcome.
+
+The experiments compute and write their results (:mod:`~tactile_recovery.experiments.table2`,
+:mod:`~tactile_recovery.experiments.fig7`, :mod:`~tactile_recovery.experiments.fig6`); the
+functions here run them, draw their figures (:mod:`tactile_recovery.viz`) and write the
+report (:mod:`~tactile_recovery.experiments.report`). ``reproduce_all(out_dir, trials)``
+runs, into sub-folders of ``out_dir``:
+
+* ``table2/`` -- Table 2 (:func:`reproduce_table2`);
+* ``fig7/`` -- the prototype's recovery (Figure 7, :func:`reproduce_fig7`):
+  ``campaigns/prototype-fig7.toml`` (two front sensors, 4 ms contact latency, 2.3-3.7 m/s)
+  tabulated like Table 2 (``fig7.csv``, ``fig7.md``, ``fig7.png``), plus one example flight
+  per speed (``example-<speed>/log.npz``) drawn like the paper's Figure 7
+  (``fig7_flights.png``: position and velocity along the approach, estimate against truth)
+  and an animation of the fastest (``recovery.gif``);
+* ``fig6/`` -- both Figure 6 scenarios and the prototype path scenario of Figure 8
+  (:func:`reproduce_fig6`);
+
+then ``REPORT.md`` (figures linked), ``report.html`` (one self-contained file: figures and
+the animation embedded as data URIs, no scripts, no external resources) and
+``summary.json`` (every experiment's summary and the run's metadata).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import platform
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .experiments import fig6, fig7, table2
+from .experiments.campaign import Progress
+from .experiments.metrics import json_safe
+from .experiments.report import build_report, render_html, render_markdown
+from .viz.animate import animate
+from .viz.paths import plot_field, plot_flights
+from .viz.recovery import plot_recoveries
+from .viz.success import plot_success_rates
+
+
+# --- the run ------------------------------------------------------------------------------
+def reproduce_all(out_dir, trials: int | None = None, workers: int | None = None,
+                  progress: Progress | None = None, animation: bool = True,
+                  command: str | None = None) -> dict:
+    """Run every experiment into ``out_dir`` and write the report; returns the summary.
+
+    ``trials``: per campaign cell and per path scenario (default: each one's own, 100).
+    Re-running into the same folder resumes the campaigns (their finished chunks are kept).
+    ``progress`` is told of every experiment begun and every campaign chunk finished.
+    ``command``: the command line to record in the report (the CLI passes its own).
+    """
+    t0 = time.perf_counter()
+    progress = progress or Progress()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    meta = run_metadata(trials, command)
+    walls: dict = {}
+    results: dict = {}
+
+    progress.step("Table 2 (head-on wall impacts, three controllers)")
+    t = time.perf_counter()
+    results["table2"] = reproduce_table2(out / "table2", trials=trials, workers=workers,
+                                         progress=progress)
+    walls["table2"] = time.perf_counter() - t
+
+    progress.step("Figure 7 (the prototype's recovery)")
+    t = time.perf_counter()
+    results["fig7"] = reproduce_fig7(out / "fig7", trials=trials, workers=workers,
+                                     progress=progress, animation=animation)
+    walls["fig7"] = time.perf_counter() - t
+
+    progress.step("Figures 6 and 8 (path recovery)")
+    t = time.perf_counter()
+    results["fig6"] = reproduce_fig6(out / "fig6", trials=trials)
+    walls["fig6"] = time.perf_counter() - t
+
+    # the seeds the experiments ran with, as their summaries report them
+    meta["seeds"] = {"table2 campaign": results["table2"]["seed"],
+                     "fig7 campaign": results["fig7"]["seed"],
+                     **{n: s["seed"] for n, s in results["fig6"]["scenarios"].items()}}
+    meta["wall_s"] = {k: round(v, 1) for k, v in walls.items()}
+    meta["wall_s"]["total"] = round(time.perf_counter() - t0, 1)
+    meta["finished"] = _now()
+    doc = build_report(results, meta, out)
+    (out / "REPORT.md").write_text(render_markdown(doc), encoding="utf-8")
+    (out / "report.html").write_text(render_html(doc, out), encoding="utf-8")
+    summary = json_safe({"experiments": results, "metadata": meta})
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    return summary
+
+
+def reproduce_table2(out_dir, trials: int | None = None, workers: int | None = None,
+                     campaign=None, progress: Progress | None = None, stem: str = "table2",
+                     title: str = table2.TITLE, paper: dict | None = None) -> dict:
+    """Table 2 (:func:`~tactile_recovery.experiments.table2.run_table2`: its campaign or
+    ``campaign``) and its figure, ``<stem>.png``; returns the summary."""
+    rows, summary = table2.run_table2(out_dir, trials=trials, workers=workers, campaign=campaign,
+                                      progress=progress, stem=stem, title=title, paper=paper)
+    plot_success_rates(rows, Path(out_dir) / f"{stem}.png")
+    return summary
+
+
+def reproduce_fig7(out_dir, trials: int | None = None, workers: int | None = None,
+                   progress: Progress | None = None, animation: bool = True) -> dict:
+    """Figure 7 (:mod:`~tactile_recovery.experiments.fig7`): the prototype campaign
+    tabulated like Table 2, then :func:`fig7_examples`; ``summary.json`` holds both
+    (``"examples"``)."""
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    summary = reproduce_table2(out, trials=trials, workers=workers, campaign=fig7.CAMPAIGN,
+                               progress=progress, stem="fig7", title=fig7.TITLE,
+                               paper=fig7.PAPER)
+    summary["examples"] = fig7_examples(out, animation=animation)
+    summary["wall_s"] = round(time.perf_counter() - t0, 2)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def fig7_examples(out: Path, animation: bool = True) -> dict:
+    """Figure 7's example flights (:func:`~tactile_recovery.experiments.fig7.fly_examples`)
+    drawn like the paper's Figure 7, and an animation of the fastest. Returns
+    ``{"speeds": [...], "recovered": [...], ...}``."""
+    examples = fig7.fly_examples(out)
+    speeds = [e.speed for e in examples]
+    plot_recoveries([e.log for e in examples], [f"{s:.1f} m/s" for s in speeds],
+                    out / "fig7_flights.png")
+    result = {"speeds": speeds, "recovered": [e.recovered for e in examples],
+              "plot": "fig7_flights.png"}
+    if animation:
+        k = int(np.argmax(speeds))
+        start, end = examples[k].animation_window()
+        animate(examples[k].log, out / "recovery.gif", trial=0, start=start, end=end,
+                camera="fit")
+        result.update(animation="recovery.gif", animation_speed=speeds[k],
+                      animation_window=[round(start, 3), round(end, 3)])
+    return result
+
+
+def reproduce_fig6(out_dir, trials: int | None = None, scenarios=fig6.SCENARIOS) -> dict:
+    """Figures 6 and 8: every path scenario flown and drawn, then all written up
+    (:mod:`~tactile_recovery.experiments.fig6`); returns the summary."""
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rows: list[dict] = []
+    per: dict = {}
+    for name in scenarios:
+        recs, summ = _fig6_scenario(name, out, trials)
+        rows += recs
+        per[Path(name).stem if Path(name).suffix else name] = summ
+    return fig6.write_outputs(rows, per, out, t0)
+
+
+def _fig6_scenario(name, out: Path, trials: int | None):
+    """One path scenario flown (its log saved) and drawn: (records, summary)."""
+    sc, log, recs, summary = fig6.run_scenario(name, out, trials)
+    plot_flights(log, out / f"{sc.name}_flights.png", sc.name)
+    plot_field(log, out / f"{sc.name}_field.png", sc.field_params, 0, sc.name)
+    return recs, summary
+
+
+# --- metadata -----------------------------------------------------------------------------
+def _now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def git_commit(folder: Path | None = None):
+    """``(commit, dirty)`` of the checkout the package runs from, or ``(None, None)``."""
+    folder = folder or Path(__file__).resolve().parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=folder, capture_output=True,
+                              text=True, timeout=10)
+        if head.returncode != 0:
+            return None, None
+        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                                cwd=folder, capture_output=True, text=True, timeout=10)
+        return head.stdout.strip(), bool(status.stdout.strip())
+    except (OSError, subprocess.SubprocessError):
+        return None, None
+
+
+def _memory_gib():
+    try:
+        pages, size = os.sysconf("SC_PHYS_PAGES"), os.sysconf("SC_PAGE_SIZE")
+        return round(pages * size / 2**30, 1)
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def run_metadata(trials, command: str | None = None) -> dict:
+    import numba
+    import scipy
+
+    from . import __version__
+
+    commit, dirty = git_commit()
+    return {
+        "package": "tactile-recovery", "version": __version__,
+        "git_commit": commit, "git_dirty": dirty,
+        "command": command,
+        "trials": trials if trials is not None else "default (100 per cell / scenario)",
+        "started": _now(),
+        "machine": {"platform": platform.platform(), "machine": platform.machine(),
+                    "processor": platform.processor() or None, "cpus": os.cpu_count(),
+                    "memory_gib": _memory_gib(), "python": platform.python_version(),
+                    "numpy": np.__version__, "scipy": scipy.__version__,
+                    "numba": numba.__version__},
+    }
