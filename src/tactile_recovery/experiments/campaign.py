@@ -20,9 +20,11 @@ values) -- not of its index -- and trial ``k`` of a cell is the scenario's trial
 every number depends on the trial's identity only: not on the chunking, the workers, the
 machine (local or Dask), nor on interruptions.
 
-:func:`run_campaign` writes ``DIR/campaign.json`` (the campaign as loaded), one Parquet file
-per work unit in ``DIR/parts`` (each written atomically; finished ones are skipped on a
-rerun) and, at the end, all of them combined in ``DIR/trials.parquet``.
+:func:`run_campaign` runs the work units (:mod:`~tactile_recovery.experiments.runners`) and
+writes ``DIR/campaign.json`` (the campaign as loaded), one Parquet file per work unit in
+``DIR/parts`` (each written atomically; finished ones are skipped on a rerun) and, at the
+end, all of them combined in ``DIR/trials.parquet``
+(:mod:`~tactile_recovery.experiments.store`).
 """
 
 from __future__ import annotations
@@ -36,15 +38,14 @@ import json
 import math
 import os
 import re
-import signal
 import sys
 import time
-import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from .. import validate as V
 from ..errors import ConfigError
+from . import runners, store
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -303,9 +304,9 @@ def load_campaign(path) -> Campaign:
                     document=d)
 
 
-# --- work units -------------------------------------------------------------------------
 def work_units(campaign: Campaign, trials: int | None = None) -> list[dict]:
-    """Every work unit, in (cell, first trial) order: plain dicts for :func:`run_unit`."""
+    """Every work unit, in (cell, first trial) order: plain dicts for
+    :func:`~tactile_recovery.experiments.runners.run_unit`."""
     n_total = campaign.trials if trials is None else trials
     units = []
     for cell in campaign.cells:
@@ -319,112 +320,44 @@ def work_units(campaign: Campaign, trials: int | None = None) -> list[dict]:
     return units
 
 
-def part_name(cell: int, first: int, n: int) -> str:
-    return f"cell-{cell:04d}-trials-{first:06d}-{first + n - 1:06d}.parquet"
+# --- running ----------------------------------------------------------------------------
+class Progress:
+    """What a run reports as it goes, for its caller to show (the command line prints it on
+    stderr). This one shows nothing."""
+
+    def step(self, text: str) -> None:
+        """A part of a longer run begins (an experiment of ``reproduce_all``)."""
+
+    def warning(self, text: str) -> None:
+        """Something the run goes on despite."""
+
+    def chunk(self, name: str, done: int, total: int, trials: int, trials_left: int,
+              elapsed: float) -> None:
+        """Campaign ``name`` finished a chunk: ``done`` of ``total`` (those of earlier runs
+        included), ``trials`` of the ``trials_left`` it had to run, ``elapsed`` s into it."""
 
 
-def run_unit(unit: dict) -> list[dict]:
-    """Run one work unit: trials ``first .. first + n - 1`` of one cell. A pure function of
-    ``unit``; returns one flat record per trial with the campaign's columns first."""
-    from .metrics import campaign_records
-    from .scenario import scenario_from_dict
+class ArgumentError(ConfigError):
+    """A bad argument of :func:`execute`: ``argument``, the parameter's name, and what is
+    wrong with it. :meth:`message` names the argument as the caller knows it (the command
+    line: by its option)."""
 
-    sc = scenario_from_dict(copy.deepcopy(unit["document"]), unit["where"])
-    try:
-        log = sc.run(trials=unit["n"], first=unit["first"])
-    except ValueError as exc:  # limits the scenario reader cannot see (e.g. the log size)
-        if isinstance(exc, ConfigError):
-            raise
-        raise ConfigError(f"{unit['where']}: {exc}") from None
-    rows = []
-    for k, rec in enumerate(campaign_records(log, sc)):
-        row = {"campaign": unit["campaign"], "cell": unit["cell"]}
-        row.update(unit["columns"])
-        row["trial"] = unit["first"] + k
-        row["seed"] = unit["seed"]
-        for key, v in rec.items():
-            if key == "trial":
-                continue
-            if key in row:
-                raise ConfigError(f"{unit['file']}: grid.{key}: the name "
-                                  f"of a result column; name the entry otherwise")
-            row[key] = v
-        rows.append(row)
-    return rows
+    def __init__(self, argument: str, text: str, use_new: bool = False):
+        self.argument, self.text, self.use_new = argument, text, use_new
+        super().__init__(self.message(argument))
+
+    def message(self, name: str) -> str:
+        """``name: text``, then ``; use a new name`` for an output folder that cannot be used."""
+        return f"{name}: {self.text}" + (f"; use a new {name}" if self.use_new else "")
 
 
-def _part_table(rows: list[dict], campaign: Campaign):
-    import pyarrow as pa
+class CampaignInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a campaign: ``done`` of ``total`` chunks are in ``parts``, kept for a
+    rerun."""
 
-    types = {"campaign": pa.string(), "cell": pa.int64(), "trial": pa.int64(),
-             "seed": pa.int64()}
-    kinds = {"bool": pa.bool_(), "int": pa.int64(), "float": pa.float64(), "str": pa.string(),
-             "json": pa.string()}
-    types.update({c.name: kinds[c.kind] for c in campaign.grid})
-    names = list(rows[0])
-    arrays = [pa.array([r[n] for r in rows], type=types.get(n)) for n in names]
-    return pa.Table.from_arrays(arrays, names=names)
-
-
-# --- files ------------------------------------------------------------------------------
-def _fsync_dir(folder: Path) -> None:
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:  # pragma: no cover (not on every platform)
-        return
-    try:
-        os.fsync(fd)
-    except OSError:  # pragma: no cover
-        pass
-    finally:
-        os.close(fd)
-
-
-def _tmp_name(path: Path) -> Path:
-    return path.with_name(f".{path.name}.{os.getpid()}-{uuid.uuid4().hex[:8]}.tmp")
-
-
-def _atomic_write(path: Path, write) -> None:
-    """``write(file)`` into a temporary file beside ``path``, fsync, then rename it over."""
-    tmp = _tmp_name(path)
-    try:
-        with open(tmp, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
-    _fsync_dir(path.parent)
-
-
-def _write_parquet(table, path: Path) -> None:
-    import pyarrow.parquet as pq
-
-    _atomic_write(path, lambda f: pq.write_table(table, f))
-
-
-def _source_hash() -> str:
-    pkg = Path(__file__).resolve().parents[1]
-    digest = hashlib.sha1()
-    for p in sorted(pkg.rglob("*.py")):
-        digest.update(str(p.relative_to(pkg)).encode())
-        digest.update(p.read_bytes())
-    return digest.hexdigest()[:16]
-
-
-def _versions() -> dict:
-    import numba
-    import numpy
-    import pyarrow
-
-    from .. import __version__
-
-    return {"tactile_recovery": __version__, "source": _source_hash(),
-            "python": sys.version.split()[0], "numpy": numpy.__version__,
-            "numba": numba.__version__, "pyarrow": pyarrow.__version__}
+    def __init__(self, done: int, total: int, parts: Path):
+        super().__init__(f"{done} of {total} chunks are in {parts}")
+        self.done, self.total, self.parts = done, total, parts
 
 
 def _differences(old: dict, new: dict) -> str:
@@ -451,21 +384,19 @@ def _prepare_folder(out: Path, campaign: Campaign, trials: int) -> dict:
         try:
             old = json.loads(manifest.read_text(encoding="utf-8"))
         except (OSError, ValueError):
-            raise ConfigError(f"--out: {manifest} is not a campaign.json; use a new --out") from None
+            raise ArgumentError("out_dir", f"{manifest} is not a campaign.json", use_new=True) from None
         if {k: old.get(k) for k in ident} != ident:
-            raise ConfigError(f"--out: {out} holds a different campaign ({_differences(old, ident)});"
-                              f" use a new --out")
+            raise ArgumentError("out_dir", f"{out} holds a different campaign "
+                                f"({_differences(old, ident)})", use_new=True)
         old_versions = old.get("versions", {})
     else:
         doc = {**ident, "file": str(campaign.path), "scenario_file": str(campaign.scenario_path),
                "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-               "versions": _versions()}
+               "versions": store.versions()}
         text = json.dumps(doc, indent=2) + "\n"
-        _atomic_write(manifest, lambda f: f.write(text.encode()))
+        store.atomic_write(manifest, lambda f: f.write(text.encode()))
     for folder in (out, out / "parts"):  # temp files of a run that was killed
-        for stale in folder.glob(".*.tmp"):
-            with contextlib.suppress(OSError):
-                stale.unlink()
+        store.remove_temp_files(folder)
     return old_versions
 
 
@@ -482,168 +413,23 @@ def _folder_lock(out: Path):
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
-            raise ConfigError(f"--out: {out} is in use by another sweep") from None
+            raise ArgumentError("out_dir", f"{out} is in use by another sweep") from None
         yield
     finally:
         os.close(fd)
-
-
-# --- progress ---------------------------------------------------------------------------
-def _clock(seconds: float) -> str:
-    if not math.isfinite(seconds):
-        return "?"
-    s = round(seconds)
-    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
-
-
-class _Progress:
-    """chunks done/total, trials/s, ETA: one line updated in place on a terminal, plain lines
-    at most every ``every`` seconds otherwise."""
-
-    def __init__(self, name, total, done, trials_left, enabled, stream=None, every=5.0):
-        self.name, self.total, self.done = name, total, done
-        self.trials_left, self.trials = trials_left, 0
-        self.enabled = enabled
-        self.stream = stream or sys.stderr
-        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
-        self.every = every if not self.tty else 0.2
-        self.t0 = time.perf_counter()
-        self.last = -math.inf
-        self.shown = False
-
-    def line(self) -> str:
-        dt = time.perf_counter() - self.t0
-        rate = self.trials / dt if dt > 0 and self.trials else 0.0
-        eta = (self.trials_left - self.trials) / rate if rate else math.inf
-        return (f"sweep {self.name}: {self.done}/{self.total} chunks, {rate:.1f} trials/s, "
-                f"ETA {_clock(eta)}")
-
-    def update(self, n: int, force: bool = False) -> None:
-        self.done += 1
-        self.trials += n
-        now = time.perf_counter()
-        if not self.enabled or (not force and now - self.last < self.every
-                                and self.done < self.total):
-            return
-        self.last = now
-        if self.tty:
-            self.stream.write("\r" + self.line() + "\033[K")
-        else:
-            self.stream.write(self.line() + "\n")
-        self.stream.flush()
-        self.shown = True
-
-    def close(self) -> None:
-        if self.enabled and self.tty and self.shown:
-            self.stream.write("\n")
-            self.stream.flush()
-
-
-# --- running ----------------------------------------------------------------------------
-@contextlib.contextmanager
-def _environ(**values):
-    old = {k: os.environ.get(k) for k in values}
-    os.environ.update(values)
-    try:
-        yield
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
-
-def _init_worker() -> None:
-    """Pool initializer. ``NUMBA_NUM_THREADS`` is read when numba is imported, which
-    happens while this function is unpickled in the child (it lives in this package), so
-    the parent also sets it in the environment the children are spawned with; here it is
-    set again for anything the worker starts, and numba is told to use one thread. Ctrl-C
-    is the parent's to handle: it cancels the work and ends the workers."""
-    os.environ["NUMBA_NUM_THREADS"] = "1"
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    import numba
-
-    numba.set_num_threads(1)
-
-
-def _worker_threads(_=None) -> tuple:
-    """(NUMBA_NUM_THREADS as numba read it, numba's thread count) in this process."""
-    import numba
-
-    return numba.config.NUMBA_NUM_THREADS, numba.get_num_threads()
-
-
-def _submit_all(workers: int, fn, items):
-    """A "spawn" process pool of ``workers`` one-thread numba workers, ``fn`` submitted for
-    every item: ``(pool, {future: item})``."""
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
-
-    ctx = mp.get_context("spawn")
-    # the children read NUMBA_NUM_THREADS when they import numba: spawn them with it set
-    # (submit starts the processes; the parent compiles nothing meanwhile)
-    with _environ(NUMBA_NUM_THREADS="1"):
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker)
-        futures = {pool.submit(fn, item): item for item in items}
-    return pool, futures
-
-
-def _run_local(todo, workers, write):
-    if workers <= 1:
-        for unit in todo:
-            write(unit, run_unit(unit))
-        return
-    from concurrent.futures import as_completed
-
-    pool, futures = _submit_all(workers, run_unit, todo)
-    try:
-        for fut in as_completed(futures):
-            write(futures[fut], fut.result())
-    except BaseException:
-        for fut in futures:
-            fut.cancel()
-        procs = list(getattr(pool, "_processes", {}).values())
-        pool.shutdown(wait=False, cancel_futures=True)
-        for p in procs:  # a running chunk is lost anyway: do not wait for it
-            with contextlib.suppress(Exception):
-                p.terminate()
-        for p in procs:
-            with contextlib.suppress(Exception):
-                p.join(5)
-        raise
-    pool.shutdown()
 
 
 def _dask_client(dask):
     try:
         from dask.distributed import Client
     except ImportError:
-        raise ConfigError("--dask: dask is not installed; pip install 'tactile-recovery[dask]'") from None
+        raise ArgumentError("dask", "dask is not installed; pip install 'tactile-recovery[dask]'") from None
     if not isinstance(dask, str):
         return dask, False  # an existing Client
     try:
         return Client(dask, timeout="20s"), True
     except (OSError, TimeoutError, ValueError) as exc:
-        raise ConfigError(f"--dask: cannot connect to {dask}: {exc}") from None
-
-
-def _run_dask(todo, client, write, key_prefix):
-    from dask.distributed import as_completed
-
-    futures = {}
-    try:
-        for u in todo:
-            key = f"{key_prefix}-cell{u['cell']:04d}-{u['first']:06d}"
-            futures[client.submit(run_unit, u, key=key, pure=False)] = u
-        for fut in as_completed(list(futures)):
-            rows = fut.result()
-            write(futures.pop(fut), rows)
-            fut.release()
-    except BaseException:
-        with contextlib.suppress(Exception):
-            client.cancel(list(futures))
-        raise
+        raise ArgumentError("dask", f"cannot connect to {dask}: {exc}") from None
 
 
 @dataclass
@@ -658,22 +444,24 @@ class CampaignResult:
 
 
 def execute(campaign, out_dir, trials=None, workers=None, dask=None,
-            progress=True) -> CampaignResult:
-    """:func:`run_campaign` with the run's numbers (for the command line's summary)."""
+            progress: Progress | None = None) -> CampaignResult:
+    """:func:`run_campaign` with the run's numbers (for the command line's summary). A bad
+    argument is an :class:`ArgumentError`; Ctrl-C a :class:`CampaignInterrupted`."""
     t0 = time.perf_counter()
     if not isinstance(campaign, Campaign):
         campaign = load_campaign(campaign)
     n_trials = campaign.trials if trials is None else trials
     if not isinstance(n_trials, int) or isinstance(n_trials, bool) or not 1 <= n_trials <= MAX_TRIALS:
-        raise ConfigError(f"--trials: expected an integer in [1, {MAX_TRIALS}], got {n_trials!r}")
+        raise ArgumentError("trials", f"expected an integer in [1, {MAX_TRIALS}], got {n_trials!r}")
     workers = (os.cpu_count() or 1) if workers is None else workers
     if not isinstance(workers, int) or workers < 1:
-        raise ConfigError(f"--workers: expected an integer >= 1, got {workers!r}")
+        raise ArgumentError("workers", f"expected an integer >= 1, got {workers!r}")
     client = own = None
     if dask is not None:  # fail early: before any folder is made
         client, own = _dask_client(dask)
     try:
-        return _execute(campaign, Path(out_dir), n_trials, workers, client, progress, t0)
+        return _execute(campaign, Path(out_dir), n_trials, workers, client, progress or Progress(),
+                        t0)
     finally:
         if own:
             with contextlib.suppress(Exception):
@@ -681,62 +469,57 @@ def execute(campaign, out_dir, trials=None, workers=None, dask=None,
 
 
 def _execute(campaign, out, n_trials, workers, client, progress, t0) -> CampaignResult:
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
     parts = out / "parts"
     try:
         parts.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise ConfigError(f"--out: cannot create {parts}: {exc.strerror or exc}") from None
+        raise ArgumentError("out_dir", f"cannot create {parts}: {exc.strerror or exc}") from None
     with _folder_lock(out):
         old_versions = _prepare_folder(out, campaign, n_trials)
-        if old_versions is not None and old_versions.get("source") not in (None, _source_hash()):
-            print(f"sweep: warning: the package source changed since {out} was started; "
-                  f"its finished parts come from the old code", file=sys.stderr)
+        if old_versions is not None and old_versions.get("source") not in (None, store.source_hash()):
+            progress.warning(f"the package source changed since {out} was started; its "
+                             f"finished parts come from the old code")
         units = work_units(campaign, n_trials)
-        todo = [u for u in units if not (parts / part_name(u["cell"], u["first"], u["n"])).exists()]
+        todo = [u for u in units if not (parts / store.part_name(u["cell"], u["first"], u["n"])).exists()]
         skipped = len(units) - len(todo)
-        bar = _Progress(campaign.name, len(units), skipped, sum(u["n"] for u in todo),
-                        progress and bool(todo))
+        left = sum(u["n"] for u in todo)
+        done, ran, t_run = skipped, 0, time.perf_counter()
 
         def write(unit, rows):
-            path = parts / part_name(unit["cell"], unit["first"], unit["n"])
-            _write_parquet(_part_table(rows, campaign), path)
-            bar.update(unit["n"])
+            nonlocal done, ran
+            path = parts / store.part_name(unit["cell"], unit["first"], unit["n"])
+            store.write_parquet(store.part_table(rows, campaign.grid), path)
+            done, ran = done + 1, ran + unit["n"]
+            progress.chunk(campaign.name, done, len(units), ran, left, time.perf_counter() - t_run)
 
         try:
             if client is not None:
                 key = hashlib.sha1(json.dumps(campaign.identity(n_trials), sort_keys=True)
                                    .encode()).hexdigest()[:12]
-                _run_dask(todo, client, write, f"tactile-recovery-{key}")
+                runners.run_dask(todo, client, write, f"tactile-recovery-{key}")
             else:
-                _run_local(todo, min(workers, len(todo)), write)
+                runners.run_local(todo, min(workers, len(todo)), write)
         except KeyboardInterrupt:
-            bar.close()
             finished = sum(1 for u in units
-                           if (parts / part_name(u["cell"], u["first"], u["n"])).exists())
-            print(f"sweep: interrupted; {finished} of {len(units)} chunks are in {parts}: run "
-                  f"the same command again to resume", file=sys.stderr)
-            raise
-        bar.close()
+                           if (parts / store.part_name(u["cell"], u["first"], u["n"])).exists())
+            raise CampaignInterrupted(finished, len(units), parts) from None
 
-        tables = [pq.read_table(parts / part_name(u["cell"], u["first"], u["n"])) for u in units]
-        table = pa.concat_tables(tables, promote_options="permissive")
-        table = table.sort_by([("cell", "ascending"), ("trial", "ascending")])
-        _write_parquet(table, out / "trials.parquet")
+        table = store.combine([parts / store.part_name(u["cell"], u["first"], u["n"])
+                               for u in units], out / "trials.parquet")
     return CampaignResult(table=table, cells=len(campaign.cells), trials=n_trials,
                           units=len(units), skipped=skipped, wall_s=time.perf_counter() - t0,
                           path=out / "trials.parquet")
 
 
-def run_campaign(campaign, out_dir, trials=None, workers=None, dask=None, progress=True):
+def run_campaign(campaign, out_dir, trials=None, workers=None, dask=None,
+                 progress: Progress | None = None):
     """Run every work unit of ``campaign`` (a :class:`Campaign` or a campaign file) not yet in
     ``out_dir/parts``, then combine all of them into ``out_dir/trials.parquet``.
 
     ``trials`` overrides the trials per cell; ``workers`` (default: the CPU count) local
     processes, ``workers=1`` in this process; ``dask``: a scheduler address (or a
-    ``dask.distributed.Client``) to run the units on instead. Returns the combined table,
-    sorted by (cell, trial). A KeyboardInterrupt leaves the finished parts for a rerun.
+    ``dask.distributed.Client``) to run the units on instead; ``progress``: a
+    :class:`Progress` told of every finished chunk. Returns the combined table, sorted by
+    (cell, trial). A KeyboardInterrupt leaves the finished parts for a rerun.
     """
     return execute(campaign, out_dir, trials, workers, dask, progress).table

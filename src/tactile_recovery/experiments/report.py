@@ -1,205 +1,22 @@
-"""Every experiment of the paper from one command, written up beside the paper's outcome.
-
-``reproduce_all(out_dir, trials)`` runs, into sub-folders of ``out_dir``:
-
-* ``table2/`` -- Table 2 (:func:`~tactile_recovery.experiments.table2.reproduce_table2`);
-* ``fig7/`` -- the prototype's recovery (Figure 7): ``campaigns/prototype-fig7.toml`` (two
-  front sensors, 4 ms contact latency, 2.3-3.7 m/s) tabulated like Table 2 (``fig7.csv``,
-  ``fig7.md``, ``fig7.png``), plus one example flight per speed (``example-<speed>/log.npz``)
-  drawn like the paper's Figure 7 (``fig7_flights.png``: position and velocity along the
-  approach, estimate against truth) and an animation of the fastest (``recovery.gif``);
-* ``fig6/`` -- both Figure 6 scenarios and the prototype path scenario of Figure 8
-  (:func:`~tactile_recovery.experiments.fig6.reproduce_fig6`);
-
-then ``REPORT.md`` (figures linked), ``report.html`` (one self-contained file: figures and
-the animation embedded as data URIs, no scripts, no external resources) and
-``summary.json`` (every experiment's summary and the run's metadata).
+"""The report of ``reproduce all`` (:func:`tactile_recovery.reproduce.reproduce_all`): every
+experiment's summary set beside the paper's outcome, with its figures and the run's
+metadata, as a list of blocks (:func:`build_report`) rendered to Markdown
+(:func:`render_markdown`, figures linked) and to one self-contained HTML page
+(:func:`render_html`: figures and the animation embedded as data URIs, no scripts, no
+external resources).
 """
 
 from __future__ import annotations
 
 import base64
-import datetime as _dt
 import html
-import json
-import os
-import platform
 import re
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
-from .bundled import CAMPAIGN_DIR
 from .fig6 import PAPER as FIG6_PAPER
-from .fig6 import _json_safe, reproduce_fig6
-from .table2 import CONTROLLERS, PAPER_MAX_SPEED, reproduce_table2
-
-FIG7_CAMPAIGN = CAMPAIGN_DIR / "prototype-fig7.toml"
-FIG7_TITLE = "Figure 7: the prototype's recovery (two front sensors, 4 ms latency)"
-#: The paper's Figure 7: five flights at 2.3-3.7 m/s, all recovered.
-FIG7_PAPER = {"tactile": "3.7 m/s (five flights, 2.3-3.7 m/s, all recovered)"}
-#: The animation: this long a window around the impact of the fastest example flight.
-ANIMATION_WINDOW = (-0.4, 1.6)
-
-
-# --- the run ------------------------------------------------------------------------------
-def _say(progress: bool, text: str) -> None:
-    if progress:
-        print(f"reproduce all: {text}", file=sys.stderr, flush=True)
-
-
-def reproduce_all(out_dir, trials: int | None = None, workers: int | None = None,
-                  progress: bool = True, animation: bool = True, command: str | None = None) -> dict:
-    """Run every experiment into ``out_dir`` and write the report; returns the summary.
-
-    ``trials``: per campaign cell and per path scenario (default: each one's own, 100).
-    Re-running into the same folder resumes the campaigns (their finished chunks are kept).
-    ``command``: the command line to record in the report (the CLI passes its own).
-    """
-    t0 = time.perf_counter()
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    meta = run_metadata(trials, command)
-    walls: dict = {}
-    results: dict = {}
-
-    _say(progress, "Table 2 (head-on wall impacts, three controllers)")
-    t = time.perf_counter()
-    results["table2"] = reproduce_table2(out / "table2", trials=trials, workers=workers,
-                                         progress=progress)
-    walls["table2"] = time.perf_counter() - t
-
-    _say(progress, "Figure 7 (the prototype's recovery)")
-    t = time.perf_counter()
-    results["fig7"] = reproduce_fig7(out / "fig7", trials=trials, workers=workers,
-                                     progress=progress, animation=animation)
-    walls["fig7"] = time.perf_counter() - t
-
-    _say(progress, "Figures 6 and 8 (path recovery)")
-    t = time.perf_counter()
-    results["fig6"] = reproduce_fig6(out / "fig6", trials=trials)
-    walls["fig6"] = time.perf_counter() - t
-
-    # the seeds the experiments ran with, as their summaries report them
-    meta["seeds"] = {"table2 campaign": results["table2"]["seed"],
-                     "fig7 campaign": results["fig7"]["seed"],
-                     **{n: s["seed"] for n, s in results["fig6"]["scenarios"].items()}}
-    meta["wall_s"] = {k: round(v, 1) for k, v in walls.items()}
-    meta["wall_s"]["total"] = round(time.perf_counter() - t0, 1)
-    meta["finished"] = _now()
-    doc = build_report(results, meta, out)
-    (out / "REPORT.md").write_text(render_markdown(doc), encoding="utf-8")
-    (out / "report.html").write_text(render_html(doc, out), encoding="utf-8")
-    summary = _json_safe({"experiments": results, "metadata": meta})
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
-    _say(progress, f"done in {meta['wall_s']['total']:.0f} s")
-    return summary
-
-
-def reproduce_fig7(out_dir, trials: int | None = None, workers: int | None = None,
-                   progress: bool = True, animation: bool = True) -> dict:
-    """Figure 7: the prototype campaign tabulated like Table 2, then :func:`fig7_examples`;
-    ``summary.json`` holds both (``"examples"``)."""
-    t0 = time.perf_counter()
-    out = Path(out_dir)
-    summary = reproduce_table2(out, trials=trials, workers=workers, campaign=FIG7_CAMPAIGN,
-                               progress=progress, stem="fig7", title=FIG7_TITLE,
-                               paper=FIG7_PAPER)
-    summary["examples"] = fig7_examples(out, animation=animation)
-    summary["wall_s"] = round(time.perf_counter() - t0, 2)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    return summary
-
-
-def fig7_examples(out: Path, animation: bool = True) -> dict:
-    """One flight per speed of the Figure 7 campaign: logs, the Figure-7-style plot, and an
-    animation of the fastest. Returns ``{"speeds": [...], "recovered": [...], ...}``."""
-    import copy
-
-    from ..viz.recovery import plot_recoveries
-    from .campaign import load_campaign
-    from .metrics import campaign_records
-    from .scenario import scenario_from_dict
-
-    camp = load_campaign(FIG7_CAMPAIGN)
-    logs, speeds, recovered, t_hits = [], [], [], []
-    for cell in camp.cells:
-        sc = scenario_from_dict(copy.deepcopy(cell.document), cell.where)
-        log = sc.run(1)
-        speed = float(cell.values["speed"])
-        folder = out / f"example-{speed:.1f}"
-        folder.mkdir(parents=True, exist_ok=True)
-        log.save(folder / "log.npz")
-        logs.append(log)
-        speeds.append(speed)
-        rec = campaign_records(log, sc)[0]
-        recovered.append(bool(rec["success_paper"]))
-        t_hits.append(0.0 if np.isnan(rec["first_contact_time"]) else rec["first_contact_time"])
-    plot_recoveries(logs, [f"{s:.1f} m/s" for s in speeds], out / "fig7_flights.png")
-    result = {"speeds": speeds, "recovered": recovered, "plot": "fig7_flights.png"}
-    if animation:
-        from ..viz.animate import animate
-
-        k = int(np.argmax(speeds))
-        t_hit = t_hits[k]
-        start = max(0.0, t_hit + ANIMATION_WINDOW[0])
-        end = min(float(logs[k].time[-1]), t_hit + ANIMATION_WINDOW[1])
-        animate(logs[k], out / "recovery.gif", trial=0, start=start, end=end, camera="fit")
-        result.update(animation="recovery.gif", animation_speed=speeds[k],
-                      animation_window=[round(start, 3), round(end, 3)])
-    return result
-
-
-# --- metadata -----------------------------------------------------------------------------
-def _now() -> str:
-    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-
-
-def git_commit(folder: Path | None = None):
-    """``(commit, dirty)`` of the checkout the package runs from, or ``(None, None)``."""
-    folder = folder or Path(__file__).resolve().parent
-    try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=folder, capture_output=True,
-                              text=True, timeout=10)
-        if head.returncode != 0:
-            return None, None
-        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                                cwd=folder, capture_output=True, text=True, timeout=10)
-        return head.stdout.strip(), bool(status.stdout.strip())
-    except (OSError, subprocess.SubprocessError):
-        return None, None
-
-
-def _memory_gib():
-    try:
-        pages, size = os.sysconf("SC_PHYS_PAGES"), os.sysconf("SC_PAGE_SIZE")
-        return round(pages * size / 2**30, 1)
-    except (ValueError, OSError, AttributeError):
-        return None
-
-
-def run_metadata(trials, command: str | None = None) -> dict:
-    import numba
-    import scipy
-
-    from .. import __version__
-
-    commit, dirty = git_commit()
-    return {
-        "package": "tactile-recovery", "version": __version__,
-        "git_commit": commit, "git_dirty": dirty,
-        "command": command,
-        "trials": trials if trials is not None else "default (100 per cell / scenario)",
-        "started": _now(),
-        "machine": {"platform": platform.platform(), "machine": platform.machine(),
-                    "processor": platform.processor() or None, "cpus": os.cpu_count(),
-                    "memory_gib": _memory_gib(), "python": platform.python_version(),
-                    "numpy": np.__version__, "scipy": scipy.__version__,
-                    "numba": numba.__version__},
-    }
+from .table2 import CONTROLLERS, PAPER_MAX_SPEED
 
 
 # --- the report as data: blocks rendered to Markdown and to HTML --------------------------
