@@ -11,7 +11,7 @@ ROOT = "tactile_recovery"
 
 #: The layers, from the bottom up: top-level modules and subpackages of the package.
 LAYERS = (
-    ("errors", "validate", "_checks", "_numba_cache", "math3d", "world"),
+    ("errors", "validate", "parameters", "_numba_cache", "math3d", "world"),
     ("vehicle", "contact", "sensing"),
     ("estimation", "control", "planning"),
     ("simulation",),
