@@ -64,8 +64,8 @@ def anatomy(log, sc, recs):
         onsets = collision_onsets(log, b)
         ev = log.reflex_events[b]
         n_ev = min(int(log.n_reflex_events[b]), ev.shape[0])
-        learned = [(ev[e, 11], _obstacle_touched_ev(packed, b, ev[e, 7:10]))
-                   for e in range(n_ev) if ev[e, 12] == 1.0]
+        learned = [(ev[e]["t_end"], _obstacle_touched_ev(packed, b, ev[e]["location"]))
+                   for e in range(n_ev) if ev[e]["outcome"] == 1.0]
         info = {"trial": b, "status": r["status"], "success": r["success"],
                 "collisions": r["collisions"], "known_hits": r["collisions_known"],
                 "laps_flown": r["laps_flown"], "time_to_complete": r["time_to_complete"]}

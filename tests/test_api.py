@@ -22,7 +22,7 @@ def flight(request):
     sc.sensors.mocap_position_std = 0.0  # the pose the filter saw = the logged truth
     sc.sensors.mocap_attitude_std_deg = 0.0
     log = sc.run(1)
-    assert log.n_reflex_events[0] >= 1 and log.reflex_events[0, 0, 12] == 1.0  # settled
+    assert log.n_reflex_events[0] >= 1 and log.reflex_events[0, 0]["outcome"] == 1.0  # settled
     return sc, log
 
 
@@ -58,16 +58,16 @@ def test_reflex_replays_the_simulators_reflex(flight):
     sc, log = flight
     dt = sc.sim.dt
     ev = log.reflex_events[0, 0]
-    s = int(round(ev[0] / dt))  # the trigger step
+    s = int(round(ev["t"] / dt))  # the trigger step
     reflex = Reflex(sc.reflex, sc.vehicle)
     lat = int(round(sc.sensors.tactile_latency / dt))
     touched = log.tactile[s - 1 - lat, 0].astype(bool)
     speed = np.linalg.norm(log.est_velocity[s - 1, 0])  # the estimate before the news
     assert reflex.trigger_tactile(log.est_position[s, 0], speed, log.est_quaternion[s, 0],
                                   touched)
-    np.testing.assert_allclose(reflex.n_c, ev[1:4], atol=1e-12)
-    np.testing.assert_allclose(reflex.p_rec, ev[4:7], atol=1e-12)
-    np.testing.assert_allclose(reflex.location, ev[7:10], atol=1e-12)
+    np.testing.assert_allclose(reflex.n_c, ev["n_c"], atol=1e-12)
+    np.testing.assert_allclose(reflex.p_rec, ev["p_rec"], atol=1e-12)
+    np.testing.assert_allclose(reflex.location, ev["location"], atol=1e-12)
     assert not reflex.trigger_tactile(log.est_position[s, 0], speed, [1, 0, 0, 0], touched)  # busy
     k = s
     ended = reflex.step(log.est_velocity[k, 0], log.est_quaternion[k, 0], dt)
@@ -75,7 +75,7 @@ def test_reflex_replays_the_simulators_reflex(flight):
         k += 1
         ended = reflex.step(log.est_velocity[k, 0], log.est_quaternion[k, 0], dt)
     assert reflex.outcome == "settled"
-    assert k * dt == pytest.approx(ev[11], abs=1e-9)
+    assert k * dt == pytest.approx(ev["t_end"], abs=1e-9)
 
 
 def test_filter_jump_and_agnostic_filter():

@@ -29,5 +29,5 @@ def test_reproduce_fig6_writes_every_promised_file(tmp_path):
         assert r["success"] == (r["success_paper"] and r["path_completed"])
         assert sum(r[f"collisions_lap{i}"] for i in (1, 2, 3)) <= r["collisions"]
         assert r["collisions_known"] <= r["collisions"]
-        ok = np.sum(log.reflex_events[b, :, 12] == 1.0)
+        ok = np.sum(log.reflex_events[b]["outcome"] == 1.0)
         assert log.n_known[b] == ok

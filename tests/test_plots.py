@@ -87,8 +87,8 @@ def test_reflex_spans_match_the_rows_and_the_reflex_events(wall):
         for (t0, t1), ev in zip(spans, wall.reflex_events[b]):
             # the trigger falls in the row before the first active one; the reflex ends
             # (settled) within the last active row
-            assert t0 - dt - 1e-9 <= ev[0] <= t0 + 1e-9
-            assert ev[12] == 1.0 and t1 - dt - 1e-9 <= ev[11] <= t1 + 1e-9
+            assert t0 - dt - 1e-9 <= ev["t"] <= t0 + 1e-9
+            assert ev["outcome"] == 1.0 and t1 - dt - 1e-9 <= ev["t_end"] <= t1 + 1e-9
 
 
 def test_reflex_spans_stop_where_the_trial_ended(crash):
@@ -104,7 +104,7 @@ def test_reflex_spans_stop_where_the_trial_ended(crash):
 def test_phase_marks_draw_one_shaded_span_per_active_run_and_a_line_per_event(wall):
     ph = trial_phases(wall, 1)
     assert len(ph.triggers) == wall.n_reflex_events[1] and ph.t_end is None
-    np.testing.assert_allclose(ph.triggers, wall.reflex_events[1, :len(ph.triggers), 0])
+    np.testing.assert_allclose(ph.triggers, wall.reflex_events[1, :len(ph.triggers)]["t"])
     assert len(ph.contacts) == np.count_nonzero(wall.contact_events[:, 1])
     fig, ax = plt.subplots()
     _mark_phases(ax, ph)

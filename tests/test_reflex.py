@@ -28,8 +28,9 @@ def test_tactile_reflex_backs_off_by_sqrt_speed_from_the_touch_and_settles():
     assert (log.n_reflex_events >= 1).all()
     for b in range(log.n_trials):
         ev = log.reflex_events[b, 0]
-        t_trig, n_c, p_rec, loc, bits, t_done, outcome = (ev[0], ev[1:4], ev[4:7], ev[7:10],
-                                                          int(ev[10]), ev[11], ev[12])
+        t_trig, n_c, p_rec, loc, bits, t_done, outcome = (
+            ev["t"], ev["n_c"], ev["p_rec"], ev["location"], int(ev["vertices"]), ev["t_end"],
+            ev["outcome"])
         k_contact = int(np.argmax((log.contact_flags[:, b] == 1).any(axis=1)))
         # triggered within a few ms of the first touch, by the front vertices
         assert 0 <= t_trig - log.time[k_contact] <= 0.01
@@ -52,7 +53,7 @@ def test_tactile_reflex_backs_off_by_sqrt_speed_from_the_touch_and_settles():
 def test_accelerometer_reflex_fires_on_the_impact_and_agnostic_never():
     _, log = wall_run("accelerometer", speed=3.0)
     assert (log.n_reflex_events >= 1).all()
-    assert (log.reflex_events[:, 0, 1] > 0.7).all()  # n_c opposite the excess: toward the wall
+    assert (log.reflex_events[:, 0]["n_c"][:, 0] > 0.7).all()  # n_c opposite the excess: toward the wall
     _, log = wall_run("agnostic", speed=3.0)
     assert (log.n_reflex_events == 0).all() and not log.reflex_active.any()
 
@@ -116,9 +117,9 @@ def test_level_retreat_backs_off_level_from_a_side_contact_of_a_banked_body():
         log = sc.run()
         assert (log.n_reflex_events >= 1).all()
         ev = log.reflex_events[:, 0]
-        k = np.array([int(np.argmin(np.abs(log.time - t))) for t in ev[:, 0]])
+        k = np.array([int(np.argmin(np.abs(log.time - t))) for t in ev["t"]])
         p = log.est_position[k, np.arange(log.n_trials)]
-        out[level] = (ev[:, 1:4], ev[:, 4:7] - p)
+        out[level] = (ev["n_c"], ev["p_rec"] - p)
     n_c, dp = out[False]
     assert np.abs(n_c[:, 2]).max() > 0.05 and np.abs(dp[:, 2]).max() > 0.1  # as printed
     n_c, dp = out[True]

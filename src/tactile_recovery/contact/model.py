@@ -3,7 +3,7 @@
 Per vertex in contact (signed distance ``d < 0`` to an obstacle with outward normal
 ``n_obs``, penetration ``delta = -d``, vertex velocity ``v_i``):
 
-* normal force (Eq. 29 as SPEC section 2 reads it, one-sided Kelvin-Voigt):
+* normal force (Eq. 29 read as one-sided Kelvin-Voigt; docs/deviations.md):
   ``f_n = max(0, k delta - c (v_i . n_obs)) n_obs`` -- damping resists approach and
   separation and the force never pulls. ``damping_model="printed"`` selects the paper's
   printed ``(k delta - c |v_i . n_obs|) n_obs`` for comparison (it can pull).

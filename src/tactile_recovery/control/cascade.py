@@ -2,7 +2,8 @@
 
 The structure of paper section 3 ("a position reference is converted into an acceleration
 reference, which is then translated into total thrust and attitude commands; these are
-tracked by a rate controller"), with SPEC section 3's gains:
+tracked by a rate controller"), with the Mueller-lab gains of this vehicle family
+(docs/deviations.md):
 
 1. Position: ``a_cmd = wn^2 (p_ref - p) + 2 zeta wn (v_ref - v) + a_ff``.
 2. Thrust direction ``t = a_cmd + g e3``; its tilt from vertical is limited to ``max_tilt``

@@ -12,7 +12,7 @@ the reference stays at ``p_rec``, with ``"resume"`` control returns to the path.
 ``level_retreat`` a side contact (``|n_c,z|`` below its horizontal part) backs off level:
 ``n_c`` loses its vertical part (the one reported).
 
-Triggers (SPEC section 2):
+Triggers (the paper's section 6.1.2 baselines as docs/deviations.md reads them):
 
 * ``"tactile"``: a contact event -- any instrumented vertex's signal rising (after the
   sensors' latency); ``n_c`` is the mean of the touched vertices' rod directions.
@@ -43,11 +43,20 @@ PRESETS = {
     "tactile": (True, "tactile"),
 }
 MAX_EVENTS = 16
-#: A reflex event's columns (``SimLog.reflex_events``, (B, MAX_EVENTS, EVENT_SIZE)): the
-#: trigger time, n_c (3), p_rec (3), the contact location (3), the touched vertices as bits,
-#: the end time and the outcome (0 running, 1 settled, 2 timed out).
-EV_T, EV_N_C, EV_P_REC, EV_LOCATION, EV_VERTICES, EV_T_END, EV_OUTCOME = 0, 1, 4, 7, 10, 11, 12
-EVENT_SIZE = 13
+#: One reflex as the simulator records it (``SimLog.reflex_events``, (B, MAX_EVENTS)): the
+#: trigger time, n_c, p_rec, the contact location (world), the touched vertices as bits, the
+#: end time and the outcome (0 running, 1 settled, 2 timed out); NaN where no reflex was.
+#: Thirteen float64 in a row, so a log saved before the fields had names loads by a view.
+REFLEX_EVENT = np.dtype([("t", np.float64), ("n_c", np.float64, 3), ("p_rec", np.float64, 3),
+                         ("location", np.float64, 3), ("vertices", np.float64),
+                         ("t_end", np.float64), ("outcome", np.float64)])
+
+
+def empty_events(n_trials: int) -> np.ndarray:
+    """``(n_trials, MAX_EVENTS)`` reflex events, every field NaN."""
+    events = np.zeros((n_trials, MAX_EVENTS), dtype=REFLEX_EVENT)
+    events.view(np.float64)[:] = np.nan
+    return events
 
 
 @block("reflex")

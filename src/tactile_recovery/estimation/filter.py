@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..sensing.sensors import SensorParams
+from ..vehicle.dynamics import OMEGA, POS, QUAT, VEL
 from ..vehicle.params import VehicleParams
 from .kf import (EST_SIZE, JUMP_STATE, N_ERR, EstimatorParams, filter_predict, jump_start,
                  kf_update_pose)
@@ -60,19 +61,19 @@ class CollisionAwareFilter:
         self.last_nis = float("nan")
 
     # the estimate (views of the state vector)
-    position = property(lambda self: self.x[0:3].copy())
-    velocity = property(lambda self: self.x[3:6].copy())
-    quaternion = property(lambda self: self.x[6:10].copy())
-    omega = property(lambda self: self.x[10:13].copy())
+    position = property(lambda self: self.x[POS].copy())
+    velocity = property(lambda self: self.x[VEL].copy())
+    quaternion = property(lambda self: self.x[QUAT].copy())
+    omega = property(lambda self: self.x[OMEGA].copy())
 
     def reset(self, position, quaternion=(1.0, 0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0),
               omega=(0.0, 0.0, 0.0)) -> None:
         """Start from this state with the initial covariance (``params.initial_std``)."""
         q = _vec(quaternion, 4, "quaternion")
-        self.x[0:3] = _vec(position, 3, "position")
-        self.x[3:6] = _vec(velocity, 3, "velocity")
-        self.x[6:10] = q / np.linalg.norm(q)
-        self.x[10:13] = _vec(omega, 3, "omega")
+        self.x[POS] = _vec(position, 3, "position")
+        self.x[VEL] = _vec(velocity, 3, "velocity")
+        self.x[QUAT] = q / np.linalg.norm(q)
+        self.x[OMEGA] = _vec(omega, 3, "omega")
         self.P[:] = self.params.initial_covariance()
         self._jump.ramp_left[0] = 0
 

@@ -4,7 +4,7 @@ Given the pre-collision velocity ``v`` (world), angular velocity, attitude ``R``
 of touched vertices, predict ``(dv, domega)`` for a restitution ``e`` and friction ``mu``.
 The estimator does not know the surface: at a touched vertex ``i`` it assumes the contact
 direction ``n_c`` is the rod direction through that vertex (paper section 3), so the
-obstacle's outward normal is ``n = -R d_i`` (SPEC section 2, "Eqs. 4/11 normal").
+obstacle's outward normal is ``n = -R d_i`` (docs/deviations.md, "Eqs. 4/11 normal").
 
 Per touched vertex, with ``r = R r_i`` and ``v_i = v + omega x r`` (Eq. 2), only a vertex
 that approaches (``n . v_i < 0``) takes an impulse:
@@ -17,7 +17,7 @@ that approaches (``n . v_i < 0``) takes an impulse:
 
 and the two ways of combining several touched vertices:
 
-* ``"paper"`` (Eq. 5 as SPEC reads it): the normalised sum over the ``k`` approaching
+* ``"paper"`` (Eq. 5 read dimensionally; docs/deviations.md): the normalised sum over the ``k`` approaching
   vertices, ``dv = (1/k) sum j_i / m``, ``domega = (1/k) sum I_w^-1 (r_i x j_i)``. Each
   ``j_i`` is computed as if its vertex were alone, so a symmetric two-vertex impact (a
   face-on hit) gets about half the true jump: each single-point effective mass includes a

@@ -1,4 +1,5 @@
-"""The collision-aware Kalman filter (paper section 4.1, Eqs. 6-10; SPEC section 2).
+"""The collision-aware Kalman filter (paper section 4.1, Eqs. 6-10; our readings of
+its misprints in docs/deviations.md).
 
 An error-state Kalman filter. Nominal state per trial ``xe = [p (3), v (3), q (4), omega
 (3)]`` (world position and velocity, attitude quaternion w-x-y-z, body rates); error state
@@ -15,7 +16,7 @@ evenly over ``jump_duration`` (our default, ~ the contact's length; see the clas
 * Eq. 7: ``v += (1 - kappa) a_cmd dt + kappa dv``
 * Eq. 8: ``R = R Exp(omega dt)``
 * Eq. 9: ``omega = a omega + (1 - a) omega_cmd`` (``a = exp(-dt / tau_omega)``) without
-  contact, ``omega + domega`` on a contact step (SPEC's reading).
+  contact, ``omega + domega`` on a contact step (the printed Eq. 9 drops ``omega_k``).
 
 ``P = F P F^T + Q`` with ``F`` the error-state Jacobian; a jump also adds its own
 uncertainty, ``(jump_uncertainty |dv|)^2`` to the velocity block and likewise for omega.
@@ -148,7 +149,7 @@ def kf_predict(xe, P, a_cmd, w_cmd, kappa, dv, dw_body, ep, dt, T):
     a = ep.omega_decay
     for i in range(3):
         if kappa:
-            xe[10 + i] += dw_body[i]  # Eq. 9 on a contact step (SPEC)
+            xe[10 + i] += dw_body[i]  # Eq. 9 on a contact step (docs/deviations.md)
         else:
             xe[10 + i] = a * xe[10 + i] + (1.0 - a) * w_cmd[i]  # Eq. 9
     # P <- F P F^T with the error-state Jacobian's block structure

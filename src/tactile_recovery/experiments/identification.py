@@ -36,6 +36,7 @@ from ..contact.model import ContactParams
 from ..errors import ConfigError
 from ..estimation.impulse import IMPULSE_MODELS, impulse_batch
 from ..math3d import GRAVITY, quat_from_euler, rotmat
+from ..vehicle.dynamics import OMEGA, QUAT
 from ..vehicle.params import VehicleParams
 
 _XYZ = ("x", "y", "z")
@@ -120,8 +121,8 @@ def generate_collisions(n: int, seed: int = 0, speeds=(1.0, 8.0),
         omega = rng.normal(0.0, spin_std, size=3)
         reach = (rotmat(q) @ vehicle.vertices.T)[0].max()  # the vertex closest to the wall
         x = hover_state(vehicle, [-reach - START_GAP, 0.0, 0.0], velocity=speed[k] * direction)
-        x[6:10] = q
-        x[10:13] = omega
+        x[QUAT] = q
+        x[OMEGA] = omega
         x0[k] = x
     h = 0.0005
     v_normal = lo * math.cos(half)

@@ -8,6 +8,7 @@ import numpy as np
 
 from ..math3d import rotmat, tilt_angle
 from ..simulation.loop import STATUS_NAMES
+from ..vehicle.dynamics import POS, QUAT, VEL
 
 
 def vertex_heights(log, vertices: np.ndarray) -> np.ndarray:
@@ -64,9 +65,9 @@ def trial_summaries(log, vertices: np.ndarray) -> list[dict]:
             "min_vertex_height": float(heights[alive, b].min()),
             "max_tilt_deg": float(tilt[alive, b].max()),
             "max_speed": float(speed[alive, b].max()),
-            "final_position": log.final_state[b, 0:3].tolist(),
-            "final_speed": float(np.linalg.norm(log.final_state[b, 3:6])),
-            "final_tilt_deg": float(np.degrees(tilt_angle(log.final_state[b, 6:10]))),
+            "final_position": log.final_state[b, POS].tolist(),
+            "final_speed": float(np.linalg.norm(log.final_state[b, VEL])),
+            "final_tilt_deg": float(np.degrees(tilt_angle(log.final_state[b, QUAT]))),
         }
         # the paper's criterion: no vertex touched the ground (and the trial ran to its end)
         rec["success_paper"] = bool(rec["status"] == "completed"
@@ -76,7 +77,8 @@ def trial_summaries(log, vertices: np.ndarray) -> list[dict]:
         n_ev = int(log.n_reflex_events[b])
         ev = log.reflex_events[b, 0]
         rec["n_reflex"] = n_ev
-        rec["recovery_time"] = float(ev[11] - ev[0]) if n_ev and np.isfinite(ev[11]) else None
+        rec["recovery_time"] = (float(ev["t_end"] - ev["t"]) if n_ev and np.isfinite(ev["t_end"])
+                                else None)
         j = None if k is None or dt_log == 0 else k + int(round(ESTIMATE_ERROR_DELAY / dt_log))
         rec["velocity_error_after_impact"] = (
             float(np.linalg.norm(log.est_velocity[j, b] - log.velocity[j, b]))
@@ -208,8 +210,8 @@ def path_summaries(log, vertices: np.ndarray, laps: int = 1) -> list[dict]:
         n_ev = min(int(log.n_reflex_events[b]), ev.shape[0])
         learned = []  # (time the point joined the field, obstacle)
         for e in range(n_ev):
-            if ev[e, 12] == 1.0:
-                learned.append((ev[e, 11], _nearest_obstacle(packed, b, ev[e, 7:10])))
+            if ev[e]["outcome"] == 1.0:
+                learned.append((ev[e]["t_end"], _nearest_obstacle(packed, b, ev[e]["location"])))
         per_lap = [0] * laps
         known_hits = 0
         for row in onsets:
@@ -227,7 +229,8 @@ def path_summaries(log, vertices: np.ndarray, laps: int = 1) -> list[dict]:
         # RMS deviation after the last collision (its reflex's end), or after settling
         if onsets.size:
             t0 = log.time[onsets[-1]]
-            ends = [ev[e, 11] for e in range(n_ev) if np.isfinite(ev[e, 11]) and ev[e, 0] >= t0 - 0.5]
+            ends = [ev[e]["t_end"] for e in range(n_ev)
+                    if np.isfinite(ev[e]["t_end"]) and ev[e]["t"] >= t0 - 0.5]
             t0 = max(ends) if ends else t0
         else:
             t0 = SETTLE_TIME

@@ -47,6 +47,7 @@ from ..planning.paths import PATH_TYPES
 from ..sensing.sensors import SensorParams
 from ..math3d import quat_from_euler
 from ..simulation.simulator import Batch, SimLog, SimOptions, hover_state, simulate
+from ..vehicle.dynamics import OMEGA, POS, QUAT
 from ..vehicle.params import VehicleParams, vehicle_preset
 from ..world.obstacles import Box, Compound, Cylinder, HalfSpace, Sphere, World, rotation_zyx
 
@@ -239,14 +240,14 @@ class Scenario:
             dyaw = rng.uniform(-1, 1) * yj
             offsets = [rng.uniform(-1, 1, 3) * np.asarray(j) for _, j in self.obstacles]
             x = hover_state(self.vehicle, pos0 + dp, velocity=vel0 + dv)
-            x[6:10] = quat_from_euler(rpy[0], rpy[1], rpy[2] + dyaw)
-            x[10:13] = omega0
+            x[QUAT] = quat_from_euler(rpy[0], rpy[1], rpy[2] + dyaw)
+            x[OMEGA] = omega0
             x0[b] = x
             if ref["type"] in ("hover", "path"):
-                p_ref = np.array(ref.get("position", pos0 if ref["type"] == "hover" else x[0:3]))
+                p_ref = np.array(ref.get("position", pos0 if ref["type"] == "hover" else x[POS]))
                 v_ref = np.zeros(3)
             else:
-                p_ref = np.array(ref["start"]) if "start" in ref else x[0:3]
+                p_ref = np.array(ref["start"]) if "start" in ref else x[POS]
                 v_ref = np.array(ref["velocity"])
             refs[b, 0:3], refs[b, 3:6] = p_ref, v_ref
             refs[b, 6] = math.radians(ref.get("yaw_deg", 0.0))

@@ -9,7 +9,7 @@
 * :func:`reference_step` (Eqs. 16-18): the reference ``p_des`` integrated along the field at
   the control rate, ``v_des = g``, yaw along ``v_des``.
 
-The singular cases (SPEC section 2), never NaN:
+The singular cases (docs/deviations.md), never NaN:
 
 * on the path (``d -> 0``): the bracket is evaluated multiplied by ``d`` (same direction),
   ``kp (h - x) d + kv h' + d sum_j g_j``, whose limit is the tangent ``kv h'``; with a

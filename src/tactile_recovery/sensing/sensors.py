@@ -3,7 +3,7 @@
 Randomness is per trial: each trial owns a xoroshiro128+ stream seeded from
 ``(seed, trial index)``, so a trial's noise is the same alone or in any batch.
 
-* **Tactile** (Eq. 27 as SPEC reads it): the contact force ``f_i`` on vertex ``i``
+* **Tactile** (Eq. 27 with its inequality the right way round; docs/deviations.md): the contact force ``f_i`` on vertex ``i``
   displaces its dome's magnet; the Hall sensor sees the field deviation
   ``dB_i = gain * f_i + noise`` (3 axes, Gaussian ``noise_std`` each) and reports contact
   when ``|dB_i| > threshold``. A false positive happens when the noise alone exceeds the

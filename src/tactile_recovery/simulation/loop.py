@@ -57,9 +57,8 @@ import numpy as np
 from numba import njit, prange
 
 from ..control.cascade import CONTROLLERS, cascade_control, rates_control
-from ..control.reflex import (EV_LOCATION, EV_N_C, EV_OUTCOME, EV_P_REC, EV_T, EV_T_END,
-                              EV_VERTICES, REFLEX_RUNNING, REFLEX_SETTLED, REFLEX_STATE,
-                              contact_location, reflex_progress, reflex_trigger)
+from ..control.reflex import (REFLEX_RUNNING, REFLEX_SETTLED, REFLEX_STATE, contact_location,
+                              reflex_progress, reflex_trigger)
 from ..estimation.kf import (EST_SIZE, JUMP_STATE, N_ERR, filter_predict, jump_start,
                              kf_update_pose)
 from ..math3d import quat_to_rotmat
@@ -217,34 +216,36 @@ def reflex(b, t, event, pc, vc, speed_before, pr, veh, route, tr, sc):
         e = tr.n_events[b]
         if e < max_ev:
             ev = events[e]
-            ev[EV_T] = t
+            ev.t = t
             bits = 0
             for j in range(active.shape[0]):
                 if active[j] and rp.trigger == 1:
                     bits += 1 << j
-            ev[EV_VERTICES] = bits
+            ev.vertices = bits
             for i in range(3):
-                ev[EV_N_C + i] = st.n_c[i]
-                ev[EV_P_REC + i] = st.p_rec[i]
+                ev.n_c[i] = st.n_c[i]
+                ev.p_rec[i] = st.p_rec[i]
             # the touched vertices locate the contact (the accelerometer knows none)
             contact_location(pc, Re, veh.vertices, active if rp.trigger == 1 else sc.no_vertex,
-                             veh.rec[0].shell_radius, st.n_c, ev[EV_LOCATION:EV_LOCATION + 3])
-            ev[EV_T_END] = np.nan
-            ev[EV_OUTCOME] = 0.0
+                             veh.rec[0].shell_radius, st.n_c, ev.location)
+            ev.t_end = np.nan
+            ev.outcome = 0.0
         tr.n_events[b] = e + 1
     outcome = reflex_progress(st, rp, vc, Re)
     if outcome != REFLEX_RUNNING:
         done = outcome == REFLEX_SETTLED
         e = tr.n_events[b] - 1
         if e < max_ev:
-            events[e, EV_T_END] = t
-            events[e, EV_OUTCOME] = outcome
+            ev = events[e]
+            ev.t_end = t
+            ev.outcome = outcome
         if route.on_path:
             known_b = tr.known[b]
             n = tr.n_known[b]
             if done and e < max_ev and n < known_b.shape[0]:
+                location = events[e].location
                 for i in range(3):
-                    known_b[n, i] = events[e, EV_LOCATION + i]
+                    known_b[n, i] = location[i]
                 tr.n_known[b] = n + 1
             for i in range(3):
                 st.p_des[i] = pc[i]

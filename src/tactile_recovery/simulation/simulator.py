@@ -15,12 +15,12 @@ from ..parameters import as_array, block, param, record
 
 from ..contact.model import ContactParams
 from ..control.cascade import ControllerParams
-from ..control.reflex import EVENT_SIZE, MAX_EVENTS, ReflexParams
+from ..control.reflex import REFLEX_EVENT, ReflexParams, empty_events
 from ..estimation.kf import EST_SIZE, EstimatorParams
 from ..planning.field import FieldParams
 from ..planning.paths import pack_paths
 from ..sensing.sensors import SensorParams, trial_seeds
-from ..vehicle.dynamics import STATE_SIZE, VehicleArrays
+from ..vehicle.dynamics import MOTORS, OMEGA, POS, QUAT, STATE_SIZE, VEL, VehicleArrays
 from ..vehicle.params import VehicleParams
 from ..world.obstacles import PackedWorld, World, pack
 from .loop import (LOOP_STATE, STATUS_NAMES, LogArrays, ParamsKernel, RouteKernel,
@@ -141,7 +141,7 @@ class SimLog:
     contact_events: np.ndarray  # (T, B) contact events (rising tactile signal) in the row
     jump: np.ndarray  # (T, B, 6) predicted dv (world) and domega (body) applied in the row
     reflex_active: np.ndarray  # (T, B) uint8: the reflex holds the reference at the row's start
-    reflex_events: np.ndarray  # (B, E, 13) per reflex: t, n_c, p_rec, location, vertices, t_end, outcome
+    reflex_events: np.ndarray  # (B, E) control.reflex.REFLEX_EVENT: t, n_c, p_rec, location, ...
     n_reflex_events: np.ndarray  # (B,) reflexes triggered (the first E = 16 are kept)
     ref_position: np.ndarray  # (T, B, 3) the position reference the controller was given
     ref_velocity: np.ndarray  # (T, B, 3)
@@ -190,6 +190,9 @@ class SimLog:
         self.vertices = np.asarray(self.vertices, dtype=float).reshape(-1, 3)
         self.rods = np.asarray(self.rods, dtype=np.int64).reshape(-1, 2)
         self.rotor_positions = np.asarray(self.rotor_positions, dtype=float).reshape(-1, 3)
+        ev = np.asarray(self.reflex_events)
+        if ev.dtype != REFLEX_EVENT:  # a log saved before the fields had names: (B, E, 13)
+            self.reflex_events = np.ascontiguousarray(ev, dtype=np.float64).view(REFLEX_EVENT)[..., 0]
 
     @property
     def ground(self) -> bool:
@@ -254,11 +257,11 @@ class SimLog:
 def hover_state(vehicle: VehicleParams, position, yaw: float = 0.0, velocity=(0.0, 0.0, 0.0)):
     """A state row (17,) at ``position`` with motors at hover thrust."""
     x = np.zeros(STATE_SIZE)
-    x[0:3] = position
-    x[3:6] = velocity
+    x[POS] = position
+    x[VEL] = velocity
     x[6] = math.cos(yaw / 2)
     x[9] = math.sin(yaw / 2)
-    x[13:17] = vehicle.hover_thrust() / 4
+    x[MOTORS] = vehicle.hover_thrust() / 4
     return x
 
 
@@ -300,7 +303,7 @@ def trial_arrays(x, xe, P, rng, pr: ParamsKernel, n_vertices: int, known, n_know
         active=np.zeros((B, V), dtype=np.bool_), mocap_ring=np.zeros((B, md, 7)),
         mocap_due=np.zeros((B, md), dtype=np.bool_), vforce_sum=np.zeros((B, V, 3)),
         flags_max=np.zeros((B, V), dtype=np.int8),
-        events=np.full((B, MAX_EVENTS, EVENT_SIZE), np.nan), n_events=np.zeros(B, dtype=np.int64),
+        events=empty_events(B), n_events=np.zeros(B, dtype=np.int64),
         known=known, n_known=n_known)
 
 
@@ -346,12 +349,12 @@ def _setup(initial_state, reference, vehicle, world, controller, contact, option
     ref = np.broadcast_to(ref, (B, 7)).copy()  # writable: numba types readonly arrays apart
     if not (np.isfinite(x).all() and np.isfinite(ref).all()):
         raise ValueError("initial_state/reference: must be finite")
-    q_norm = np.linalg.norm(x[:, 6:10], axis=1)
+    q_norm = np.linalg.norm(x[:, QUAT], axis=1)
     if np.any(q_norm < 1e-9):
         raise ValueError("initial_state: quaternion must be non-zero")
-    x[:, 6:10] /= q_norm[:, None]
+    x[:, QUAT] /= q_norm[:, None]
     if not actuated:
-        x[:, 13:17] = 0.0
+        x[:, MOTORS] = 0.0
     on_path = path is not None
     if on_path:
         plist = path if isinstance(path, (list, tuple)) else [path] * B
@@ -384,7 +387,7 @@ def _setup(initial_state, reference, vehicle, world, controller, contact, option
         xe[:] = np.broadcast_to(np.asarray(initial_estimate, dtype=float), (B, EST_SIZE))
         if not np.isfinite(xe).all():
             raise ValueError("initial_estimate: must be finite")
-        xe[:, 6:10] /= np.linalg.norm(xe[:, 6:10], axis=1)[:, None]
+        xe[:, QUAT] /= np.linalg.norm(xe[:, QUAT], axis=1)[:, None]
     n_steps, log_every = options.n_steps, options.log_every
     T = -(-n_steps // log_every) if log_rows is None else log_rows
     V = vehicle.n_vertices
@@ -467,11 +470,11 @@ def simulate(
     E = L["est"] if use_est else S[..., 0:EST_SIZE]  # without a filter: the truth
     return SimLog(
         time=np.arange(T) * log_every * options.dt,
-        position=S[..., 0:3],
-        velocity=S[..., 3:6],
-        quaternion=S[..., 6:10],
-        omega=S[..., 10:13],
-        motor_thrust=S[..., 13:17],
+        position=S[..., POS],
+        velocity=S[..., VEL],
+        quaternion=S[..., QUAT],
+        omega=S[..., OMEGA],
+        motor_thrust=S[..., MOTORS],
         acc_cmd=L["acc"],
         rate_cmd=L["rate"],
         thrust_cmd=L["thrust"],
@@ -483,10 +486,10 @@ def simulate(
         status=status,
         t_end=t_end,
         final_state=x,
-        est_position=E[..., 0:3],
-        est_velocity=E[..., 3:6],
-        est_quaternion=E[..., 6:10],
-        est_omega=E[..., 10:13],
+        est_position=E[..., POS],
+        est_velocity=E[..., VEL],
+        est_quaternion=E[..., QUAT],
+        est_omega=E[..., OMEGA],
         est_cov_diag=L["pdiag"] if use_est else np.zeros((T, B, 12)),
         tactile=L["tact"],
         gyro=L["gyro"],
@@ -597,5 +600,5 @@ class Batch:
 
     @property
     def reflex_events(self) -> np.ndarray:
-        """``(B, MAX_EVENTS, EVENT_SIZE)`` the reflexes so far (``SimLog.reflex_events``)."""
+        """``(B, MAX_EVENTS)`` the reflexes so far (``SimLog.reflex_events``)."""
         return self._su.trials.events

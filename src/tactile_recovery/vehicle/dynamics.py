@@ -24,7 +24,9 @@ from ..math3d import GRAVITY, quat_normalize, quat_to_rotmat
 from ..parameters import record
 
 STATE_SIZE = 17
-P, V, Q, W, F = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13), slice(13, 17)
+#: The layout above, by name, for Python code (the kernels index literally). The filter's
+#: estimate ``[p, v, q, omega]`` (13) shares the first four.
+POS, VEL, QUAT, OMEGA, MOTORS = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13), slice(13, 17)
 
 
 def _c(a, dtype=float):

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..math3d import rotmat
+from ..vehicle.dynamics import POS, QUAT
 from ..world.sdf import KIND_BOX, KIND_CYLINDER, KIND_HALFSPACE, KIND_SPHERE
 
 DEFAULT_FPS = 20.0
@@ -211,8 +212,8 @@ class _TrialData:
         self.row_time = np.asarray(log.time[:n], dtype=float)
         # samples: the state at each row's start, and the final state at the trial's end
         self.ts = np.append(self.row_time, self.t_end)
-        self.pos = np.vstack([log.position[:n, b], log.final_state[b, 0:3]])
-        q = np.vstack([log.quaternion[:n, b], log.final_state[b, 6:10]])
+        self.pos = np.vstack([log.position[:n, b], log.final_state[b, POS]])
+        q = np.vstack([log.quaternion[:n, b], log.final_state[b, QUAT]])
         self.quat = q / np.linalg.norm(q, axis=1, keepdims=True)
         flags = (log.contact_flags if lit == "contact" else log.tactile)[:n, b] > 0
         self.lit_cum = np.vstack([np.zeros((1, flags.shape[1]), dtype=np.int64),
@@ -245,7 +246,7 @@ class _TrialData:
         k = int(log.n_known[b])
         pts = np.asarray(log.known_points[b, :k], dtype=float)
         ev = np.asarray(log.reflex_events[b, : int(min(log.n_reflex_events[b], log.reflex_events.shape[1]))])
-        learned = ev[ev[:, 12] == 1.0, 11] if ev.size else np.zeros(0)
+        learned = ev["t_end"][ev["outcome"] == 1.0] if ev.size else np.zeros(0)
         n_prior = max(0, k - len(learned))
         since = np.full(k, -np.inf)
         since[n_prior:] = learned[: k - n_prior]

@@ -52,13 +52,13 @@ def _mark_triggers(ax, log, trial: int) -> None:
     """The truth's position at trial ``trial``'s reflex triggers and the back-off points p_rec."""
     n = min(int(log.n_reflex_events[trial]), log.reflex_events.shape[1])
     ev = log.reflex_events[trial, :n]
-    ev = ev[np.isfinite(ev[:, 0])]
+    ev = ev[np.isfinite(ev["t"])]
     if not len(ev):
         return
-    rows = np.clip(np.searchsorted(log.time, ev[:, 0], side="right") - 1, 0, log.time.size - 1)
+    rows = np.clip(np.searchsorted(log.time, ev["t"], side="right") - 1, 0, log.time.size - 1)
     p = log.position[rows, trial]
     ax.plot(p[:, 0], p[:, 1], "v", color="tab:purple", ms=7, label=f"reflex trigger ({len(ev)})")
-    rec = ev[:, 4:7]
+    rec = ev["p_rec"]
     ax.plot(rec[:, 0], rec[:, 1], "o", mfc="none", color="tab:purple", ms=7, label="back-off point")
 
 

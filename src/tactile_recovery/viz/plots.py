@@ -67,7 +67,7 @@ class Phases:
 
     trial: int
     contacts: np.ndarray  # times of rows with a contact event (rising tactile signal), s
-    triggers: np.ndarray  # reflex trigger times, s (reflex_events[..., 0])
+    triggers: np.ndarray  # reflex trigger times, s (reflex_events["t"])
     spans: list = field(default_factory=list)  # reflex-active spans (reflex_spans)
     t_end: float | None = None  # when the trial ended early, else None
     status: str = ""
@@ -78,7 +78,7 @@ def trial_phases(log, b: int) -> Phases:
     alive = alive_rows(log, b)
     rows = np.flatnonzero((np.asarray(log.contact_events[:, b]) > 0) & alive)
     n = min(int(log.n_reflex_events[b]), log.reflex_events.shape[1])
-    trig = np.asarray(log.reflex_events[b, :n, 0], dtype=float)
+    trig = np.asarray(log.reflex_events[b, :n]["t"], dtype=float)
     trig = trig[np.isfinite(trig)]
     status = log.status_names[b]
     duration = float(log.time[-1]) + _row_dt(log)
