@@ -80,7 +80,8 @@ def test_every_name_the_recipes_cite_exists():
                "tactile_recovery.simulation.simulator", "tactile_recovery.control.cascade",
                "tactile_recovery.control.reflex", "tactile_recovery.estimation.kf",
                "tactile_recovery.estimation.filter", "tactile_recovery.sensing.sensors",
-               "tactile_recovery.experiments.scenario", "tactile_recovery.simulation"]
+               "tactile_recovery.experiments.scenario", "tactile_recovery.simulation",
+               "tactile_recovery.planning.field"]
     known = set()
     for m in modules:
         known.update(vars(importlib.import_module(m)))

@@ -64,7 +64,8 @@ def test_a_stepped_batch_equals_the_whole_trial_kernel_step_for_step():
             assert np.array_equal(got, want), (name, k)
     np.testing.assert_array_equal(batch.state, log.final_state)
     np.testing.assert_array_equal(batch.status, log.status)
-    np.testing.assert_array_equal(batch.reflex_events, log.reflex_events)
+    assert np.array_equal(batch.reflex_events.view(np.float64), log.reflex_events.view(np.float64),
+                          equal_nan=True)
     assert not batch.running.any()
     np.testing.assert_allclose(batch.time, log.t_end)
     batch.step()  # every trial has ended: nothing changes

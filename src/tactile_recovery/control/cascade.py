@@ -187,7 +187,7 @@ def cascade_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inertia
     return T
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def rate_torque(w, r0, r1, r2, cpar, inertia):
     """The rate loop: body torque ``(tx, ty, tz)`` toward the body-rate command
     ``(r0, r1, r2)`` from the body rates ``w``.

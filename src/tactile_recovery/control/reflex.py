@@ -184,7 +184,7 @@ def settle_count(v, Re, settle_speed, cos_settle_tilt, count):
     return 0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def reflex_trigger(rs, rp, trigger, event, active, Re, rod_dirs, accel, thrust_accel, p, speed):
     """Start a reflex (Eq. 11) unless one is running: ``trigger`` 1 (tactile) fires on a
     contact ``event`` of the ``active`` vertices, 2 (accelerometer) on the specific force
@@ -207,7 +207,7 @@ def reflex_trigger(rs, rp, trigger, event, active, Re, rod_dirs, accel, thrust_a
     return False
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def reflex_progress(rs, rp, v, Re):
     """One control step of a running reflex: count the steps settled (speed ``v`` and tilt
     below the settle thresholds) and in all; it ends settled after ``settle_steps`` in a

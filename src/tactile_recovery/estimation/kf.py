@@ -341,7 +341,7 @@ def jump_start(js, xe, active, vertices, rod_dirs, mass, inertia_inv, ep, latenc
     js.ramp_first = min(latency_steps + 1, ep.jump_steps - 1)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def filter_predict(xe, P, js, a_cmd, w_cmd, ep, dt, T):
     """One prediction step (Eqs. 6-10) on the previous step's commands, with this step's
     share of a pending jump ``js`` (``kappa = 1`` while one is pending)."""

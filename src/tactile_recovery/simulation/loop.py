@@ -1,13 +1,13 @@
-"""The batched closed loop, as compiled stages: sense, estimate, reflex, reference, control,
-physics, log.
+"""The batched closed loop: sense, estimate, reflex, reference, control, physics, log.
 
 Every trial of a batch owns one row of each array below (a leading batch axis); its
 per-step state lives in a row of the structured array ``TrialArrays.loop`` (dtype
-:data:`LOOP_STATE`), so the same :func:`trial_step` serves two drivers:
+:data:`LOOP_STATE`), so the one step of :func:`run_steps` serves two drivers:
 
 * :func:`simulate_kernel` runs each trial from start to end (in parallel over trials);
-* :func:`step_kernel` advances every trial of the batch by one control step and returns,
-  the state kept in the arrays between calls (for environments and fault injection).
+* :func:`step_kernel` advances every trial of the batch by some control steps and returns,
+  the state kept in the arrays between calls (``simulation.Batch``: environments, fault
+  injection, outer loops).
 
 Trials are independent: a trial's trajectory is bit-identical whether it runs alone or in a
 batch of any size, and whether it is stepped or run whole. Each trial ends on its own with
@@ -30,23 +30,26 @@ head-on impact sharing the 0.321 kg) oscillates at about 210 rad/s, so one subst
 is resolved by some 30 substeps. ``tests/test_convergence.py`` checks that halving the step
 changes the rebound speed of a 4 m/s head-on impact by less than 2 %.
 
-One control step at time ``t`` (:func:`trial_step`):
+One control step at time ``t``, the numbered sections of :func:`run_steps`, each a call of
+the compiled rules it is made of (the same ones the Python classes for one's own loop call):
 
-1. :func:`sense`: gyroscope at ``t``; the tactile domes read the vertex forces of the step
-   that just ended (delayed by their latency); a motion-capture pose when one is due
-   (delayed by its latency); the accelerometer's specific force of the step that just ended;
-2. :func:`estimate` (when on): the prediction from the previous step's commands
-   (Eqs. 6-10), with the collision jump when a contact event rises -- the instrumented
-   vertices' OR signal going from none to some -- then the motion-capture update;
-3. :func:`reflex` (Eq. 11): trigger, hold until settled, then the contact point joins the
-   field (section 4.2.2);
-4. :func:`reference`: the held recovery point, the path's vector field (Eqs. 12-18) or the
-   scenario's line;
-5. :func:`control`: the controller (``controller.type``; the cascade) on the estimate (or
-   the truth when the estimator is off), the rate loop on the gyroscope (or the true rates);
-6. :func:`physics`: ``substeps`` Heun steps with the motor command held, then the sensors
-   read what the step did; the trial's end;
-7. logging into the row of the log interval (:data:`LOG_FIELDS`).
+1. sense: gyroscope at ``t``; the tactile domes read the vertex forces of the step that
+   just ended (delayed by their latency); a motion-capture pose when one is due (delayed by
+   its latency); the accelerometer's specific force of the step that just ended;
+2. estimate (when on): ``jump_start`` when a contact event rises -- the instrumented
+   vertices' OR signal going from none to some --, ``filter_predict`` from the previous
+   step's commands (Eqs. 6-10), ``kf_update_pose`` on a motion-capture pose
+   (``CollisionAwareFilter``);
+3. reflex (Eq. 11): ``reflex_trigger``, ``reflex_progress`` (``Reflex``); a settled one's
+   contact point joins the field (section 4.2.2);
+4. reference: the held recovery point, ``reference_step`` on the path's vector field
+   (Eqs. 12-18; ``FieldReference``) or the scenario's line;
+5. control: the controller ``controller.type`` (``cascade_control`` or ``rates_control``;
+   the contract in docs/extending.md) on the estimate (or the truth when the estimator is
+   off), the rate loop on the gyroscope (or the true rates);
+6. physics: ``substeps`` ``heun_step`` with the motor command held, then the sensors read
+   what the step did; the trial's end;
+7. log: into the row of the log interval (:data:`LOG_FIELDS`).
 """
 
 from __future__ import annotations
@@ -106,7 +109,17 @@ TrialArrays = namedtuple("TrialArrays", "x xe P rng loop status t_end gyro accel
 LOG_FIELDS = ("state", "acc", "rate", "thrust", "fcmd", "flags", "vforce", "force", "status",
               "est", "pdiag", "tact", "gyro", "accel", "events", "jump", "pfull", "reflex", "ref")
 LogArrays = namedtuple("LogArrays", LOG_FIELDS)
-#: Per-trial scratch, allocated once per trial by :func:`make_scratch`.
+
+
+@njit(cache=True, error_model="numpy")
+def _finite(x):
+    for i in range(x.shape[0]):
+        if not np.isfinite(x[i]):
+            return False
+    return True
+
+
+#: Per-trial scratch, allocated once per call of :func:`run_steps` by :func:`make_scratch`.
 Scratch = namedtuple("Scratch", "ws x_prev Rm Re p_ref v_ref T12 S6 K6 dx12 w_world dw_world "
                      "force_step vforce_step flags_step no_vertex g1 g2 gm")
 
@@ -122,399 +135,307 @@ def make_scratch(n_vertices, n_prims, n_groups):
 
 
 @njit(cache=True, error_model="numpy")
-def _finite(x):
-    for i in range(x.shape[0]):
-        if not np.isfinite(x[i]):
-            return False
-    return True
-
-
-@njit(cache=True, error_model="numpy")
-def init_trial(b, pr, veh, route, tr, sc):
+def init_trial(b, pr, veh, route, tr):
     """Trial ``b`` before its first step: the IMU at rest, the path reference at the start."""
+    sc = make_scratch(veh.vertices.shape[0], 1, 1)
     st = tr.loop[b]
-    xb = tr.x[b]
+    x = tr.x[b]
     st.yaw_tau[0] = route.ref[b, 6]
-    quat_to_rotmat(xb[6:10], sc.Rm)
-    imu_read(xb, sc.Rm, veh.rec[0].mass, sc.force_step, pr.sensors[0], tr.rng[b], tr.gyro[b],
+    quat_to_rotmat(x[6:10], sc.Rm)
+    imu_read(x, sc.Rm, veh.rec[0].mass, sc.force_step, pr.sensors[0], tr.rng[b], tr.gyro[b],
              tr.accel[b])
-    src = tr.xe[b] if pr.sim[0].use_estimator else xb
+    src = tr.xe[b] if pr.sim[0].use_estimator else x
     for i in range(3):
         st.p_des[i] = src[i]
 
 
 @njit(cache=True, error_model="numpy")
-def sense(b, s, pr, tr):
-    """Stage 1: deliver the tactile signal and a motion-capture pose through their delay
-    lines. Returns ``(contact event, mocap slot or -1)``; ``tr.active[b]`` holds the
-    delivered tactile bits."""
-    st = tr.loop[b]
-    sp = pr.sensors[0]
-    tact_delay = sp.tactile_delay_steps
-    ring = tr.tact_ring[b]
-    now = tr.tact_now[b]
-    active = tr.active[b]
-    V = now.shape[0]
-    slot = s % (tact_delay + 1)
-    for i in range(V):
-        ring[slot, i] = now[i]  # read at the end of the previous step
-    delivered = (s - tact_delay) % (tact_delay + 1)
-    any_on = False
-    if s >= tact_delay:
-        for i in range(V):
-            active[i] = ring[delivered, i]
-            any_on = any_on or active[i]
-    event = any_on and not st.tact_seen
-    st.tact_seen = any_on
-    mocap_delay = sp.mocap_delay_steps
-    due = tr.mocap_due[b]
-    mslot = s % (mocap_delay + 1)
-    due[mslot] = False
-    if np.floor(s * sp.mocap_per_step) != np.floor((s - 1) * sp.mocap_per_step):
-        mocap_read(tr.x[b], sp, tr.rng[b], tr.mocap_ring[b, mslot])  # a sample at mocap_rate
-        due[mslot] = True
-    mdel = (s - mocap_delay) % (mocap_delay + 1)
-    have_mocap = s >= mocap_delay and due[mdel]
-    return event, mdel if have_mocap else -1
+def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
+    """Control steps ``s0 .. s1 - 1`` of trial ``b``, each the stages in order, logged into
+    the rows of their log interval (``one_row``: every step into row 0, for
+    :func:`step_kernel`). A trial still running at ``n_steps`` completes.
 
-
-@njit(cache=True, error_model="numpy")
-def estimate(b, s, k, event, mocap_slot, pr, veh, tr, logs, sc):
-    """Stage 2: the filter -- the collision jump on a contact event (Eq. 5), spread over the
-    jump's steps; the prediction (Eqs. 6-10); the motion-capture update."""
-    st = tr.loop[b]
-    ep = pr.estimator[0]
-    xe_b = tr.xe[b]
-    P_b = tr.P[b]
-    if event and ep.collision_jump:
-        jump_start(st, xe_b, tr.active[b], veh.vertices, veh.rod_dirs, veh.rec[0].mass,
-                   veh.inertia_inv, ep, pr.sensors[0].tactile_delay_steps, sc.Re, sc.w_world,
-                   sc.dw_world)
-        for i in range(3):
-            logs.jump[k, b, i] += st.dv[i]
-            logs.jump[k, b, 3 + i] += st.dw_body[i]
-    if s > 0:
-        filter_predict(xe_b, P_b, st, st.acc, st.rate, ep, pr.sim[0].dt, sc.T12)
-    if mocap_slot >= 0:
-        kf_update_pose(xe_b, P_b, tr.mocap_ring[b, mocap_slot], ep, sc.S6, sc.K6, sc.dx12)
-
-
-@njit(cache=True, error_model="numpy")
-def reflex(b, t, event, pc, vc, speed_before, pr, veh, route, tr, sc):
-    """Stage 3: the recovery reflex (Eq. 11) -- trigger, then hold until settled (or timed
-    out); a reflex that settled adds its contact location to the trial's field (section
-    4.2.2), and on a path the reference restarts where the vehicle is, at rest."""
-    st = tr.loop[b]
-    rp = pr.reflex[0]
-    Re = sc.Re
-    events = tr.events[b]
+    The stages are sections of this one function, each a call of the compiled rules it is
+    made of (the ones the Python classes call too). They are not functions of their own
+    because of what that measured: numba counts references to every array a function is
+    handed, and a stage handed its arrays every step made the loop 20 % (one core) to 3x
+    (two cores, one shared count per array) slower; here each array is taken out of its
+    tuple and viewed once per trial.
+    """
+    sim, cpr, ctl, sp, ep = pr.sim[0], pr.contact[0], pr.controller[0], pr.sensors[0], pr.estimator[0]
+    rp, fp, vrec = pr.reflex[0], pr.field[0], veh.rec[0]
+    mass, shell_radius = vrec.mass, vrec.shell_radius
+    inertia, inertia_inv, alloc, alloc_inv = veh.inertia, veh.inertia_inv, veh.alloc, veh.alloc_inv
+    thrust_min, thrust_max, vertices, rod_dirs = veh.thrust_min, veh.thrust_max, veh.vertices, veh.rod_dirs
+    instrumented = veh.instrumented
+    kinds, groups, prims = world.kinds[b], world.groups[b], world.prims[b]
+    n_groups, ground_group, bounds = world.n_groups, world.ground_group, world.bounds
+    on_path, ref, path = route.on_path, route.ref[b], route.paths[b]
+    st, x, xe, P, rng = tr.loop[b], tr.x[b], tr.xe[b], tr.P[b], tr.rng[b]
+    x_p, x_v, x_q, x_w = x[0:3], x[3:6], x[6:10], x[10:13]
+    xe_p, xe_v, xe_q = xe[0:3], xe[3:6], xe[6:10]
+    gyro, accel, command = tr.gyro[b], tr.accel[b], tr.command[b]
+    tact_now, tact_ring, active = tr.tact_now[b], tr.tact_ring[b], tr.active[b]
+    mocap_ring, mocap_due = tr.mocap_ring[b], tr.mocap_due[b]
+    vforce_sum, flags_max, events, known = tr.vforce_sum[b], tr.flags_max[b], tr.events[b], tr.known[b]
+    status, t_end, n_events, n_known = tr.status, tr.t_end, tr.n_events, tr.n_known
+    L_state, L_acc, L_rate, L_thrust, L_fcmd = logs.state, logs.acc, logs.rate, logs.thrust, logs.fcmd
+    L_flags, L_vforce, L_force, L_status, L_est = logs.flags, logs.vforce, logs.force, logs.status, logs.est
+    L_pdiag, L_tact, L_gyro, L_accel, L_events = logs.pdiag, logs.tact, logs.gyro, logs.accel, logs.events
+    L_jump, L_pfull, L_reflex, L_ref = logs.jump, logs.pfull, logs.reflex, logs.ref
+    log_full_p = L_pfull.shape[0] == L_state.shape[0]
+    (ws, x_prev, Rm, Re, p_ref, v_ref, T12, S6, K6, dx12, w_world, dw_world, fstep, vfstep,
+     flstep, no_vertex, g1, g2, gm) = make_scratch(vertices.shape[0], kinds.shape[0], n_groups)
+    dt, n_steps, log_every, use_est = sim.dt, sim.n_steps, sim.log_every, sim.use_estimator
+    actuated, h = sim.actuated, sim.dt / sim.substeps
+    V = vertices.shape[0]
+    tact_delay, mocap_delay = sp.tactile_delay_steps, sp.mocap_delay_steps
     max_ev = events.shape[0]
-    active = tr.active[b]
-    if rp.trigger != 0 and pr.sim[0].actuated and reflex_trigger(
-            st, rp, rp.trigger, event, active, Re, veh.rod_dirs, tr.accel[b],
-            st.thrust_cmd / veh.rec[0].mass, pc, speed_before):
-        e = tr.n_events[b]
-        if e < max_ev:
-            ev = events[e]
-            ev.t = t
-            bits = 0
-            for j in range(active.shape[0]):
-                if active[j] and rp.trigger == 1:
-                    bits += 1 << j
-            ev.vertices = bits
+    for s in range(s0, s1):
+        k = 0 if one_row else s // log_every
+        new_row = one_row or s % log_every == 0
+        if new_row:
+            # a new log row: the state at its start; the row's aggregates restart
+            for i in range(STATE_SIZE):
+                L_state[k, b, i] = x[i]
+            L_status[k, b] = status[b]
+            for i in range(6):
+                L_jump[k, b, i] = 0.0  # (a fresh row is zero already; a reused one is not)
             for i in range(3):
-                ev.n_c[i] = st.n_c[i]
-                ev.p_rec[i] = st.p_rec[i]
-            # the touched vertices locate the contact (the accelerometer knows none)
-            contact_location(pc, Re, veh.vertices, active if rp.trigger == 1 else sc.no_vertex,
-                             veh.rec[0].shell_radius, st.n_c, ev.location)
-            ev.t_end = np.nan
-            ev.outcome = 0.0
-        tr.n_events[b] = e + 1
-    outcome = reflex_progress(st, rp, vc, Re)
-    if outcome != REFLEX_RUNNING:
-        done = outcome == REFLEX_SETTLED
-        e = tr.n_events[b] - 1
-        if e < max_ev:
-            ev = events[e]
-            ev.t_end = t
-            ev.outcome = outcome
-        if route.on_path:
-            known_b = tr.known[b]
-            n = tr.n_known[b]
-            if done and e < max_ev and n < known_b.shape[0]:
-                location = events[e].location
+                st.force_sum[i] = 0.0
+            for i in range(V):
+                L_tact[k, b, i] = 0
+                flags_max[i] = 0
+                for j in range(3):
+                    vforce_sum[i, j] = 0.0
+            st.steps_in_row = 0
+            st.events_in_row = 0
+        if status[b] != RUNNING:
+            continue
+        t = s * dt
+
+        # 1. sense: the tactile signal and a motion-capture pose through their delay lines
+        slot = s % (tact_delay + 1)
+        for i in range(V):
+            tact_ring[slot, i] = tact_now[i]  # read at the end of the previous step
+        delivered = (s - tact_delay) % (tact_delay + 1)
+        any_on = False
+        if s >= tact_delay:
+            for i in range(V):
+                active[i] = tact_ring[delivered, i]
+                any_on = any_on or active[i]
+        event = any_on and not st.tact_seen
+        st.tact_seen = any_on
+        mslot = s % (mocap_delay + 1)
+        mocap_due[mslot] = False
+        if np.floor(s * sp.mocap_per_step) != np.floor((s - 1) * sp.mocap_per_step):
+            mocap_read(x, sp, rng, mocap_ring[mslot])  # a sample at mocap_rate
+            mocap_due[mslot] = True
+        mdel = (s - mocap_delay) % (mocap_delay + 1)
+        have_mocap = s >= mocap_delay and mocap_due[mdel]
+        # the speed the controller believed before this step's news (Eq. 11's |v|)
+        if use_est:
+            speed_before = np.sqrt(xe_v[0] ** 2 + xe_v[1] ** 2 + xe_v[2] ** 2)
+        else:
+            speed_before = np.sqrt(x_v[0] ** 2 + x_v[1] ** 2 + x_v[2] ** 2)
+
+        # 2. estimate: the collision jump on a contact event (Eq. 5), the prediction
+        # (Eqs. 6-10) with its share, the motion-capture update
+        if use_est:
+            if event and ep.collision_jump:
+                jump_start(st, xe, active, vertices, rod_dirs, mass, inertia_inv, ep, tact_delay,
+                           Re, w_world, dw_world)
                 for i in range(3):
-                    known_b[n, i] = location[i]
-                tr.n_known[b] = n + 1
+                    L_jump[k, b, i] += st.dv[i]
+                    L_jump[k, b, 3 + i] += st.dw_body[i]
+            if s > 0:
+                filter_predict(xe, P, st, st.acc, st.rate, ep, dt, T12)
+            if have_mocap:
+                kf_update_pose(xe, P, mocap_ring[mdel], ep, S6, K6, dx12)
+        if event:
+            st.events_in_row += 1
+        if new_row:  # the estimate at the row's time, after this step's update
+            for i in range(EST_SIZE):
+                L_est[k, b, i] = xe[i]
+            for i in range(N_ERR):
+                L_pdiag[k, b, i] = P[i, i]
+                if log_full_p:
+                    for j in range(N_ERR):
+                        L_pfull[k, b, i, j] = P[i, j]
+        # the controller's view of the vehicle: the estimate, or the truth without a filter
+        if use_est:
+            quat_to_rotmat(xe_q, Re)
+            pc, vc, wc = xe_p, xe_v, gyro
+        else:
+            quat_to_rotmat(x_q, Re)
+            pc, vc, wc = x_p, x_v, x_w
+
+        # 3. reflex (Eq. 11): trigger, hold until settled; a settled one's contact location
+        # joins the field (section 4.2.2) and on a path the reference restarts here, at rest
+        if rp.trigger != 0 and actuated and reflex_trigger(
+                st, rp, rp.trigger, event, active, Re, rod_dirs, accel, st.thrust_cmd / mass,
+                pc, speed_before):
+            e = n_events[b]
+            if e < max_ev:
+                ev = events[e]
+                ev.t = t
+                bits = 0
+                for j in range(V):
+                    if active[j] and rp.trigger == 1:
+                        bits += 1 << j
+                ev.vertices = bits
+                for i in range(3):
+                    ev.n_c[i] = st.n_c[i]
+                    ev.p_rec[i] = st.p_rec[i]
+                # the touched vertices locate the contact (the accelerometer knows none)
+                contact_location(pc, Re, vertices, active if rp.trigger == 1 else no_vertex,
+                                 shell_radius, st.n_c, ev.location)
+                ev.t_end = np.nan
+                ev.outcome = 0.0
+            n_events[b] = e + 1
+        outcome = reflex_progress(st, rp, vc, Re)
+        if outcome != REFLEX_RUNNING:
+            e = n_events[b] - 1
+            if e < max_ev:
+                ev = events[e]
+                ev.t_end = t
+                ev.outcome = outcome
+            if on_path:
+                n = n_known[b]
+                if outcome == REFLEX_SETTLED and e < max_ev and n < known.shape[0]:
+                    location = events[e].location
+                    for i in range(3):
+                        known[n, i] = location[i]
+                    n_known[b] = n + 1
+                for i in range(3):
+                    st.p_des[i] = pc[i]
+                    st.v_des[i] = 0.0
+                st.speed_cap = 0.0
+
+        # 4. reference: the held recovery point, the path's vector field (Eqs. 16-18) or
+        # the line ref = [p0, velocity, yaw]
+        if st.reflex_on or st.holding:
             for i in range(3):
-                st.p_des[i] = pc[i]
-                st.v_des[i] = 0.0
-            st.speed_cap = 0.0
+                p_ref[i] = st.p_rec[i]
+                v_ref[i] = 0.0
+                st.a_ff[i] = 0.0
+        elif on_path:
+            st.speed_cap = reference_step(path, known, n_known[b], fp, dt, st.p_des, st.v_des,
+                                          st.yaw_tau, st.speed_cap, st.a_ff, g1, g2, gm)
+            for i in range(3):
+                p_ref[i] = st.p_des[i]
+                v_ref[i] = st.v_des[i]
+        else:
+            for i in range(3):
+                p_ref[i] = ref[i] + ref[3 + i] * t
+                v_ref[i] = ref[3 + i]
+        yaw_ref = st.yaw_tau[0] if on_path else ref[6]
 
+        # 5. control: controller.type (the contract: docs/extending.md) on the controller's
+        # view; writes the motor commands and the acc and rate commands the filter predicts
+        # with (Eqs. 6-9); returns the collective thrust
+        thrust = 0.0
+        if actuated:
+            if ctl.kind == CONTROLLER_RATES:
+                thrust = rates_control(command, Re, wc, ctl, mass, inertia, alloc_inv,
+                                       thrust_min, thrust_max, st.acc, st.rate, st.f_cmd)
+            else:
+                thrust = cascade_control(pc, vc, Re, wc, p_ref, v_ref, st.a_ff, yaw_ref, ctl,
+                                         mass, inertia, alloc_inv, thrust_min, thrust_max,
+                                         st.acc, st.rate, st.f_cmd)
+        st.thrust_cmd = thrust
+        if new_row:  # the reflex flag, the reference and the commands issued at the row's start
+            L_reflex[k, b] = 1 if st.reflex_on else 0
+            for i in range(3):
+                L_ref[k, b, i] = p_ref[i]
+                L_ref[k, b, 3 + i] = v_ref[i]
+                L_acc[k, b, i] = st.acc[i]
+                L_rate[k, b, i] = st.rate[i]
+                L_gyro[k, b, i] = gyro[i]
+                L_accel[k, b, i] = accel[i]
+            L_ref[k, b, 6] = yaw_ref
+            L_ref[k, b, 7] = st.yaw_tau[1]
+            L_thrust[k, b] = thrust
+            for i in range(4):
+                L_fcmd[k, b, i] = st.f_cmd[i]
 
-@njit(cache=True, error_model="numpy")
-def reference(b, t, pr, route, tr, sc):
-    """Stage 4: the position reference -- the reflex's recovery point (held, at rest), the
-    path's vector field (Eqs. 16-18) or the scenario's line. Returns the yaw reference."""
-    st = tr.loop[b]
-    p_ref, v_ref = sc.p_ref, sc.v_ref
-    if st.reflex_on or st.holding:
+        # 6. physics: a disturbance kick when asked for, substeps Heun steps with the motor
+        # command held; the tactile domes and the IMU read what the step did; the trial's end
+        if sim.kick_v > 0.0 or sim.kick_w > 0.0:
+            for i in range(3):
+                x[3 + i] += sim.kick_v * _normal(rng)
+                x[10 + i] += sim.kick_w * _normal(rng)
+        x_prev[:] = x
+        ground = False
+        fstep[:] = 0.0
+        vfstep[:, :] = 0.0
+        flstep[:] = 0
+        for _ in range(sim.substeps):
+            if heun_step(x, h, st.f_cmd, vrec, inertia, inertia_inv, alloc, vertices, kinds,
+                         groups, prims, n_groups, cpr, ground_group, ws, fstep, vfstep, flstep):
+                ground = True
+        st.steps_in_row += 1
         for i in range(3):
-            p_ref[i] = st.p_rec[i]
-            v_ref[i] = 0.0
-            st.a_ff[i] = 0.0
-    elif route.on_path:
-        st.speed_cap = reference_step(route.paths[b], tr.known[b], tr.n_known[b], pr.field[0],
-                                      pr.sim[0].dt, st.p_des, st.v_des, st.yaw_tau, st.speed_cap,
-                                      st.a_ff, sc.g1, sc.g2, sc.gm)
-        for i in range(3):
-            p_ref[i] = st.p_des[i]
-            v_ref[i] = st.v_des[i]
-    else:
-        ref = route.ref
-        for i in range(3):
-            p_ref[i] = ref[b, i] + ref[b, 3 + i] * t
-            v_ref[i] = ref[b, 3 + i]
-    return st.yaw_tau[0] if route.on_path else route.ref[b, 6]
+            st.force_sum[i] += fstep[i]
+            fstep[i] /= dt  # the step's mean contact force
+        for i in range(V):
+            flags_max[i] = max(flags_max[i], flstep[i])
+            for j in range(3):
+                vforce_sum[i, j] += vfstep[i, j]
+                vfstep[i, j] /= dt
+        tactile_read(vfstep, sp, instrumented, rng, tact_now)
+        quat_to_rotmat(x_q, Rm)
+        imu_read(x, Rm, mass, fstep, sp, rng, gyro, accel)
+        for i in range(V):
+            if tact_now[i]:
+                L_tact[k, b, i] = 1
+        if not _finite(x):
+            x[:] = x_prev
+            status[b] = NON_FINITE
+        elif ground and sim.end_on_ground:
+            status[b] = GROUND
+        else:
+            for i in range(3):
+                if x[i] < bounds[0, i] or x[i] > bounds[1, i]:
+                    status[b] = OUT_OF_BOUNDS
+        if status[b] != RUNNING:
+            t_end[b] = (s + 1) * dt
 
-
-@njit(cache=True, error_model="numpy")
-def control(b, t, pc, vc, wc, yaw_ref, pr, veh, tr, sc):
-    """Stage 5: the controller ``controller.type`` (the contract: docs/extending.md). It
-    reads the vehicle as the estimator sees it (``pc``, ``vc``, the attitude ``sc.Re``, the
-    rates ``wc``), the reference (``sc.p_ref``, ``sc.v_ref``, the feed-forward ``a_ff``,
-    ``yaw_ref``), the time ``t`` and the trial's outside command ``tr.command[b]``; it
-    writes the motor commands ``f_cmd`` and the world acceleration ``acc`` and body-rate
-    ``rate`` commands the filter predicts with (Eqs. 6-9). Returns the collective thrust."""
-    st = tr.loop[b]
-    if not pr.sim[0].actuated:
-        return 0.0
-    cp = pr.controller[0]
-    if cp.kind == CONTROLLER_RATES:
-        return rates_control(tr.command[b], sc.Re, wc, cp, veh.rec[0].mass, veh.inertia,
-                             veh.alloc_inv, veh.thrust_min, veh.thrust_max, st.acc, st.rate,
-                             st.f_cmd)
-    return cascade_control(pc, vc, sc.Re, wc, sc.p_ref, sc.v_ref, st.a_ff, yaw_ref, cp,
-                           veh.rec[0].mass, veh.inertia, veh.alloc_inv, veh.thrust_min,
-                           veh.thrust_max, st.acc, st.rate, st.f_cmd)
-
-
-@njit(cache=True, error_model="numpy")
-def physics(b, s, pr, veh, world, tr, sc):
-    """Stage 6: a disturbance kick when asked for, ``substeps`` Heun steps with the motor
-    command held, then the tactile domes and the IMU read what the step did; the trial's
-    end (status, ``t_end``). Adds the step's contact impulse to the row's sums."""
-    st = tr.loop[b]
-    sim = pr.sim[0]
-    xb = tr.x[b]
-    rng_b = tr.rng[b]
-    if sim.kick_v > 0.0 or sim.kick_w > 0.0:
-        for i in range(3):
-            xb[3 + i] += sim.kick_v * _normal(rng_b)
-            xb[10 + i] += sim.kick_w * _normal(rng_b)
-    sc.x_prev[:] = xb
-    ground = False
-    fstep, vfstep, flstep = sc.force_step, sc.vforce_step, sc.flags_step
-    fstep[:] = 0.0
-    vfstep[:, :] = 0.0
-    flstep[:] = 0
-    dt = sim.dt
-    h = dt / sim.substeps
-    for _ in range(sim.substeps):
-        if heun_step(xb, h, st.f_cmd, veh.rec[0], veh.inertia, veh.inertia_inv, veh.alloc,
-                     veh.vertices, world.kinds[b], world.groups[b], world.prims[b],
-                     world.n_groups, pr.contact[0], world.ground_group, sc.ws, fstep, vfstep,
-                     flstep):
-            ground = True
-    st.steps_in_row += 1
-    vsum = tr.vforce_sum[b]
-    fmax = tr.flags_max[b]
-    for i in range(3):
-        st.force_sum[i] += fstep[i]
-        fstep[i] /= dt  # the step's mean contact force
-    for i in range(vfstep.shape[0]):
-        fmax[i] = max(fmax[i], flstep[i])
-        for j in range(3):
-            vsum[i, j] += vfstep[i, j]
-            vfstep[i, j] /= dt
-    # the tactile domes and the accelerometer sense this step's contact
-    tactile_read(vfstep, pr.sensors[0], veh.instrumented, rng_b, tr.tact_now[b])
-    quat_to_rotmat(xb[6:10], sc.Rm)
-    imu_read(xb, sc.Rm, veh.rec[0].mass, fstep, pr.sensors[0], rng_b, tr.gyro[b], tr.accel[b])
-    # end of this trial?
-    if not _finite(xb):
-        xb[:] = sc.x_prev
-        tr.status[b] = NON_FINITE
-    elif ground and sim.end_on_ground:
-        tr.status[b] = GROUND
-    else:
-        bounds = world.bounds
-        for i in range(3):
-            if xb[i] < bounds[0, i] or xb[i] > bounds[1, i]:
-                tr.status[b] = OUT_OF_BOUNDS
-    if tr.status[b] != RUNNING:
-        tr.t_end[b] = (s + 1) * dt
-
-
-@njit(cache=True, error_model="numpy")
-def log_row_start(b, k, tr, logs):
-    """A new log row: the state at its start; the row's aggregates restart."""
-    st = tr.loop[b]
-    xb = tr.x[b]
-    for i in range(STATE_SIZE):
-        logs.state[k, b, i] = xb[i]
-    logs.status[k, b] = tr.status[b]
-    logs.jump[k, b, :] = 0.0  # (a fresh row is zero already; a reused one is not)
-    logs.tact[k, b, :] = 0
-    st.force_sum[:] = 0.0
-    tr.vforce_sum[b][:, :] = 0.0
-    tr.flags_max[b][:] = 0
-    st.steps_in_row = 0
-    st.events_in_row = 0
-
-
-@njit(cache=True, error_model="numpy")
-def log_estimate(b, k, tr, logs):
-    """The estimate at the row's time, after this step's update."""
-    xe_b = tr.xe[b]
-    P_b = tr.P[b]
-    for i in range(EST_SIZE):
-        logs.est[k, b, i] = xe_b[i]
-    full = logs.pfull.shape[0] == logs.state.shape[0]
-    for i in range(N_ERR):
-        logs.pdiag[k, b, i] = P_b[i, i]
-        if full:
-            for j in range(N_ERR):
-                logs.pfull[k, b, i, j] = P_b[i, j]
-
-
-@njit(cache=True, error_model="numpy")
-def log_commands(b, k, yaw_ref, thrust, tr, logs, sc):
-    """The reflex flag, the reference and the commands issued at the row's start."""
-    st = tr.loop[b]
-    logs.reflex[k, b] = 1 if st.reflex_on else 0
-    for i in range(3):
-        logs.ref[k, b, i] = sc.p_ref[i]
-        logs.ref[k, b, 3 + i] = sc.v_ref[i]
-    logs.ref[k, b, 6] = yaw_ref
-    logs.ref[k, b, 7] = st.yaw_tau[1]
-    for i in range(3):
-        logs.acc[k, b, i] = st.acc[i]
-        logs.rate[k, b, i] = st.rate[i]
-        logs.gyro[k, b, i] = tr.gyro[b, i]
-        logs.accel[k, b, i] = tr.accel[b, i]
-    logs.thrust[k, b] = thrust
-    for i in range(4):
-        logs.fcmd[k, b, i] = st.f_cmd[i]
-
-
-@njit(cache=True, error_model="numpy")
-def log_row_end(b, k, dt, tr, logs):
-    """The row's aggregates: mean contact forces, contact flags, contact events."""
-    st = tr.loop[b]
-    inv = 1.0 / (st.steps_in_row * dt)
-    for i in range(3):
-        logs.force[k, b, i] = st.force_sum[i] * inv
-    vsum = tr.vforce_sum[b]
-    fmax = tr.flags_max[b]
-    for i in range(vsum.shape[0]):
-        logs.flags[k, b, i] = fmax[i]
-        for j in range(3):
-            logs.vforce[k, b, i, j] = vsum[i, j] * inv
-    logs.events[k, b] = st.events_in_row
-
-
-@njit(cache=True, error_model="numpy")
-def trial_step(b, s, k, new_row, end_row, pr, veh, world, route, tr, logs, sc):
-    """One control step ``s`` of trial ``b``, logged into row ``k`` (``new_row``: the step
-    starts it; ``end_row``: the row closes after it unless the trial ends first)."""
-    st = tr.loop[b]
-    if new_row:
-        log_row_start(b, k, tr, logs)
-    if tr.status[b] != RUNNING:
-        return
-    t = s * pr.sim[0].dt
-    use_est = pr.sim[0].use_estimator
-    xb = tr.x[b]
-    xe_b = tr.xe[b]
-    event, mocap_slot = sense(b, s, pr, tr)
-    # the speed the controller believed before this step's news (Eq. 11's |v|)
-    vb = xe_b[3:6] if use_est else xb[3:6]
-    speed_before = np.sqrt(vb[0] ** 2 + vb[1] ** 2 + vb[2] ** 2)
-    if use_est:
-        estimate(b, s, k, event, mocap_slot, pr, veh, tr, logs, sc)
-    if event:
-        st.events_in_row += 1
-    if new_row:
-        log_estimate(b, k, tr, logs)
-    # the controller's view of the vehicle: the estimate, or the truth without a filter
-    if use_est:
-        quat_to_rotmat(xe_b[6:10], sc.Re)
-        pc, vc, wc = xe_b[0:3], xe_b[3:6], tr.gyro[b]
-    else:
-        quat_to_rotmat(xb[6:10], sc.Re)
-        pc, vc, wc = xb[0:3], xb[3:6], xb[10:13]
-    reflex(b, t, event, pc, vc, speed_before, pr, veh, route, tr, sc)
-    yaw_ref = reference(b, t, pr, route, tr, sc)
-    thrust = control(b, t, pc, vc, wc, yaw_ref, pr, veh, tr, sc)
-    st.thrust_cmd = thrust
-    if new_row:
-        log_commands(b, k, yaw_ref, thrust, tr, logs, sc)
-    physics(b, s, pr, veh, world, tr, sc)
-    for i in range(veh.vertices.shape[0]):
-        if tr.tact_now[b, i]:
-            logs.tact[k, b, i] = 1
-    if tr.status[b] != RUNNING or end_row:
-        log_row_end(b, k, pr.sim[0].dt, tr, logs)
-    st.step = s + 1
-
-
-@njit(cache=True, error_model="numpy")
-def _run_trial(b, pr, veh, world, route, tr, logs):
-    sc = make_scratch(veh.vertices.shape[0], world.kinds.shape[1], world.n_groups)
-    init_trial(b, pr, veh, route, tr, sc)
-    n_steps, log_every = pr.sim[0].n_steps, pr.sim[0].log_every
-    for s in range(n_steps):
-        k = s // log_every
-        trial_step(b, s, k, s % log_every == 0,
-                   s % log_every == log_every - 1 or s == n_steps - 1,
-                   pr, veh, world, route, tr, logs, sc)
-    if tr.status[b] == RUNNING:
-        tr.status[b] = COMPLETED
-        tr.t_end[b] = n_steps * pr.sim[0].dt
+        # 7. log: the row's aggregates -- mean contact forces, contact flags, contact events
+        if status[b] != RUNNING or one_row or s % log_every == log_every - 1 or s == n_steps - 1:
+            inv = 1.0 / (st.steps_in_row * dt)
+            for i in range(3):
+                L_force[k, b, i] = st.force_sum[i] * inv
+            for i in range(V):
+                L_flags[k, b, i] = flags_max[i]
+                for j in range(3):
+                    L_vforce[k, b, i, j] = vforce_sum[i, j] * inv
+            L_events[k, b] = st.events_in_row
+        st.step = s + 1
+    if status[b] == RUNNING and s1 >= n_steps:
+        status[b] = COMPLETED
+        t_end[b] = n_steps * dt
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
 def simulate_kernel(pr, veh, world, route, tr, logs):
-    """Run every trial of the batch for ``pr.sim[0].n_steps`` control steps, in place."""
+    """Run every trial of the batch for ``n_steps`` control steps, in place."""
     for b in prange(tr.x.shape[0]):
-        _run_trial(b, pr, veh, world, route, tr, logs)
+        init_trial(b, pr, veh, route, tr)
+        run_steps(b, 0, pr.sim[0].n_steps, False, pr, veh, world, route, tr, logs)
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
-def init_kernel(pr, veh, world, route, tr):
+def init_kernel(pr, veh, route, tr):
     """Prepare every trial of the batch for :func:`step_kernel`."""
     for b in prange(tr.x.shape[0]):
-        sc = make_scratch(veh.vertices.shape[0], world.kinds.shape[1], world.n_groups)
-        init_trial(b, pr, veh, route, tr, sc)
+        init_trial(b, pr, veh, route, tr)
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
-def step_kernel(pr, veh, world, route, tr, logs):
-    """One control step of every running trial, logged into row 0 of ``logs``; a trial
-    whose step count reaches ``pr.sim[0].n_steps`` completes."""
+def step_kernel(n, pr, veh, world, route, tr, logs):
+    """``n`` control steps of every running trial (up to ``n_steps``), the last logged into
+    row 0 of ``logs``."""
     for b in prange(tr.x.shape[0]):
-        _step_trial(b, pr, veh, world, route, tr, logs)
-
-
-@njit(cache=True, error_model="numpy")
-def _step_trial(b, pr, veh, world, route, tr, logs):
-    if tr.status[b] != RUNNING:
-        return
-    sc = make_scratch(veh.vertices.shape[0], world.kinds.shape[1], world.n_groups)
-    s = tr.loop[b].step
-    trial_step(b, s, 0, True, True, pr, veh, world, route, tr, logs, sc)
-    if tr.status[b] == RUNNING and s + 1 >= pr.sim[0].n_steps:
-        tr.status[b] = COMPLETED
-        tr.t_end[b] = (s + 1) * pr.sim[0].dt
+        s0 = tr.loop[b].step
+        run_steps(b, s0, min(s0 + n, pr.sim[0].n_steps), True, pr, veh, world, route, tr, logs)

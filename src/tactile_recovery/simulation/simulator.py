@@ -546,13 +546,15 @@ class Batch:
                           log_rows=1)
         su = self._su
         self._logs = log_arrays(1, su.trials.x.shape[0], su.vehicle.n_vertices, False)
-        init_kernel(su.params, su.vehicle_kernel, su.world, su.route, su.trials)
+        init_kernel(su.params, su.vehicle_kernel, su.route, su.trials)
 
     def step(self, n: int = 1) -> None:
-        """Advance every running trial by ``n`` control steps."""
+        """Advance every running trial by ``n`` control steps (``last``: the last of them)."""
+        n = int(n)
+        if n < 1:
+            raise ValueError(f"Batch.step: n must be a positive integer, got {n}")
         su = self._su
-        for _ in range(int(n)):
-            step_kernel(su.params, su.vehicle_kernel, su.world, su.route, su.trials, self._logs)
+        step_kernel(n, su.params, su.vehicle_kernel, su.world, su.route, su.trials, self._logs)
 
     @property
     def n_trials(self) -> int:
