@@ -76,9 +76,9 @@ RUNNING, COMPLETED, GROUND, OUT_OF_BOUNDS, NON_FINITE = range(5)
 
 #: Per-trial state carried from one control step to the next (one row per trial): the
 #: filter's pending jump (estimation.kf.JUMP_STATE), the reflex (control.reflex.REFLEX_STATE)
-#: and the loop's own.
-LOOP_STATE = np.dtype(JUMP_STATE.descr + REFLEX_STATE.descr + [
-    ("step", np.int64),  # control steps taken
+#: and the loop's own. (The step count comes first: a record whose first fields are another
+#: record's is taken by numba as a subtype of it, an experimental feature it warns about.)
+LOOP_STATE = np.dtype([("step", np.int64)] + JUMP_STATE.descr + REFLEX_STATE.descr + [
     ("p_des", np.float64, 3), ("v_des", np.float64, 3),  # the path reference (Eqs. 16-17)
     ("yaw_tau", np.float64, 2),  # its yaw (Eq. 18) and tau_min
     ("speed_cap", np.float64),  # the reference's speed ramp
