@@ -197,8 +197,7 @@ def block(section: str):
             values that keys in ``table`` override."""
             V.check_keys(table, (*klass.KEYS, *extra), where)
             kw = dict(base)
-            kw.update({k: declared[k].read(v, f"{where}.{k}") for k, v in table.items()
-                       if k not in extra})
+            kw.update({k: v for k, v in table.items() if k not in extra})  # read in validate()
             try:
                 return klass(**kw)
             except ConfigError as exc:

@@ -52,19 +52,31 @@ def number(v: Any, where: str, lo: float = -math.inf, hi: float = math.inf,
     return int(v) if integer else float(v)
 
 
+def _as_list(v: Any) -> Any:
+    """A TOML array as it is; a Python tuple or a numpy array (a parameter given from
+    Python) as a list of plain numbers; anything else unchanged (and then rejected)."""
+    if isinstance(v, tuple):
+        return list(v)
+    if hasattr(v, "tolist") and getattr(v, "ndim", 0) > 0:
+        return v.tolist()
+    return v
+
+
 def vector(v: Any, where: str, n: int = 3) -> list[float]:
     """A list of ``n`` finite numbers."""
-    if not isinstance(v, list) or len(v) != n:
+    items = _as_list(v)
+    if not isinstance(items, list) or len(items) != n:
         raise ConfigError(f"{where}: expected a list of {n} numbers, got {v!r}")
-    return [number(x, f"{where}[{i}]") for i, x in enumerate(v)]
+    return [number(x, f"{where}[{i}]") for i, x in enumerate(items)]
 
 
 def matrix(v: Any, where: str, cols: int = 3, rows: int | None = None) -> list[list[float]]:
     """A list of rows, each ``cols`` finite numbers (``rows`` of them when given)."""
-    if not isinstance(v, list) or not v or (rows is not None and len(v) != rows):
+    items = _as_list(v)
+    if not isinstance(items, list) or not items or (rows is not None and len(items) != rows):
         count = f"{rows} " if rows is not None else ""
         raise ConfigError(f"{where}: expected a list of {count}rows of {cols} numbers, got {v!r}")
-    return [vector(r, f"{where}[{i}]", cols) for i, r in enumerate(v)]
+    return [vector(r, f"{where}[{i}]", cols) for i, r in enumerate(items)]
 
 
 def boolean(v: Any, where: str) -> bool:

@@ -129,6 +129,17 @@ def mix(T, tx, ty, tz, alloc_inv, fmin, fmax, out):
         out[i] = min(max(out[i] + sy * alloc_inv[i, 3] * tz, fmin[i]), fmax[i])
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def clip_collective(T, fmin, fmax):
+    """The collective thrust ``T`` kept within the motors' collective range."""
+    T_lo = 0.0
+    T_hi = 0.0
+    for i in range(fmin.shape[0]):
+        T_lo += fmin[i]
+        T_hi += fmax[i]
+    return min(max(T, T_lo), T_hi)
+
+
 @njit(cache=True, error_model="numpy")
 def cascade_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inertia, alloc_inv,
                     fmin, fmax, acc_cmd, rate_cmd, f_cmd):
@@ -155,12 +166,7 @@ def cascade_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inertia
     tn = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
     z0, z1, z2 = t0 / tn, t1 / tn, t2 / tn
     T = mass * (t0 * R[0, 2] + t1 * R[1, 2] + t2 * R[2, 2])
-    T_lo = 0.0
-    T_hi = 0.0
-    for i in range(fmin.shape[0]):
-        T_lo += fmin[i]
-        T_hi += fmax[i]
-    T = min(max(T, T_lo), T_hi)
+    T = clip_collective(T, fmin, fmax)
     # 3. reduced attitude: rotate body z (e3) onto the desired direction, in the body frame
     b0 = R[0, 0] * z0 + R[1, 0] * z1 + R[2, 0] * z2
     b1 = R[0, 1] * z0 + R[1, 1] * z1 + R[2, 1] * z2
@@ -223,12 +229,7 @@ def rates_control(command, R, w, cpar, mass, inertia, alloc_inv, fmin, fmax, acc
     cascade's rate loop and mixer. The thrust is kept in the motors' collective range and
     the rates within ``max_rate``; the filter predicts with the acceleration that thrust
     gives at attitude ``R`` (``R e3 T / m - g e3``) and the commanded rates."""
-    T_lo = 0.0
-    T_hi = 0.0
-    for i in range(fmin.shape[0]):
-        T_lo += fmin[i]
-        T_hi += fmax[i]
-    T = min(max(command[0], T_lo), T_hi)
+    T = clip_collective(command[0], fmin, fmax)
     m = cpar.max_rate
     r0 = min(max(command[1], -m), m)
     r1 = min(max(command[2], -m), m)

@@ -121,7 +121,7 @@ def _finite(x):
 
 #: Per-trial scratch, allocated once per call of :func:`run_steps` by :func:`make_scratch`.
 Scratch = namedtuple("Scratch", "ws x_prev Rm Re p_ref v_ref T12 S6 K6 dx12 w_world dw_world "
-                     "force_step vforce_step flags_step no_vertex g1 g2 gm")
+                     "fstep vfstep flstep no_vertex g1 g2 gm")
 
 
 @njit(cache=True, error_model="numpy")
@@ -137,13 +137,13 @@ def make_scratch(n_vertices, n_prims, n_groups):
 @njit(cache=True, error_model="numpy")
 def init_trial(b, pr, veh, route, tr):
     """Trial ``b`` before its first step: the IMU at rest, the path reference at the start."""
-    sc = make_scratch(veh.vertices.shape[0], 1, 1)
     st = tr.loop[b]
     x = tr.x[b]
     st.yaw_tau[0] = route.ref[b, 6]
-    quat_to_rotmat(x[6:10], sc.Rm)
-    imu_read(x, sc.Rm, veh.rec[0].mass, sc.force_step, pr.sensors[0], tr.rng[b], tr.gyro[b],
-             tr.accel[b])
+    R = np.empty((3, 3))
+    quat_to_rotmat(x[6:10], R)
+    imu_read(x, R, veh.rec[0].mass, np.zeros(3), pr.sensors[0], tr.rng[b], tr.gyro[b],
+             tr.accel[b])  # no contact force yet
     src = tr.xe[b] if pr.sim[0].use_estimator else x
     for i in range(3):
         st.p_des[i] = src[i]

@@ -10,20 +10,19 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import validate as V
-from ..errors import ConfigError
-from ..parameters import as_array, block, param, record
-
 from ..contact.model import ContactParams
 from ..control.cascade import ControllerParams
 from ..control.reflex import REFLEX_EVENT, ReflexParams, empty_events
+from ..errors import ConfigError
 from ..estimation.kf import EST_SIZE, EstimatorParams
 from ..planning.field import FieldParams
+from ..parameters import as_array, block, param, record
 from ..planning.paths import pack_paths
 from ..sensing.sensors import SensorParams, trial_seeds
 from ..vehicle.dynamics import MOTORS, OMEGA, POS, QUAT, STATE_SIZE, VEL, VehicleArrays
 from ..vehicle.params import VehicleParams
 from ..world.obstacles import PackedWorld, World, pack
-from .loop import (LOOP_STATE, STATUS_NAMES, LogArrays, ParamsKernel, RouteKernel,
+from .loop import (LOOP_STATE, RUNNING, STATUS_NAMES, LogArrays, ParamsKernel, RouteKernel,
                    TrialArrays, VehicleKernel, WorldKernel, init_kernel, simulate_kernel,
                    step_kernel)
 
@@ -32,9 +31,7 @@ MAX_LOG_BYTES = 8 * 2**30
 
 
 def _bounds(v, where: str) -> np.ndarray:
-    data = v.tolist() if isinstance(v, np.ndarray) else v
-    b = np.array(V.matrix([list(r) if isinstance(r, (list, tuple)) else r for r in data]
-                          if isinstance(data, (list, tuple)) else data, where, 3, 2))
+    b = np.array(V.matrix(v, where, 3, 2))
     if not np.all(b[0] < b[1]):
         raise ConfigError(f"{where}: must be [[xmin, ymin, zmin], [xmax, ymax, zmax]] with "
                           "min < max")
@@ -593,7 +590,8 @@ class Batch:
 
     @property
     def running(self) -> np.ndarray:
-        return self._su.trials.status == 0
+        """``(B,)`` whether each trial is still running."""
+        return self._su.trials.status == RUNNING
 
     @property
     def last(self) -> dict:

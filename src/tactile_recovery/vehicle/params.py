@@ -80,25 +80,19 @@ def _default_rotors() -> np.ndarray:
 
 def _inertia(v, where: str) -> np.ndarray:
     """3 numbers (the diagonal) or a 3x3 matrix, symmetric positive definite."""
-    a = np.asarray(v.tolist() if isinstance(v, np.ndarray) else v, dtype=object)
-    if a.shape == (3,):
-        m = np.diag(V.vector(list(a), where, 3))
-    elif a.shape == (3, 3):
-        m = np.array(V.matrix([list(r) for r in a], where, 3, 3))
-    else:
+    if not (isinstance(v, (list, tuple, np.ndarray)) and len(v) == 3):
         raise ConfigError(f"{where}: expected 3 numbers (the diagonal) or a 3x3 matrix, got {v!r}")
+    if all(isinstance(r, (list, tuple, np.ndarray)) for r in v):
+        m = np.array(V.matrix(v, where, 3, 3))
+    else:
+        m = np.diag(V.vector(v, where, 3))
     if not np.allclose(m, m.T) or np.linalg.eigvalsh(m).min() <= 0:
         raise ConfigError(f"{where}: must be symmetric positive definite")
     return m
 
 
 def _points(rows):
-    def read(v, where: str) -> np.ndarray:
-        data = v.tolist() if isinstance(v, np.ndarray) else v
-        if isinstance(data, (list, tuple)):
-            data = [list(r) if isinstance(r, (list, tuple)) else r for r in data]
-        return np.array(V.matrix(data, where, 3, rows), dtype=float)
-    return read
+    return lambda v, where: np.array(V.matrix(v, where, 3, rows), dtype=float)
 
 
 def _rods(v, where: str) -> tuple:
