@@ -55,20 +55,22 @@ def make_paths(x0):
     return [Line(p, p + np.array([6.0, 0.0, 0.0])) for p in x0[:, 0:3]]
 
 
-def control_cycle_us(n: int = 200_000) -> float:
-    """Mean time of one compiled control cycle of one drone, in microseconds."""
+def control_cycle_us(model: str = "clearance", n_known: int = 32, n: int = 200_000) -> float:
+    """Mean time of one compiled control cycle of one drone with ``n_known`` known points
+    and the field ``model``, in microseconds."""
     from numba import njit
 
     from tactile_recovery.control.cascade import ControllerParams, cascade_control
     from tactile_recovery.estimation.impulse import predict_impulse
     from tactile_recovery.estimation.kf import EST_SIZE, N_ERR, kf_predict, kf_update_pose
     from tactile_recovery.math3d import quat_to_rotmat
-    from tactile_recovery.planning.field import reference_step
+    from tactile_recovery.planning.clearance import empty_meta
+    from tactile_recovery.planning.field import learn_points, reference_step
     from tactile_recovery.sensing.sensors import SensorParams
     from tactile_recovery.vehicle.dynamics import VehicleArrays
 
     @njit(cache=False, error_model="numpy")
-    def cycles(n, xe, P, ep, cpar, veh, path, known, fp, dt, z):
+    def cycles(n, xe, P, ep, cpar, veh, path, known, meta, fp, dt, z):
         mass, inertia, inertia_inv, alloc_inv, fmin, fmax, vertices, rod_dirs = veh
         T12 = np.empty((N_ERR, N_ERR))
         S6 = np.empty((6, 6))
@@ -101,7 +103,8 @@ def control_cycle_us(n: int = 200_000) -> float:
             e2 = accel[0] ** 2 + accel[1] ** 2 + (accel[2] - 9.81) ** 2  # trigger checks
             if contact or e2 > 225.0:
                 fired += 1
-            cap = reference_step(path, known, 2, fp, dt, p_des, v_des, yaw, cap, a_ff, g1, g2, gm)
+            cap = reference_step(path, known, meta, known.shape[0], fp, dt, p_des, v_des, yaw,
+                                 cap, a_ff, g1, g2, gm)
             quat_to_rotmat(xe[6:10], R)
             cascade_control(xe[0:3], xe[3:6], R, xe[10:13], p_des, v_des, a_ff, yaw[0], cpar,
                             mass, inertia, alloc_inv, fmin, fmax, acc, rate, fcmd)
@@ -115,12 +118,19 @@ def control_cycle_us(n: int = 200_000) -> float:
     xe[0:3] = (0.0, 0.1, 1.0)
     xe[6] = 1.0
     P = est.initial_covariance()
+    path = Line((0.0, 0.0, 1.0), (20.0, 0.0, 1.0)).pack()
+    fp = FieldParams(model=model, speed=4.0).record()
+    # known points along and beside the path, a few clusters
+    rng = np.random.default_rng(0)
+    known = np.column_stack([rng.uniform(2.0, 18.0, n_known), rng.uniform(-1.5, 1.5, n_known),
+                             rng.uniform(0.8, 1.6, n_known)])
+    meta = empty_meta(1, n_known)[0]
+    learn_points(path, known, meta, n_known, fp)
     args = (xe, P, est.record(dt, SensorParams()),
             ControllerParams().record(veh.motor_time_constant + dt / 2),
             (va.mass, va.inertia, va.inertia_inv, va.alloc_inv, va.thrust_min, va.thrust_max,
              va.vertices, va.rod_dirs),
-            Line((0.0, 0.0, 1.0), (20.0, 0.0, 1.0)).pack(),
-            np.array([[3.0, 0.1, 1.0], [6.0, -0.1, 1.2]]), FieldParams(speed=4.0).record(), dt,
+            path, known, meta, fp, dt,
             np.array([0.0, 0.1, 1.0, 1.0, 0.0, 0.0, 0.0]))
     cycles(10, *[a.copy() if isinstance(a, np.ndarray) else a for a in args])  # compile
     t = time.perf_counter()
@@ -143,23 +153,31 @@ def main() -> None:
     rates_filter = {}
     rates_reflex = {}
     rates_field = {}
+    rates_field_paper = {}
     filter_ns = {}
     print("truth: the controller flies on the true state; filter: on the collision-aware")
     print("filter's estimate; +reflex: and the tactile reflex (the paper's method); tactile,")
     print("mocap and IMU simulated in all three")
     print("mocap and IMU simulated in all; +field: the same on a path flown as the vector")
-    print("field (the reflex resumes it; each contact joins the field)")
+    print("field (the reflex resumes it; each contact joins the field): the clearance model,")
+    print("and the paper's (Eqs. 12-18)")
     print(f"{'trials':>7} {'truth [steps/s]':>16} {'filter [steps/s]':>17} "
-          f"{'+reflex [steps/s]':>18} {'+field [steps/s]':>17} {'filter ns/step':>15}")
+          f"{'+reflex [steps/s]':>18} {'+field [steps/s]':>17} {'+paper field':>13} "
+          f"{'filter ns/step':>15}")
     configs = (("truth", None, None), ("filter", EstimatorParams(), None),
                ("reflex", EstimatorParams(), ReflexParams(trigger="tactile")),
-               ("field", EstimatorParams(), ReflexParams(trigger="tactile", after="resume")))
+               ("field", EstimatorParams(), ReflexParams(trigger="tactile", after="resume")),
+               ("field_paper", EstimatorParams(), ReflexParams(trigger="tactile",
+                                                                after="resume")))
     for B in BATCHES:
         veh, x0, ref, world = make_batch(B)
         best = {}
         for name, est, reflex in configs:
             best[name] = np.inf
-            kw = {"path": make_paths(x0), "field_params": FieldParams(speed=4.0)} if name == "field" else {}
+            kw = {}
+            if name.startswith("field"):
+                model = "paper" if name == "field_paper" else "clearance"
+                kw = {"path": make_paths(x0), "field_params": FieldParams(model=model, speed=4.0)}
             for _ in range(args.repeat):
                 t = time.perf_counter()
                 simulate(x0, ref, veh, world, options=opts, estimator=est, reflex=reflex, **kw)
@@ -169,11 +187,13 @@ def main() -> None:
         rates_filter[str(B)] = round(steps / best["filter"])
         rates_reflex[str(B)] = round(steps / best["reflex"])
         rates_field[str(B)] = round(steps / best["field"])
+        rates_field_paper[str(B)] = round(steps / best["field_paper"])
         # wall time per drone-step the filter adds, times the cores sharing the batch
         cores = min(os.cpu_count() or 1, B)
         filter_ns[str(B)] = round((best["filter"] - best["truth"]) / steps * 1e9 * cores)
         print(f"{B:>7} {rates[str(B)]:>16,} {rates_filter[str(B)]:>17,} "
-              f"{rates_reflex[str(B)]:>18,} {rates_field[str(B)]:>17,} {filter_ns[str(B)]:>15,}")
+              f"{rates_reflex[str(B)]:>18,} {rates_field[str(B)]:>17,} "
+              f"{rates_field_paper[str(B)]:>13,} {filter_ns[str(B)]:>15,}")
     # the same flights (filter + reflex) advanced one control step at a time for the whole
     # batch (simulation.Batch: an environment's loop), against the whole-trial kernel above
     rates_step = {}
@@ -192,16 +212,20 @@ def main() -> None:
             print(f"{B:>7} trials stepped one control step at a time (Batch.step, filter + "
                   f"reflex): {rates_step[str(B)]:,} steps/s "
                   f"({rates_step[str(B)] / rates_reflex[str(B)]:.2f} x the whole-trial kernel)")
-    cycle = control_cycle_us()
-    print(f"one control cycle of one drone (filter, jump, trigger, nearest point, field, "
-          f"cascade; no physics): {cycle:.2f} us")
+    cycle = control_cycle_us("clearance")
+    cycle_paper = control_cycle_us("paper")
+    print(f"one control cycle of one drone with 32 known points (filter, jump, trigger, "
+          f"nearest point, field, cascade; no physics): clearance {cycle:.2f} us, "
+          f"paper {cycle_paper:.2f} us")
     print(f"first call (compile or cache load): {warmup:.1f} s; "
           f"{os.cpu_count()} cores, {platform.processor() or platform.machine()}")
     print(json.dumps({"drone_steps_per_s": rates, "drone_steps_per_s_filter": rates_filter,
                       "drone_steps_per_s_filter_reflex": rates_reflex,
                       "drone_steps_per_s_field": rates_field,
+                      "drone_steps_per_s_field_paper": rates_field_paper,
                       "drone_steps_per_s_batch_step": rates_step,
                       "control_cycle_us": round(cycle, 3),
+                      "control_cycle_us_paper": round(cycle_paper, 3),
                       "filter_core_ns_per_drone_step": filter_ns, "warmup_s": round(warmup, 2),
                       "substeps": opts.substeps, "dt": opts.dt}))
 

@@ -19,15 +19,25 @@ from tactile_recovery.control.reflex import ReflexParams
 from tactile_recovery.estimation.kf import EstimatorParams
 from tactile_recovery.planning import (
     Ellipse,
-    FieldParams,
+    FieldParams as _FieldParams,
     FieldReference,
     Line,
     Lissajous,
     Polynomial,
     Spline,
-    field,
+    field as _field,
     nearest,
 )
+
+
+def FieldParams(**kw):
+    """This file tests the printed field (Eqs. 12-18): ``field.model = "paper"``."""
+    return _FieldParams(model="paper", **kw)
+
+
+def field(path, points, known=None, params=None):
+    return _field(path, points, known, params or FieldParams())
+
 
 DT = 0.002  # the control step
 FAST = settings(max_examples=25, deadline=None)

@@ -291,7 +291,7 @@ def cmd_identify(args) -> int:
 
 def cmd_run(args) -> int:
     from .experiments.bundled import scenario_path
-    from .experiments.metrics import batch_summary
+    from .experiments.metrics import batch_summary, path_batch_summary
     from .experiments.scenario import load_scenario
 
     sc = load_scenario(scenario_path(args.scenario))
@@ -312,9 +312,17 @@ def cmd_run(args) -> int:
     summary = batch_summary(log, sc.vehicle.vertices)
     summary = {"scenario": sc.name, "seed": sc.seed, "wall_s": round(wall, 3),
                "duration_s": sc.sim.duration, **summary}
+    if sc.reference.get("type") == "path":  # scored like Figure 6 (NaN -> null)
+        summary["path"] = path_batch_summary(log, sc)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     counts = ", ".join(f"{k} {v}" for k, v in summary["status_counts"].items() if v)
     print(f"{sc.name}: {sc.trials} trial(s) in {wall:.2f} s: {counts}")
+    if "path" in summary:
+        ps = summary["path"]
+        print(f"path: success {ps['success_rate']:.0%}, path completed "
+              f"{ps['path_completed_rate']:.0%}, recollision-free "
+              f"{ps['recollision_free_rate']:.0%}, {ps['mean_collisions']:.2f} collision(s) "
+              "per trial")
     if args.plot:
         from .viz.plots import plot_log
 

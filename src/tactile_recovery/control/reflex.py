@@ -81,6 +81,10 @@ class ReflexParams:
                                 "part dropped: a banked body tilts the rods, so a vertical "
                                 "surface reads as partly above or below); false = Eq. 11 as "
                                 "printed", kind="bool")
+    min_height: float = param(0.0, "m", "p_rec is never lower than this (nor than the "
+                              "vehicle at the trigger, if it was lower): a banked body's "
+                              "upper rod can put Eq. 11's point in the ground; 0 = as printed",
+                              lo=0, hi=1e4)
 
     def record(self, dt: float) -> np.record:
         """What the reflex stage reads at control step ``dt``: the trigger's index in
@@ -91,7 +95,8 @@ class ReflexParams:
             cos_settle_tilt=math.cos(math.radians(self.settle_tilt_deg)),
             settle_steps=max(1, int(round(self.settle_time / dt))),
             timeout_steps=max(1, int(round(self.timeout / dt))),
-            resume=self.after == "resume", level_retreat=self.level_retreat)
+            resume=self.after == "resume", level_retreat=self.level_retreat,
+            min_height=self.min_height)
 
 
 #: A reflex's state: running, holding ``p_rec`` afterwards, steps settled in a row and in
@@ -134,11 +139,12 @@ def accel_excess_direction(Re, accel, thrust_accel, threshold, n_c):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def recovery_point(p, speed, n_c, alpha_gain, level, p_rec):
+def recovery_point(p, speed, n_c, alpha_gain, level, min_height, p_rec):
     """Eq. 11: normalise ``n_c`` in place and set ``p_rec = p - alpha_gain sqrt(speed) n_c``.
     With ``level`` a side contact (``|n_c,z|`` below its horizontal part) backs off level:
-    ``n_c`` loses its vertical part first. Returns False (nothing set) when ``n_c`` has no
-    direction."""
+    ``n_c`` loses its vertical part first. ``p_rec`` is never lower than ``min_height``
+    (world z), nor than ``p`` if that was lower. Returns False (nothing set) when ``n_c``
+    has no direction."""
     nn = np.sqrt(n_c[0] * n_c[0] + n_c[1] * n_c[1] + n_c[2] * n_c[2])
     if nn <= 1e-9:
         return False
@@ -152,6 +158,7 @@ def recovery_point(p, speed, n_c, alpha_gain, level, p_rec):
         n_c[2] = 0.0
     for i in range(3):
         p_rec[i] = p[i] - alpha * n_c[i]
+    p_rec[2] = max(p_rec[2], min(p[2], min_height))
     return True
 
 
@@ -198,7 +205,8 @@ def reflex_trigger(rs, rp, trigger, event, active, Re, rod_dirs, accel, thrust_a
         fire = True
     elif trigger == 2:
         fire = accel_excess_direction(Re, accel, thrust_accel, rp.accel_threshold, rs.n_c)
-    if fire and recovery_point(p, speed, rs.n_c, rp.alpha_gain, rp.level_retreat, rs.p_rec):
+    if fire and recovery_point(p, speed, rs.n_c, rp.alpha_gain, rp.level_retreat,
+                                     rp.min_height, rs.p_rec):
         rs.reflex_on = True
         rs.holding = not rp.resume
         rs.settle = 0

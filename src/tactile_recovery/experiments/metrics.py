@@ -256,6 +256,42 @@ def path_records(log, scenario) -> list[dict]:
     return out
 
 
+#: The per-trial keys of :func:`path_batch_summary` (besides ``collisions_lap1..laps``).
+PATH_TRIAL_KEYS = ("trial", "success", "success_paper", "path_completed", "laps_flown",
+                   "time_to_complete", "collisions", "collisions_known", "recollision_free",
+                   "rms_deviation_after_last_collision", "max_deviation")
+
+
+def _mean(values) -> float:
+    """Mean of the finite values (``None`` and NaN left out); NaN if there are none."""
+    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], dtype=float)
+    return float(v.mean()) if v.size else math.nan
+
+
+def path_batch_summary(log, scenario, records: list[dict] | None = None) -> dict:
+    """A path scenario's batch scored like Figure 6 (for ``run``'s summary.json): the rates
+    and means over trials, and per trial the path metrics of :func:`path_records`
+    (``records``, if already computed). Non-finite values are ``None`` (strict JSON)."""
+    laps = int(scenario.reference.get("laps", 1))
+    recs = path_records(log, scenario) if records is None else records
+    lap_keys = [f"collisions_lap{i + 1}" for i in range(laps)]
+    summary = {
+        "laps": laps,
+        "success_rate": _mean([r["success"] for r in recs]),
+        "no_ground_contact_rate": _mean([r["success_paper"] for r in recs]),
+        "path_completed_rate": _mean([r["path_completed"] for r in recs]),
+        "recollision_free_rate": _mean([r["recollision_free"] for r in recs]),
+        "mean_collisions": _mean([r["collisions"] for r in recs]),
+        "mean_collisions_per_lap": [_mean([r[k] for r in recs]) for k in lap_keys],
+        "mean_collisions_known": _mean([r["collisions_known"] for r in recs]),
+        "mean_time_to_complete": _mean([r["time_to_complete"] for r in recs]),
+        "mean_rms_deviation_after_last_collision": _mean(
+            [r["rms_deviation_after_last_collision"] for r in recs]),
+        "trials": [{k: r[k] for k in (*PATH_TRIAL_KEYS, *lap_keys)} for r in recs],
+    }
+    return json_safe(summary)
+
+
 def json_safe(x):
     """``x`` with every non-finite float in its dicts and lists replaced by ``None``: strict
     JSON (a NaN mean of no trials becomes ``null``)."""

@@ -40,9 +40,15 @@ import math
 import numpy as np
 from numba import njit
 
+from ..errors import ConfigError
 from ..parameters import block, param, record
+from .clearance import (barrier_filter, clearance_direction, empty_meta, learn_point,
+                        tracking_margin)
 from .paths import path_eval, wrap_tau
 
+#: ``field.model``: the clearance field (the default, docs/field.md) or Eqs. 12-18 as printed.
+MODELS = ("clearance", "paper")
+MODEL_CLEARANCE, MODEL_PAPER = 0, 1
 INTEGRATORS = ("heun", "euler")
 TANGENTS = ("tau", "unit")
 #: With a repulsion offset, the gap ``|x - c| - offset`` is floored at this, m.
@@ -51,9 +57,24 @@ MIN_GAP = 1e-3
 
 @block("field")
 class FieldParams:
-    """Vector-field gains (Eqs. 12-15, the paper's values) and the reference's details."""
+    """The path's vector field: the model, its lengths (clearance) or gains (paper, Eqs.
+    12-15) and the reference's details."""
 
+    model: str = param("clearance", "", "the field: clearance (docs/field.md) or paper "
+                       "(Eqs. 12-18 as printed)", kind="choice", choices=MODELS)
     speed: float = param(1.0, "m/s", "v_GF, the field's speed", lo=0, hi=100, lo_open=True)
+    capture_distance: float | None = param(None, "m", "clearance: L, the approach to the path "
+                                           "is 45 deg at this distance (default v_GF^2 / "
+                                           "max_accel)", lo=0, hi=1e4, lo_open=True,
+                                           optional=True)
+    margin: float | None = param(None, "m", "clearance: the centre keeps shell radius + this "
+                                 "from every known point (default: the cascade's tracking-"
+                                 "error bound at v_GF and max_accel)", lo=0, hi=100,
+                                 optional=True)
+    extent: float | None = param(None, "m", "clearance: how far an obstacle is assumed to "
+                                 "reach beyond a touched point; the way past keeps clearance + "
+                                 "this (default: 3 shell radii)", lo=0, hi=100,
+                                 optional=True)
     kp: float = param(10.0, "", "Eq. 15: attraction to the nearest point", lo=0, hi=1e6,
                       lo_open=True)
     kv: float = param(0.1, "", "Eq. 15: weight of the path velocity", lo=0, hi=1e6,
@@ -81,14 +102,48 @@ class FieldParams:
     tangent: str = param("tau", "", "Eq. 15's h' per unit tau (as printed; its length is the "
                          "path's), or the unit tangent", kind="choice", choices=TANGENTS)
 
-    def record(self) -> np.record:
-        """What the field's kernels read."""
-        return record(kp=self.kp, kv=self.kv, kc=self.kc, speed=self.speed,
-                      samples=self.samples, newton_steps=self.newton_steps,
+    def check(self) -> None:
+        """The clearance model sizes its ramps and barrier by the turn limit."""
+        if self.model == "clearance" and self.max_accel == 0.0:
+            raise ConfigError("field.max_accel: the clearance model needs a turn limit above "
+                              "0 (its ramps and barrier are sized by it)")
+
+    def lengths(self, vehicle=None, controller=None) -> dict:
+        """The clearance model's lengths with their defaults derived from ``vehicle`` and
+        ``controller`` (default: the library's): ``capture_distance``, ``margin``,
+        ``clearance`` (shell radius + margin), ``extent``, ``pass_distance`` (clearance +
+        extent) and the barrier's rate ``gamma = max_accel / v_GF`` (1/s)."""
+        from ..control.cascade import ControllerParams
+        from ..vehicle.params import VehicleParams
+
+        vehicle = vehicle or VehicleParams()
+        controller = controller or ControllerParams()
+        a = self.max_accel
+        shell = float(vehicle.shell_radius)
+        margin = self.margin
+        if margin is None:
+            margin = tracking_margin(self.speed, a, controller.position_wn,
+                                     controller.position_zeta,
+                                     controller.attitude_tau + vehicle.motor_time_constant)
+        extent = 3.0 * shell if self.extent is None else self.extent
+        capture = self.capture_distance
+        if capture is None:
+            capture = self.speed ** 2 / a if a > 0 else 1.0
+        return {"capture_distance": capture, "margin": margin, "clearance": shell + margin,
+                "extent": extent, "pass_distance": shell + margin + extent,
+                "gamma": a / self.speed}
+
+    def record(self, vehicle=None, controller=None) -> np.record:
+        """What the field's kernels read (the clearance lengths from :meth:`lengths`)."""
+        ln = self.lengths(vehicle, controller)
+        return record(model=MODELS.index(self.model), kp=self.kp, kv=self.kv, kc=self.kc,
+                      speed=self.speed, samples=self.samples, newton_steps=self.newton_steps,
                       heun=self.integrator == "heun", stop_distance=self.stop_distance,
                       ramp_accel=self.ramp_accel, tie_fraction=self.tie_fraction,
                       max_accel=self.max_accel, tangent_floor=self.tangent_floor,
-                      repulsion_offset=self.repulsion_offset, unit_tangent=self.tangent == "unit")
+                      repulsion_offset=self.repulsion_offset, unit_tangent=self.tangent == "unit",
+                      capture_distance=ln["capture_distance"], clearance=ln["clearance"],
+                      extent=ln["extent"], gamma=ln["gamma"])
 
     def beta(self, h_max: float) -> float:
         """Eq. 26's rate ``v_GF sqrt(kp / (kv h'_max))`` (see docs/field.md for what it bounds)."""
@@ -148,6 +203,19 @@ def nearest_tau(path, x, n_samples, n_newton, h, d1, d2):
     return tau
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def field_speed(path, tau, d1, d, fp):
+    """The field's speed: ``v_GF``, falling linearly over an open path's last
+    ``stop_distance`` (the remaining arc plus, at the end, the distance ``d`` to it)."""
+    scale = fp.speed
+    if path[1] == 0.0:
+        speed_d1 = np.sqrt(d1[0] ** 2 + d1[1] ** 2 + d1[2] ** 2)
+        remaining = (1.0 - tau) * speed_d1 + (d if tau >= 1.0 else 0.0)
+        if remaining < fp.stop_distance:
+            scale *= remaining / fp.stop_distance
+    return scale
+
+
 @njit(cache=True, error_model="numpy")
 def field_eval(path, x, known, n_known, fp, out):
     """``g(x)`` (Eq. 15) into ``out``; returns ``tau_min``. ``known`` (K, 3), the first
@@ -172,12 +240,7 @@ def field_eval(path, x, known, n_known, fp, out):
     b1 = kp * m * r1 + tangent * d1[1]
     b2 = kp * m * r2 + tangent * d1[2]
     bn = np.sqrt(b0 * b0 + b1 * b1 + b2 * b2)
-    scale = fp.speed
-    if path[1] == 0.0:  # open: slow down over the last stop_distance of path
-        speed_d1 = np.sqrt(d1[0] ** 2 + d1[1] ** 2 + d1[2] ** 2)
-        remaining = (1.0 - tau) * speed_d1 + (d if at_end else 0.0)
-        if remaining < fp.stop_distance:
-            scale *= remaining / fp.stop_distance
+    scale = field_speed(path, tau, d1, d, fp)
     if bn <= 1e-300:
         out[0] = 0.0
         out[1] = 0.0
@@ -224,20 +287,45 @@ def field_eval(path, x, known, n_known, fp, out):
 
 
 @njit(cache=True, error_model="numpy")
-def reference_step(path, known, n_known, fp, dt, p_des, v_des, yaw, speed_cap, a_ff, g1, g2, xm):
+def clearance_eval(path, x, known, meta, n_known, fp, out):
+    """The clearance field ``g(x)`` (``v_GF`` along :func:`clearance_direction`, slowing at
+    an open path's end) into ``out``; returns ``tau_min``."""
+    h = np.empty(3)
+    d1 = np.empty(3)
+    d2 = np.empty(3)
+    tau = nearest_tau(path, x, fp.samples, fp.newton_steps, h, d1, d2)
+    d = clearance_direction(path, x, tau, h, d1, known, meta, n_known, fp, out)
+    scale = field_speed(path, tau, d1, d, fp)
+    for i in range(3):
+        out[i] *= scale
+    return tau
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _model_eval(path, x, known, meta, n_known, fp, out):
+    if fp.model == MODEL_PAPER:
+        return field_eval(path, x, known, n_known, fp, out)
+    return clearance_eval(path, x, known, meta, n_known, fp, out)
+
+
+@njit(cache=True, error_model="numpy")
+def reference_step(path, known, meta, n_known, fp, dt, p_des, v_des, yaw, speed_cap, a_ff,
+                   g1, g2, xm):
     """Advance the reference one control step (Eqs. 16-18), in place.
 
     ``p_des`` moves along the field (Heun or Euler), ``v_des`` becomes the step's mean field
     velocity, its magnitude capped at ``speed_cap`` (the ramp after a start; returned raised
     by ``ramp_accel dt``); ``a_ff`` the change of ``v_des`` over the step (clipped);
-    ``yaw[0]`` turns along ``v_des`` when it has a horizontal component. Returns the new
-    speed cap and writes ``tau_min`` of the old ``p_des`` into ``yaw[1]``.
+    ``yaw[0]`` turns along ``v_des`` when it has a horizontal component. The clearance
+    model then passes ``v_des`` through the barrier (:func:`barrier_filter`) before ``p_des
+    += dt v_des``. Returns the new speed cap and writes ``tau_min`` of the old ``p_des``
+    into ``yaw[1]``.
     """
-    tau = field_eval(path, p_des, known, n_known, fp, g1)
+    tau = _model_eval(path, p_des, known, meta, n_known, fp, g1)
     if fp.heun:
         for i in range(3):
             xm[i] = p_des[i] + dt * g1[i]
-        field_eval(path, xm, known, n_known, fp, g2)
+        _model_eval(path, xm, known, meta, n_known, fp, g2)
         for i in range(3):
             g1[i] = 0.5 * (g1[i] + g2[i])
     gn = np.sqrt(g1[0] ** 2 + g1[1] ** 2 + g1[2] ** 2)
@@ -256,6 +344,18 @@ def reference_step(path, known, n_known, fp, dt, p_des, v_des, yaw, speed_cap, a
             a_ff[i] *= amax / an
     for i in range(3):
         v_des[i] += dt * a_ff[i]
+    if fp.model != MODEL_PAPER and n_known > 0:
+        # the barrier: never into a known point's clearance ball (docs/field.md, theorem)
+        for i in range(3):
+            xm[i] = v_des[i]
+        if barrier_filter(p_des, v_des, known, n_known, fp.clearance, fp.gamma) > 0.0:
+            for i in range(3):  # the feed-forward stays within the turn limit
+                a_ff[i] += (v_des[i] - xm[i]) / dt
+            an = np.sqrt(a_ff[0] ** 2 + a_ff[1] ** 2 + a_ff[2] ** 2)
+            if amax > 0.0 and an > amax:
+                for i in range(3):
+                    a_ff[i] *= amax / an
+    for i in range(3):
         p_des[i] += dt * v_des[i]  # Eq. 16 (Eq. 17: v_des = g)
     if v_des[0] * v_des[0] + v_des[1] * v_des[1] > 1e-6:
         yaw[0] = np.arctan2(v_des[1], v_des[0])  # Eq. 18
@@ -276,12 +376,22 @@ def nearest_many(path, points, n_samples, n_newton, taus, dists):
 
 
 @njit(cache=True, error_model="numpy")
-def field_many(path, points, known, n_known, fp, out, taus):
-    """Batch of :func:`field_eval` over ``points (N, 3)`` (for plots and tests)."""
+def field_many(path, points, known, meta, n_known, fp, out, taus):
+    """Batch of the field over ``points (N, 3)`` (for plots and tests)."""
     g = np.empty(3)
     for n in range(points.shape[0]):
-        taus[n] = field_eval(path, points[n], known, n_known, fp, g)
+        taus[n] = _model_eval(path, points[n], known, meta, n_known, fp, g)
         out[n] = g
+
+
+@njit(cache=True, error_model="numpy")
+def learn_points(path, known, meta, n_points, fp):
+    """The first ``n_points`` rows of ``known`` learnt in order (:func:`learn_point`)."""
+    loc = np.empty(3)
+    for n in range(n_points):
+        for i in range(3):
+            loc[i] = known[n, i]
+        learn_point(path, known, meta, n, loc, fp)
 
 
 def nearest(path, points, samples: int = 10, newton_steps: int = 3):
@@ -294,17 +404,32 @@ def nearest(path, points, samples: int = 10, newton_steps: int = 3):
     return taus, dists
 
 
-def field(path, points, known=None, params: FieldParams | None = None):
-    """The field ``g`` (N, 3) at ``points (N, 3)`` with known contact points ``known (K, 3)``."""
+def _known(known, max_rows: int = 0):
+    """``(K, 3)`` float rows of ``known`` (at least ``max_rows``, at least one) and their
+    count; a one-line error when they are not finite."""
+    pts = np.zeros((0, 3)) if known is None else np.asarray(known, dtype=float).reshape(-1, 3)
+    if not np.isfinite(pts).all():
+        raise ValueError("known points must be finite")
+    arr = np.zeros((max(len(pts), max_rows, 1), 3))
+    arr[: len(pts)] = pts
+    return arr, len(pts)
+
+
+def field(path, points, known=None, params: FieldParams | None = None, vehicle=None,
+          controller=None):
+    """The field ``g`` (N, 3) at ``points (N, 3)`` with known contact points ``known (K, 3)``
+    (learnt in their order); the clearance model's lengths from ``vehicle`` and
+    ``controller`` (default: the library's)."""
     params = params or FieldParams()
+    fp = params.record(vehicle, controller)
     arr = path.pack() if hasattr(path, "pack") else np.asarray(path, dtype=float)
     pts = np.ascontiguousarray(np.atleast_2d(np.asarray(points, dtype=float)))
-    kn = np.zeros((1, 3)) if known is None or len(known) == 0 else np.ascontiguousarray(
-        np.asarray(known, dtype=float).reshape(-1, 3))
-    n_known = 0 if known is None or len(known) == 0 else kn.shape[0]
+    kn, n_known = _known(known)
+    meta = empty_meta(1, kn.shape[0])[0]
+    learn_points(arr, kn, meta, n_known, fp)
     out = np.empty_like(pts)
     taus = np.empty(pts.shape[0])
-    field_many(arr, pts, kn, n_known, params.record(), out, taus)
+    field_many(arr, pts, kn, meta, n_known, fp, out, taus)
     return out
 
 
@@ -317,11 +442,13 @@ class FieldReference:
     >>> ref.add_contact(location)        # after a reflex that succeeded (section 4.2.2)
     """
 
-    def __init__(self, path, params: FieldParams | None = None, max_known: int = 64):
+    def __init__(self, path, params: FieldParams | None = None, max_known: int = 64,
+                 vehicle=None, controller=None):
         self.params = params or FieldParams()
         self.path = path.pack() if hasattr(path, "pack") else np.asarray(path, dtype=float)
-        self._fp = self.params.record()
+        self._fp = self.params.record(vehicle, controller)
         self.known = np.zeros((max_known, 3))
+        self.meta = empty_meta(1, max_known)[0]
         self.n_known = 0
         self.p_des = np.zeros(3)
         self.v_des = np.zeros(3)
@@ -355,13 +482,13 @@ class FieldReference:
         c = np.asarray(location, dtype=float).reshape(3)
         if not np.isfinite(c).all():
             raise ValueError("FieldReference.add_contact: location must be finite")
-        self.known[self.n_known] = c
-        self.n_known += 1
+        self.n_known = learn_point(self.path, self.known, self.meta, self.n_known, c, self._fp)
 
     def step(self, dt: float):
         """One control step: ``(p_des, v_des, a_ff, yaw)`` (copies)."""
         g1, g2, xm = self._s
-        self._cap = reference_step(self.path, self.known, self.n_known, self._fp, float(dt),
+        self._cap = reference_step(self.path, self.known, self.meta, self.n_known, self._fp,
+                                   float(dt),
                                    self.p_des, self.v_des, self._yaw, self._cap, self.a_ff,
                                    g1, g2, xm)
         return self.p_des.copy(), self.v_des.copy(), self.a_ff.copy(), self.yaw

@@ -65,6 +65,7 @@ from ..control.reflex import (REFLEX_RUNNING, REFLEX_SETTLED, REFLEX_STATE, cont
 from ..estimation.kf import (EST_SIZE, JUMP_STATE, N_ERR, filter_predict, jump_start,
                              kf_update_pose)
 from ..math3d import quat_to_rotmat
+from ..planning.clearance import learn_point
 from ..planning.field import reference_step
 from ..sensing.sensors import imu_read, mocap_read, tactile_read
 from ..sensing.sensors import rand_normal as _normal
@@ -104,7 +105,7 @@ RouteKernel = namedtuple("RouteKernel", "on_path ref paths")
 #: Everything a trial owns and carries from step to step (leading batch axis).
 TrialArrays = namedtuple("TrialArrays", "x xe P rng loop status t_end gyro accel command "
                          "tact_now tact_ring active mocap_ring mocap_due vforce_sum flags_max "
-                         "events n_events known n_known")
+                         "events n_events known known_meta n_known")
 #: The log, one row per log interval (``SimLog`` names them for the user).
 LOG_FIELDS = ("state", "acc", "rate", "thrust", "fcmd", "flags", "vforce", "force", "status",
               "est", "pdiag", "tact", "gyro", "accel", "events", "jump", "pfull", "reflex", "ref")
@@ -178,6 +179,7 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
     tact_now, tact_ring, active = tr.tact_now[b], tr.tact_ring[b], tr.active[b]
     mocap_ring, mocap_due = tr.mocap_ring[b], tr.mocap_due[b]
     vforce_sum, flags_max, events, known = tr.vforce_sum[b], tr.flags_max[b], tr.events[b], tr.known[b]
+    known_meta = tr.known_meta[b]
     status, t_end, n_events, n_known = tr.status, tr.t_end, tr.n_events, tr.n_known
     L_state, L_acc, L_rate, L_thrust, L_fcmd = logs.state, logs.acc, logs.rate, logs.thrust, logs.fcmd
     L_flags, L_vforce, L_force, L_status, L_est = logs.flags, logs.vforce, logs.force, logs.status, logs.est
@@ -303,10 +305,7 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
             if on_path:
                 n = n_known[b]
                 if outcome == REFLEX_SETTLED and e < max_ev and n < known.shape[0]:
-                    location = events[e].location
-                    for i in range(3):
-                        known[n, i] = location[i]
-                    n_known[b] = n + 1
+                    n_known[b] = learn_point(path, known, known_meta, n, events[e].location, fp)
                 for i in range(3):
                     st.p_des[i] = pc[i]
                     st.v_des[i] = 0.0
@@ -320,7 +319,8 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
                 v_ref[i] = 0.0
                 st.a_ff[i] = 0.0
         elif on_path:
-            st.speed_cap = reference_step(path, known, n_known[b], fp, dt, st.p_des, st.v_des,
+            st.speed_cap = reference_step(path, known, known_meta, n_known[b], fp, dt, st.p_des,
+                                          st.v_des,
                                           st.yaw_tau, st.speed_cap, st.a_ff, g1, g2, gm)
             for i in range(3):
                 p_ref[i] = st.p_des[i]

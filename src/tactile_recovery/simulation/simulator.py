@@ -15,7 +15,8 @@ from ..control.cascade import ControllerParams
 from ..control.reflex import REFLEX_EVENT, ReflexParams, empty_events
 from ..errors import ConfigError
 from ..estimation.kf import EST_SIZE, EstimatorParams
-from ..planning.field import FieldParams
+from ..planning.clearance import empty_meta
+from ..planning.field import FieldParams, learn_points
 from ..parameters import as_array, block, param, record
 from ..planning.paths import pack_paths
 from ..sensing.sensors import SensorParams, trial_seeds
@@ -271,7 +272,8 @@ def kernel_params(options, vehicle, controller, contact, sensors, estimator, ref
         controller=as_array(controller.record(vehicle.motor_time_constant + options.dt / 2)),
         sensors=as_array(sensors.record(options.dt)),
         estimator=as_array(estimator.record(options.dt, sensors)),
-        reflex=as_array(reflex.record(options.dt)), field=as_array(field.record()))
+        reflex=as_array(reflex.record(options.dt)), field=as_array(field.record(vehicle,
+                                                                                  controller)))
 
 
 def vehicle_kernel(vehicle: VehicleParams, sensors: SensorParams) -> VehicleKernel:
@@ -282,8 +284,8 @@ def vehicle_kernel(vehicle: VehicleParams, sensors: SensorParams) -> VehicleKern
                          sensors.instrumented(vehicle.n_vertices))
 
 
-def trial_arrays(x, xe, P, rng, pr: ParamsKernel, n_vertices: int, known, n_known,
-                 hover_thrust: float) -> TrialArrays:
+def trial_arrays(x, xe, P, rng, pr: ParamsKernel, n_vertices: int, known, known_meta,
+                 n_known, hover_thrust: float) -> TrialArrays:
     """The per-trial arrays a batch carries from step to step, zero state (one row each);
     the outside command (controller ``"rates"``) at hover: ``[hover_thrust, 0, 0, 0]``."""
     B = x.shape[0]
@@ -301,7 +303,7 @@ def trial_arrays(x, xe, P, rng, pr: ParamsKernel, n_vertices: int, known, n_know
         mocap_due=np.zeros((B, md), dtype=np.bool_), vforce_sum=np.zeros((B, V, 3)),
         flags_max=np.zeros((B, V), dtype=np.int8),
         events=empty_events(B), n_events=np.zeros(B, dtype=np.int64),
-        known=known, n_known=n_known)
+        known=known, known_meta=known_meta, n_known=n_known)
 
 
 def log_arrays(T: int, B: int, V: int, covariance: bool = False) -> LogArrays:
@@ -374,6 +376,13 @@ def _setup(initial_state, reference, vehicle, world, controller, contact, option
                 raise ValueError(f"known_points: at most {max_known} finite points per trial")
             known[b, : a.shape[0]] = a
             n_known[b] = a.shape[0]
+    pr = kernel_params(options, vehicle, controller, contact, sensors,
+                       estimator or EstimatorParams(), reflex, field_params or FieldParams(),
+                       actuated, estimator is not None)
+    known_meta = empty_meta(B, max_known)
+    if on_path:  # points known before the flight are learnt in their order
+        for b in range(B):
+            learn_points(paths[b], known[b], known_meta[b], int(n_known[b]), pr.field[0])
     packed = world if isinstance(world, PackedWorld) else pack(world)
     kinds, groups, prims = packed.broadcast(B)
     use_est = estimator is not None
@@ -394,14 +403,12 @@ def _setup(initial_state, reference, vehicle, world, controller, contact, option
             f"sim.log_rate: the log of {B} trials x {T} rows would take {log_bytes / 2**30:.1f} "
             f"GiB (limit {MAX_LOG_BYTES / 2**30:.0f}); lower sim.log_rate or the trial count"
         )
-    pr = kernel_params(options, vehicle, controller, contact, sensors, est, reflex,
-                       field_params or FieldParams(), actuated, use_est)
     veh = vehicle_kernel(vehicle, sensors)
     wk = WorldKernel(kinds, groups, prims, packed.n_groups, packed.ground_group,
                      options.bounds.copy())
     route = RouteKernel(on_path, ref, paths)
     tr = trial_arrays(x, xe, np.repeat(est.initial_covariance()[None], B, axis=0),
-                      trial_seeds(seed, first_trial, B), pr, V, known, n_known,
+                      trial_seeds(seed, first_trial, B), pr, V, known, known_meta, n_known,
                       vehicle.hover_thrust())
     return Setup(options, vehicle, pr, veh, wk, route, tr, T, use_est)
 
