@@ -34,7 +34,9 @@ def test_reproduce_all_writes_every_promised_file(report_dir):
     for speed in ("2.3", "2.6", "3.0", "3.3", "3.7"):
         expected.append(f"fig7/example-{speed}/log.npz")
     for name in SCENARIOS:
-        expected += [f"fig6/{name}_flights.png", f"fig6/{name}_field.png", f"fig6/{name}/log.npz"]
+        expected += [f"fig6/{name}_flights.png", f"fig6/{name}_field.png", f"fig6/{name}/log.npz",
+                     f"fig6/{name}_clearance.png", f"fig6/{name}/paper/log.npz"]
+    expected.append("fig6/fig8-prototype_passes.png")
     missing = [f for f in expected if not (out / f).is_file() or (out / f).stat().st_size == 0]
     assert not missing
 
@@ -62,7 +64,8 @@ def test_report_links_every_figure_and_sets_ours_beside_the_paper(report_dir):
     figures = {str(p.relative_to(report_dir)) for ext in ("png", "gif")
                for p in report_dir.rglob(f"*.{ext}")}
     assert set(links) == figures  # every figure written is in the report, and only those
-    assert len(links) == len(set(links)) == 10
+    # table2 1, fig7 3, fig6 3 per scenario (flights, field, clearance) + fig8's passes
+    assert len(links) == len(set(links)) == 14
     assert "fig7/recovery.gif" in links
     for heading in ("Table 2", "Figure 7", "Figure 6", "Figure 8", "This run"):
         assert f"## {heading}" in md

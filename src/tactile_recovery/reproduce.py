@@ -13,8 +13,8 @@ runs, into sub-folders of ``out_dir``:
   per speed (``example-<speed>/log.npz``) drawn like the paper's Figure 7
   (``fig7_flights.png``: position and velocity along the approach, estimate against truth)
   and an animation of the fastest (``recovery.gif``);
-* ``fig6/`` -- both Figure 6 scenarios and the prototype path scenario of Figure 8
-  (:func:`reproduce_fig6`);
+* ``fig6/`` -- both Figure 6 scenarios and the prototype path scenario of Figure 8, each
+  with its own field model and with the paper's (:func:`reproduce_fig6`);
 
 then ``REPORT.md`` (figures linked), ``report.html`` (one self-contained file: figures and
 the animation embedded as data URIs, no scripts, no external resources) and
@@ -38,7 +38,8 @@ from .experiments.campaign import Progress
 from .experiments.metrics import json_safe
 from .experiments.report import build_report, render_html, render_markdown
 from .viz.animate import animate
-from .viz.paths import plot_field, plot_flights
+from .viz.paths import (most_known_trial, plot_clearance, plot_field_models,
+                        plot_flights_models, plot_passes)
 from .viz.recovery import plot_recoveries
 from .viz.success import plot_success_rates
 
@@ -142,26 +143,51 @@ def fig7_examples(out: Path, animation: bool = True) -> dict:
 
 
 def reproduce_fig6(out_dir, trials: int | None = None, scenarios=fig6.SCENARIOS) -> dict:
-    """Figures 6 and 8: every path scenario flown and drawn, then all written up
+    """Figures 6 and 8: every path scenario flown with its own field model and with the
+    paper's (same seed and trials), drawn, then all written up
     (:mod:`~tactile_recovery.experiments.fig6`); returns the summary."""
     t0 = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rows: list[dict] = []
     per: dict = {}
+    paper: dict = {}
     for name in scenarios:
-        recs, summ = _fig6_scenario(name, out, trials)
+        recs, own, other = _fig6_scenario(name, out, trials)
         rows += recs
-        per[Path(name).stem if Path(name).suffix else name] = summ
-    return fig6.write_outputs(rows, per, out, t0)
+        key = Path(name).stem if Path(name).suffix else name
+        per[key], paper[key] = own, other
+    return fig6.write_outputs(rows, per, out, t0, paper=paper)
+
+
+def _pct_note(s: dict) -> str:
+    return f"success {100 * s['success_rate']:.0f} %"
 
 
 def _fig6_scenario(name, out: Path, trials: int | None):
-    """One path scenario flown (its log saved) and drawn: (records, summary)."""
+    """One path scenario flown with its own field model and with the paper's (their logs
+    saved) and drawn: (records of both, own model's summary, paper model's summary)."""
     sc, log, recs, summary = fig6.run_scenario(name, out, trials)
-    plot_flights(log, out / f"{sc.name}_flights.png", sc.name)
-    plot_field(log, out / f"{sc.name}_field.png", sc.field_params, 0, sc.name)
-    return recs, summary
+    if sc.field_params.model == fig6.PAPER_MODEL:  # the paper's model already: flown once
+        psc, plog, precs, psummary = sc, log, [], summary
+    else:
+        psc, plog, precs, psummary = fig6.run_scenario(name, out, trials, model=fig6.PAPER_MODEL)
+    models = [(sc.field_params.model, sc, log, summary)]
+    if psc is not sc:
+        models.append((psc.field_params.model, psc, plog, psummary))
+    lengths = sc.field_params.lengths(sc.vehicle, sc.controller)
+    plot_flights_models([(m, lg, _pct_note(s)) for m, _, lg, s in models],
+                        out / f"{sc.name}_flights.png", sc.name)
+    plot_field_models([(m, lg, s.field_params, most_known_trial(lg)) for m, s, lg, _ in models],
+                      out / f"{sc.name}_field.png", lengths, sc.name, sc.vehicle, sc.controller)
+    plot_clearance([(m, [a["distance"] for a in fig6.closest_approaches(lg)])
+                    for m, _, lg, _ in models], out / f"{sc.name}_clearance.png",
+                   float(sc.vehicle.shell_radius), lengths["clearance"],
+                   lengths["pass_distance"], sc.name)
+    if fig6.blocked_ellipse(sc):
+        plot_passes([(m, lg) for m, _, lg, _ in models], out / f"{sc.name}_passes.png", sc.path,
+                    sc.name)
+    return recs + precs, summary, psummary
 
 
 # --- metadata -----------------------------------------------------------------------------

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .fig6 import PAPER as FIG6_PAPER
+from .fig6 import PAPER_PATTERN as FIG8_PATTERN
 from .table2 import CONTROLLERS, PAPER_MAX_SPEED
 
 
@@ -92,6 +93,122 @@ def _verdict_rows(s: dict, paper: dict) -> list:
     return rows
 
 
+def _fig6_row(name: str, s: dict, model: str | None) -> list:
+    per_lap = ", ".join("n/a" if c is None else f"{c:.2f}" for c in s["mean_collisions_per_lap"])
+    row = [name] + ([model] if model is not None else [])
+    return row + [str(s["trials"]), _pct(s["success_rate"]), _pct(s["no_ground_contact_rate"]),
+                  _pct(s["path_completed_rate"]), _pct(s["recollision_free_rate"]), per_lap]
+
+
+def _fig6_blocks(s6: dict, out: Path, overview: list) -> list:
+    """Figures 6 and 8: each scenario's rows -- with its own field model and, when the run
+    flew it (``s6["paper_model"]``; older folders lack it), with the paper's -- beside the
+    paper's outcome, the figures that exist, the side of each pass at Figure 8's cube."""
+    per = s6["scenarios"]
+    paper = (s6.get("paper_model") or {}).get("scenarios") or {}
+    both = bool(paper)
+    header = (["scenario"] + (["field model"] if both else []) +
+              ["trials", "success", "no ground contact", "path completed", "recollision-free",
+               "collisions per lap"])
+
+    def rows(name):
+        if not both:
+            return [_fig6_row(name, per[name], None)]
+        out_rows = [_fig6_row(name, per[name], per[name].get("model", "as run"))]
+        if name in paper and paper[name] != per[name]:
+            out_rows.append(_fig6_row(name, paper[name], paper[name].get("model", "paper")))
+        return out_rows
+
+    def figures(name, fig8: bool):
+        blocks = [("img", f"fig6/{name}_flights.png",
+                   f"{name}: every trial's flight over the path and the obstacles" +
+                   (", one panel per field model." if both else ", top view and 3D.")),
+                  ("img", f"fig6/{name}_field.png",
+                   f"{name}: the field with the known contact points of the trial that learnt "
+                   "most, the clearance model's barrier and pass distance drawn around them, "
+                   "one panel per field model." if both else
+                   f"{name}: the field with trial 0's known contact points.")]
+        if (out / f"fig6/{name}_clearance.png").is_file():
+            blocks.append(("img", f"fig6/{name}_clearance.png",
+                           f"{name}: the closest approach of the vehicle's centre to each known "
+                           "point after it became known, both field models, against the shell "
+                           "radius and the clearance model's clearance and pass distance."))
+        if fig8 and (out / f"fig6/{name}_passes.png").is_file():
+            blocks.append(("img", f"fig6/{name}_passes.png",
+                           f"{name}: a few trials' passes at the cube, coloured by lap "
+                           "(triangle: inside the ellipse, circle: outside)."))
+        return blocks
+
+    def paper_why(names) -> list:
+        short = [n for n in names if n in paper and paper[n] != per[n]
+                 and paper[n]["success_rate"] < 1.0]
+        if not short:
+            return []
+        return [("p", "With the paper's field (`field.model = \"paper\"`, Eqs. 12-18 as "
+                      "printed; " + ", ".join(f"{n} success {_pct(paper[n]['success_rate'])}"
+                                               for n in short) + "): " + WHY_FIG6)]
+
+    doc: list = []
+    fig6 = [n for n in per if n != "fig8-prototype"]
+    model = per[fig6[0]].get("model") if fig6 else None
+    doc += [("h2", "Figure 6: path recovery in clutter and from a concave trap"),
+            ("p", "Success: no vertex touched the ground, the trial ran to its end and "
+                  "completed the path (all laps of the ellipse, the end of the line). "
+                  "Recollision-free: no collision with an obstacle whose contact point the "
+                  "field already knew. " +
+                  ("Each scenario is flown twice with the same seed and trials: with the "
+                   f"scenario's field model (`{model or 'clearance'}`, the default) and with "
+                   "the paper's (`paper`, Eqs. 12-18 as printed). " if both else "") +
+                  "Paper: " + "; ".join(f"{n}: {FIG6_PAPER.get(n, '')}" for n in fig6) +
+                  ". Issue 5's target: 100 % success in both, recollision-free in at least "
+                  "95 % of ellipse trials."),
+            ("table", header, [r for n in fig6 for r in rows(n)])]
+    short = [n for n in fig6 if per[n]["success_rate"] < 1.0]
+    if short and not both:
+        doc.append(("p", "Where we differ, and why: " + WHY_FIG6))
+    elif short:
+        doc.append(("p", "Where we differ: with the scenario's field model " +
+                         ", ".join(f"{n} succeeded in {_pct(per[n]['success_rate'])} of the "
+                                   "trials" for n in short) +
+                         "; the figures below show their flights (red: those that ended "
+                         "early) and the clearance they kept."))
+    doc += paper_why(fig6)
+    for n in fig6:
+        doc += figures(n, False)
+    overview.append(["Figure 6", "; ".join(f"{n} success {_pct(per[n]['success_rate'])}"
+                                           for n in fig6),
+                     "differs" if short else "matches"])
+    if "fig8-prototype" in per:
+        n = "fig8-prototype"
+        s = per[n]
+        doc += [("h2", "Figure 8: the prototype's path, blocked by a cube"),
+                ("p", "An ellipse blocked by a 60 cm cube, only the two front sensors, 4 ms "
+                      "latency. Paper: " + FIG6_PAPER[n] + "."),
+                ("table", header, rows(n))]
+        if s["success_rate"] < 1.0 or s["recollision_free_rate"] < 1.0:
+            doc.append(("p", "Where we differ, and why: the field is Figure 6's (see there); "
+                             f"{_pct(1 - s['recollision_free_rate'])} of the trials touched "
+                             "the cube again after it was known, "
+                             f"{_pct(1 - s['no_ground_contact_rate'])} touched the ground."))
+        pattern = [(m.get("model", "as run"), m) for m in [s] + ([paper[n]] if n in paper
+                                                                 and paper[n] != s else [])
+                   if m.get("pass_pattern")]
+        if pattern:
+            doc += [("p", "The side of each pass at the cube (the sign of the vehicle's radial "
+                          "offset from the ellipse at the cube's polar angle; lap k: the k-th "
+                          "time it gets there). Paper: " + FIG8_PATTERN + "."),
+                    ("table", ["field model", "lap", "trials passing", "inside", "outside"],
+                     [[m, str(r["lap"]), f"{r['passes']} of {ms['trials']}",
+                       _pct(r["inside_rate"]), _pct(r["outside_rate"])]
+                      for m, ms in pattern for r in ms["pass_pattern"]])]
+        doc += figures(n, True)
+        overview.append(["Figure 8", f"success {_pct(s['success_rate'])}, recollision-free "
+                         f"{_pct(s['recollision_free_rate'])}",
+                         "matches" if s["success_rate"] == 1.0 else "differs"])
+    return doc
+
+
+
 def build_report(results: dict, meta: dict, out: Path) -> list:
     """The report as a list of blocks (see :func:`render_markdown`)."""
     doc: list = [("h1", "tactile-recovery: the paper's experiments, reproduced"),
@@ -163,55 +280,7 @@ def build_report(results: dict, meta: dict, out: Path) -> list:
     # Figures 6 and 8
     s6 = results.get("fig6")
     if s6:
-        per = s6["scenarios"]
-        header = ["scenario", "trials", "success", "no ground contact", "path completed",
-                  "recollision-free", "collisions per lap"]
-
-        def row(name, s):
-            per_lap = ", ".join("n/a" if c is None else f"{c:.2f}"
-                                for c in s["mean_collisions_per_lap"])
-            return [name, str(s["trials"]), _pct(s["success_rate"]),
-                    _pct(s["no_ground_contact_rate"]), _pct(s["path_completed_rate"]),
-                    _pct(s["recollision_free_rate"]), per_lap]
-
-        fig6 = [n for n in per if n != "fig8-prototype"]
-        doc += [("h2", "Figure 6: path recovery in clutter and from a concave trap"),
-                ("p", "Success: no vertex touched the ground, the trial ran to its end and "
-                      "completed the path (all laps of the ellipse, the end of the line). "
-                      "Recollision-free: no collision with an obstacle whose contact point the "
-                      "field already knew. Paper: " + "; ".join(
-                          f"{n}: {FIG6_PAPER.get(n, '')}" for n in fig6) + ". Issue 5's "
-                      "target: 100 % success in both, recollision-free in at least 95 % of "
-                      "ellipse trials."),
-                ("table", header, [row(n, per[n]) for n in fig6])]
-        short = [n for n in fig6 if per[n]["success_rate"] < 1.0]
-        if short:
-            doc.append(("p", "Where we differ, and why: " + WHY_FIG6))
-        for n in fig6:
-            doc += [("img", f"fig6/{n}_flights.png", f"{n}: every trial's flight over the path "
-                     "and the obstacles, top view and 3D."),
-                    ("img", f"fig6/{n}_field.png", f"{n}: the field with trial 0's known "
-                     "contact points.")]
-        overview.append(["Figure 6", "; ".join(f"{n} success {_pct(per[n]['success_rate'])}"
-                                               for n in fig6),
-                         "differs" if short else "matches"])
-        if "fig8-prototype" in per:
-            s = per["fig8-prototype"]
-            doc += [("h2", "Figure 8: the prototype's path, blocked by a cube"),
-                    ("p", "An ellipse blocked by a 60 cm cube, only the two front sensors, 4 ms "
-                          "latency. Paper: " + FIG6_PAPER["fig8-prototype"] + "."),
-                    ("table", header, [row("fig8-prototype", s)])]
-            if s["success_rate"] < 1.0 or s["recollision_free_rate"] < 1.0:
-                doc.append(("p", "Where we differ, and why: the field is Figure 6's (see there); "
-                                 f"{_pct(1 - s['recollision_free_rate'])} of the trials touched "
-                                 "the cube again after it was known, "
-                                 f"{_pct(1 - s['no_ground_contact_rate'])} touched the ground."))
-            doc += [("img", "fig6/fig8-prototype_flights.png", "Every trial's flight."),
-                    ("img", "fig6/fig8-prototype_field.png", "The field with trial 0's known "
-                     "contact points.")]
-            overview.append(["Figure 8", f"success {_pct(s['success_rate'])}, recollision-free "
-                             f"{_pct(s['recollision_free_rate'])}",
-                             "matches" if s["success_rate"] == 1.0 else "differs"])
+        doc += _fig6_blocks(s6, out, overview)
     doc[2:2] = [("h2", "Overview"), ("table", ["experiment", "ours", "vs the paper"], overview)]
     # metadata
     m = meta
