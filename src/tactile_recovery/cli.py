@@ -133,8 +133,10 @@ paper's outcome.
   fig7    campaigns/prototype-fig7.toml (two front sensors, 4 ms latency, 2.3-3.7 m/s)
           -> the same files named fig7.*, example-<speed>/log.npz (one flight per
           speed), fig7_flights.png and recovery.gif
-  fig6    scenarios fig6-ellipse, fig6-concave and fig8-prototype -> DIR/trials.parquet,
-          fig6.md, <scenario>_flights.png, <scenario>_field.png, <scenario>/log.npz,
+  fig6    scenarios fig6-ellipse, fig6-concave and fig8-prototype, each with the
+          default field model and the paper's -> DIR/trials.parquet, fig6.md,
+          <scenario>_flights.png, <scenario>_field.png, <scenario>_clearance.png,
+          fig8-prototype_passes.png, <scenario>/log.npz, <scenario>/paper/log.npz,
           summary.json
 
 Campaigns resume: rerun the same command after an interruption.""",

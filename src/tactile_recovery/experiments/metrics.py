@@ -166,9 +166,13 @@ def _obstacle_touched(log, b: int, row: int, vertices: np.ndarray, packed) -> in
 def path_progress(log, b: int) -> tuple[np.ndarray, np.ndarray]:
     """Per row of trial ``b``: its true position's progress along the path -- laps
     (closed, unwrapped, counted from the start) or tau (open) -- and distance to the path."""
-    from ..planning.field import nearest
+    from ..planning.field import TRACK_WINDOW, track_taus
 
-    taus, dist = nearest(log.path[b], log.position[:, b], samples=64, newton_steps=4)
+    # the nearest point tracked from row to row (within TRACK_WINDOW of tau), so a path
+    # that crosses itself does not count a jump to the other branch as progress
+    pts = np.ascontiguousarray(log.position[:, b])
+    taus, dist = np.empty(len(pts)), np.empty(len(pts))
+    track_taus(np.ascontiguousarray(log.path[b]), pts, TRACK_WINDOW, 16, 4, taus, dist)
     if log.path[b][1] != 0.0:  # closed: unwrap
         step = np.diff(taus)
         step -= np.round(step)

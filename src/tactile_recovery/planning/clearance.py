@@ -17,7 +17,8 @@ of the points the shell has touched, from touch alone -- rebuilt from the vehicl
    wall learnt by touch is a surface and its points' pushes never cancel.
 3. **A committed way past**: a new cluster is passed beside, on the side of the path
    (away from the point's offset; a point on the path: the outside of the curve, on a
-   straight path the left); a cluster touched again -- the way beside did not clear it --
+   straight path the left) unless that is the inside of a curve the bypass would make too
+   tight to fly at ``v_GF`` within half the turn limit (then the outside); a cluster touched again -- the way beside did not clear it --
    is passed over (the paper escapes its cup by climbing). The rule runs when a point is
    learnt, never while flying: passes are consistent, nothing dithers.
 4. **The bypass**: the path is shifted along each cluster's way past by the least amount
@@ -166,14 +167,21 @@ def learn_point(path, known, meta, n, location, fp):
         if ln == 0.0:  # a vertical path: world x across it
             l0, l1, l2, ln = _unit(1.0 - t0 * t0, -t0 * t1, -t0 * t2)
         side = (c[0] - h[0]) * l0 + (c[1] - h[1]) * l1 + (c[2] - h[2]) * l2
+        # the curve's inside along l (+1 left, -1 right, 0 straight) and its radius
+        hn2 = d1[0] * d1[0] + d1[1] * d1[1] + d1[2] * d1[2]
+        bend = (d2[0] * l0 + d2[1] * l1 + d2[2] * l2) / hn2 if hn2 > 0.0 else 0.0
         if abs(side) < 1e-3:  # on the path: the outside of its curve, else the left
-            side = d2[0] * l0 + d2[1] * l1 + d2[2] * l2
-            if abs(side) < 1e-9:
-                side = -1.0
+            side = bend if abs(bend) > 1e-9 else -1.0
         sgn = -1.0 if side > 0.0 else 1.0
+        if bend * sgn > 0.0:  # beside on the inside of the curve: flyable at v_GF?
+            ex = np.array((sgn * l0, sgn * l1, sgn * l2))
+            d_in = _point_delta(path, c, m.tau, ex, fp.clearance + fp.extent, h, d1, d2)
+            radius = 1.0 / abs(bend) - d_in  # the bypass's radius there
+            if radius <= 0.0 or fp.speed * fp.speed / radius > 0.5 * fp.max_accel:
+                sgn = -sgn  # no: the outside
+            path_eval(path, m.tau, h, d1, d2)
         e0, e1, e2 = sgn * l0, sgn * l1, sgn * l2
     over = joined
-    accel = fp.max_accel
     for k in range(n + 1):
         if meta[k].cluster != root:
             continue
@@ -182,10 +190,38 @@ def learn_point(path, known, meta, n, location, fp):
         mk.escape[1] = e1
         mk.escape[2] = e2
         mk.over = over
-        delta = _point_delta(path, known[k], mk.tau, mk.escape, pass_distance, h, d1, d2)
-        mk.delta = delta
-        mk.ramp = math.pi * fp.speed * math.sqrt(delta / accel)
+        mk.delta = _point_delta(path, known[k], mk.tau, mk.escape, pass_distance, h, d1, d2)
+    _fit_ramps(path, meta, n + 1, pass_distance, fp, h, d1, d2)
     return n + 1
+
+
+@njit(cache=True, error_model="numpy")
+def _fit_ramps(path, meta, n, pass_distance, fp, h, d1, d2):
+    """Each point's ramp: ``pi v_GF sqrt(delta / max_accel)`` (half the turn limit), but
+    where a point of another cluster with the opposite way past follows along the path
+    beyond both plateaus, at most half the gap between them (the two shifts would otherwise
+    cancel; the reference then turns harder, within its full limit)."""
+    closed = path[1] != 0.0
+    for j in range(n):
+        mj = meta[j]
+        ramp = math.pi * fp.speed * math.sqrt(mj.delta / fp.max_accel)
+        path_eval(path, mj.tau, h, d1, d2)
+        hn = math.sqrt(d1[0] * d1[0] + d1[1] * d1[1] + d1[2] * d1[2])
+        for k in range(n):
+            mk = meta[k]
+            if mk.cluster == mj.cluster or mk.delta <= 0.0:
+                continue
+            ee = (mj.escape[0] * mk.escape[0] + mj.escape[1] * mk.escape[1]
+                  + mj.escape[2] * mk.escape[2])
+            if ee >= 0.0:
+                continue
+            dtau = abs(mj.tau - mk.tau)
+            if closed:
+                dtau = min(dtau, 1.0 - dtau)
+            gap = dtau * hn - 2.0 * pass_distance
+            if gap > 0.0:
+                ramp = min(ramp, 0.5 * gap)
+        mj.ramp = ramp
 
 
 @njit(cache=True, error_model="numpy")
@@ -344,7 +380,9 @@ def barrier_filter(p, v, known, n_known, radius, gamma):
         if qn == 0.0 or b < 0.0:
             continue
         vn = n0 * v[0] + n1 * v[1] + n2 * v[2]
-        if vn < -gamma * b:
+        # (a projection's rounding, ~1e-17, is not a violation: on the surface, b = 0, it
+        # would stop a velocity that slides along it)
+        if vn < -gamma * b - 1e-12 * (1.0 + abs(vn)):
             s = min(s, gamma * b / (-vn))
     for i in range(3):
         v[i] *= s

@@ -87,7 +87,8 @@ class FieldParams:
     integrator: str = param("heun", "", "the reference's integrator (euler: Eq. 16 as "
                             "printed)", kind="choice", choices=INTEGRATORS)
     stop_distance: float = param(1.0, "m", "an open path's reference slows down linearly "
-                                 "over this much of the path's end", lo=0, hi=1e4, lo_open=True)
+                                 "over this much of the path's end (clearance: at least "
+                                 "v_GF^2 / max_accel)", lo=0, hi=1e4, lo_open=True)
     ramp_accel: float = param(4.0, "m/s^2", "the reference's speed ramp after take-off and "
                               "after each reflex (1e9: no ramp)", lo=0, hi=1e9, lo_open=True)
     tie_fraction: float = param(0.1, "", "a contact point straight ahead: the push-up blends "
@@ -136,9 +137,12 @@ class FieldParams:
     def record(self, vehicle=None, controller=None) -> np.record:
         """What the field's kernels read (the clearance lengths from :meth:`lengths`)."""
         ln = self.lengths(vehicle, controller)
+        stop = self.stop_distance
+        if self.model == "clearance":  # slowing down over it takes speed^2 / stop <= max_accel
+            stop = max(stop, self.speed ** 2 / self.max_accel)
         return record(model=MODELS.index(self.model), kp=self.kp, kv=self.kv, kc=self.kc,
                       speed=self.speed, samples=self.samples, newton_steps=self.newton_steps,
-                      heun=self.integrator == "heun", stop_distance=self.stop_distance,
+                      heun=self.integrator == "heun", stop_distance=stop,
                       ramp_accel=self.ramp_accel, tie_fraction=self.tie_fraction,
                       max_accel=self.max_accel, tangent_floor=self.tangent_floor,
                       repulsion_offset=self.repulsion_offset, unit_tangent=self.tangent == "unit",
@@ -157,19 +161,9 @@ def _dist2(path, tau, x, h, d1, d2):
 
 
 @njit(cache=True, error_model="numpy")
-def nearest_tau(path, x, n_samples, n_newton, h, d1, d2):
-    """``tau_min`` of Eq. 12 for the point ``x``: brute force over ``n_samples`` then
-    ``n_newton`` steps of Eq. 13 (``h, d1, d2`` are scratch 3-vectors, left at tau_min)."""
-    closed = path[1] != 0.0
-    span = n_samples if closed else n_samples - 1  # closed: tau = 1 is tau = 0
-    best, best_tau = np.inf, 0.0
-    for i in range(n_samples):
-        tau = i / span
-        e = _dist2(path, tau, x, h, d1, d2)
-        if e < best:
-            best, best_tau = e, tau
-    tau = best_tau
-    step_max = 1.0 / span  # never leave the sample's neighbourhood
+def _newton_tau(path, x, tau, best, step_max, n_newton, h, d1, d2):
+    """``n_newton`` steps of Eq. 13 from ``tau`` (squared distance ``best``), each at most
+    ``step_max``; ``h, d1, d2`` left at the returned tau."""
     for _ in range(n_newton):
         path_eval(path, tau, h, d1, d2)
         g = 0.0
@@ -201,6 +195,55 @@ def nearest_tau(path, x, n_samples, n_newton, h, d1, d2):
         tau = new
     path_eval(path, tau, h, d1, d2)
     return tau
+
+
+@njit(cache=True, error_model="numpy")
+def nearest_tau(path, x, n_samples, n_newton, h, d1, d2):
+    """``tau_min`` of Eq. 12 for the point ``x``: brute force over ``n_samples`` then
+    ``n_newton`` steps of Eq. 13 (``h, d1, d2`` are scratch 3-vectors, left at tau_min)."""
+    closed = path[1] != 0.0
+    span = n_samples if closed else n_samples - 1  # closed: tau = 1 is tau = 0
+    best, best_tau = np.inf, 0.0
+    for i in range(n_samples):
+        tau = i / span
+        e = _dist2(path, tau, x, h, d1, d2)
+        if e < best:
+            best, best_tau = e, tau
+    # never leave the sample's neighbourhood
+    return _newton_tau(path, x, best_tau, best, 1.0 / span, n_newton, h, d1, d2)
+
+
+@njit(cache=True, error_model="numpy")
+def nearest_tau_near(path, x, tau0, half, n_samples, n_newton, h, d1, d2):
+    """The nearest point to ``x`` within ``half`` (in tau) of ``tau0``: the nearest point
+    *tracked* along the path, so a path that comes back near itself (a crossing, a hairpin)
+    does not make it jump to the other branch. Brute force over ``n_samples`` in the
+    window, then Newton (within one sample spacing)."""
+    spacing = 2.0 * half / (n_samples - 1)
+    best, best_tau = np.inf, tau0
+    for i in range(n_samples):
+        tau = wrap_tau(path, tau0 - half + i * spacing)
+        e = _dist2(path, tau, x, h, d1, d2)
+        if e < best:
+            best, best_tau = e, tau
+    return _newton_tau(path, x, best_tau, best, spacing, n_newton, h, d1, d2)
+
+
+@njit(cache=True, error_model="numpy")
+def track_taus(path, points, half, n_samples, n_newton, taus, dists):
+    """:func:`nearest_tau_near` along a trajectory ``points (N, 3)``: the first point's
+    nearest point globally, each next one's within ``half`` of the previous."""
+    h = np.empty(3)
+    d1 = np.empty(3)
+    d2 = np.empty(3)
+    for n in range(points.shape[0]):
+        if n == 0:
+            taus[n] = nearest_tau(path, points[n], 4 * n_samples, n_newton, h, d1, d2)
+        else:
+            taus[n] = nearest_tau_near(path, points[n], taus[n - 1], half, n_samples,
+                                       n_newton, h, d1, d2)
+        dists[n] = np.sqrt((h[0] - points[n, 0]) ** 2 + (h[1] - points[n, 1]) ** 2
+                           + (h[2] - points[n, 2]) ** 2)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -286,14 +329,23 @@ def field_eval(path, x, known, n_known, fp, out):
     return tau
 
 
+#: The clearance model tracks the nearest point within this much tau of the last one.
+TRACK_WINDOW = 0.05
+
+
 @njit(cache=True, error_model="numpy")
-def clearance_eval(path, x, known, meta, n_known, fp, out):
+def clearance_eval(path, x, tau0, known, meta, n_known, fp, out):
     """The clearance field ``g(x)`` (``v_GF`` along :func:`clearance_direction`, slowing at
-    an open path's end) into ``out``; returns ``tau_min``."""
+    an open path's end) into ``out``; returns ``tau_min``: the nearest point tracked from
+    ``tau0`` (:func:`nearest_tau_near`), or found over the whole path when ``tau0 < 0``."""
     h = np.empty(3)
     d1 = np.empty(3)
     d2 = np.empty(3)
-    tau = nearest_tau(path, x, fp.samples, fp.newton_steps, h, d1, d2)
+    if tau0 < 0.0:
+        tau = nearest_tau(path, x, fp.samples, fp.newton_steps, h, d1, d2)
+    else:
+        tau = nearest_tau_near(path, x, tau0, TRACK_WINDOW, fp.samples, fp.newton_steps,
+                               h, d1, d2)
     d = clearance_direction(path, x, tau, h, d1, known, meta, n_known, fp, out)
     scale = field_speed(path, tau, d1, d, fp)
     for i in range(3):
@@ -302,10 +354,10 @@ def clearance_eval(path, x, known, meta, n_known, fp, out):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _model_eval(path, x, known, meta, n_known, fp, out):
+def _model_eval(path, x, tau0, known, meta, n_known, fp, out):
     if fp.model == MODEL_PAPER:
         return field_eval(path, x, known, n_known, fp, out)
-    return clearance_eval(path, x, known, meta, n_known, fp, out)
+    return clearance_eval(path, x, tau0, known, meta, n_known, fp, out)
 
 
 @njit(cache=True, error_model="numpy")
@@ -317,15 +369,16 @@ def reference_step(path, known, meta, n_known, fp, dt, p_des, v_des, yaw, speed_
     velocity, its magnitude capped at ``speed_cap`` (the ramp after a start; returned raised
     by ``ramp_accel dt``); ``a_ff`` the change of ``v_des`` over the step (clipped);
     ``yaw[0]`` turns along ``v_des`` when it has a horizontal component. The clearance
-    model then passes ``v_des`` through the barrier (:func:`barrier_filter`) before ``p_des
+    model tracks the nearest point from ``yaw[1]`` (the last step's; negative: search the
+    whole path, as after a restart) and then passes ``v_des`` through the barrier (:func:`barrier_filter`) before ``p_des
     += dt v_des``. Returns the new speed cap and writes ``tau_min`` of the old ``p_des``
     into ``yaw[1]``.
     """
-    tau = _model_eval(path, p_des, known, meta, n_known, fp, g1)
+    tau = _model_eval(path, p_des, yaw[1], known, meta, n_known, fp, g1)
     if fp.heun:
         for i in range(3):
             xm[i] = p_des[i] + dt * g1[i]
-        _model_eval(path, xm, known, meta, n_known, fp, g2)
+        _model_eval(path, xm, tau, known, meta, n_known, fp, g2)
         for i in range(3):
             g1[i] = 0.5 * (g1[i] + g2[i])
     gn = np.sqrt(g1[0] ** 2 + g1[1] ** 2 + g1[2] ** 2)
@@ -348,7 +401,8 @@ def reference_step(path, known, meta, n_known, fp, dt, p_des, v_des, yaw, speed_
         # the barrier: never into a known point's clearance ball (docs/field.md, theorem)
         for i in range(3):
             xm[i] = v_des[i]
-        if barrier_filter(p_des, v_des, known, n_known, fp.clearance, fp.gamma) > 0.0:
+        gamma = min(fp.gamma, 1.0 / dt)  # the theorem needs gamma dt <= 1
+        if barrier_filter(p_des, v_des, known, n_known, fp.clearance, gamma) > 0.0:
             for i in range(3):  # the feed-forward stays within the turn limit
                 a_ff[i] += (v_des[i] - xm[i]) / dt
             an = np.sqrt(a_ff[0] ** 2 + a_ff[1] ** 2 + a_ff[2] ** 2)
@@ -380,7 +434,7 @@ def field_many(path, points, known, meta, n_known, fp, out, taus):
     """Batch of the field over ``points (N, 3)`` (for plots and tests)."""
     g = np.empty(3)
     for n in range(points.shape[0]):
-        taus[n] = _model_eval(path, points[n], known, meta, n_known, fp, g)
+        taus[n] = _model_eval(path, points[n], -1.0, known, meta, n_known, fp, g)
         out[n] = g
 
 
@@ -453,7 +507,7 @@ class FieldReference:
         self.p_des = np.zeros(3)
         self.v_des = np.zeros(3)
         self.a_ff = np.zeros(3)
-        self._yaw = np.zeros(2)
+        self._yaw = np.array([0.0, -1.0])
         self._cap = 0.0
         self._s = np.zeros((3, 3))
 
@@ -463,7 +517,7 @@ class FieldReference:
 
     @property
     def tau(self) -> float:
-        """``tau_min`` of the reference before the last step."""
+        """``tau_min`` of the reference before the last step (-1 before the first step)."""
         return float(self._yaw[1])
 
     def reset(self, position, yaw: float | None = None) -> None:
@@ -472,6 +526,7 @@ class FieldReference:
         self.v_des[:] = 0.0
         self.a_ff[:] = 0.0
         self._cap = 0.0
+        self._yaw[1] = -1.0  # the nearest point searched over the whole path first
         if yaw is not None:
             self._yaw[0] = yaw
 

@@ -141,6 +141,8 @@ def init_trial(b, pr, veh, route, tr):
     st = tr.loop[b]
     x = tr.x[b]
     st.yaw_tau[0] = route.ref[b, 6]
+    if route.on_path:
+        st.yaw_tau[1] = -1.0  # the first step searches the whole path for the nearest point
     R = np.empty((3, 3))
     quat_to_rotmat(x[6:10], R)
     imu_read(x, R, veh.rec[0].mass, np.zeros(3), pr.sensors[0], tr.rng[b], tr.gyro[b],
@@ -310,6 +312,7 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
                     st.p_des[i] = pc[i]
                     st.v_des[i] = 0.0
                 st.speed_cap = 0.0
+                st.yaw_tau[1] = -1.0  # the restart searches the whole path
 
         # 4. reference: the held recovery point, the path's vector field (Eqs. 16-18) or
         # the line ref = [p0, velocity, yaw]
