@@ -42,6 +42,7 @@ import math
 import numpy as np
 from numba import njit
 
+from .nearest import nearest_tau
 from .paths import path_eval
 
 #: What the clearance field keeps per known point: the point's ``tau`` on the path, its
@@ -120,19 +121,8 @@ def learn_point(path, known, meta, n, location, fp):
     for i in range(3):
         known[n, i] = location[i]
     c = known[n]
-    # tau of the point: generous brute force, then Newton (nearest_tau's rule)
-    closed = path[1] != 0.0
-    span = LEARN_SAMPLES if closed else LEARN_SAMPLES - 1
-    best, tau = np.inf, 0.0
-    for k in range(LEARN_SAMPLES):
-        tk = k / span
-        path_eval(path, tk, h, d1, d2)
-        e = (h[0] - c[0]) ** 2 + (h[1] - c[1]) ** 2 + (h[2] - c[2]) ** 2
-        if e < best:
-            best, tau = e, tk
-    from_nearest = _refine_tau(path, c, tau, 1.0 / span, h, d1, d2)
     m = meta[n]
-    m.tau = from_nearest
+    m.tau = nearest_tau(path, c, LEARN_SAMPLES, 6, h, d1, d2)  # once per point: generous
     # the cluster: every earlier point closer than two pass distances, with its cluster
     pass_distance = fp.clearance + fp.extent
     merge = 2.0 * pass_distance
@@ -167,7 +157,7 @@ def learn_point(path, known, meta, n, location, fp):
         if ln == 0.0:  # a vertical path: world x across it
             l0, l1, l2, ln = _unit(1.0 - t0 * t0, -t0 * t1, -t0 * t2)
         side = (c[0] - h[0]) * l0 + (c[1] - h[1]) * l1 + (c[2] - h[2]) * l2
-        # the curve's inside along l (+1 left, -1 right, 0 straight) and its radius
+        # the path's signed curvature toward l (> 0: the curve bends left)
         hn2 = d1[0] * d1[0] + d1[1] * d1[1] + d1[2] * d1[2]
         bend = (d2[0] * l0 + d2[1] * l1 + d2[2] * l2) / hn2 if hn2 > 0.0 else 0.0
         if abs(side) < 1e-3:  # on the path: the outside of its curve, else the left
@@ -190,70 +180,10 @@ def learn_point(path, known, meta, n, location, fp):
         mk.escape[1] = e1
         mk.escape[2] = e2
         mk.over = over
-        mk.delta = _point_delta(path, known[k], mk.tau, mk.escape, pass_distance, h, d1, d2)
-    _fit_ramps(path, meta, n + 1, pass_distance, fp, h, d1, d2)
+        delta = _point_delta(path, known[k], mk.tau, mk.escape, pass_distance, h, d1, d2)
+        mk.delta = delta
+        mk.ramp = math.pi * fp.speed * math.sqrt(delta / fp.max_accel)
     return n + 1
-
-
-@njit(cache=True, error_model="numpy")
-def _fit_ramps(path, meta, n, pass_distance, fp, h, d1, d2):
-    """Each point's ramp: ``pi v_GF sqrt(delta / max_accel)`` (half the turn limit), but
-    where a point of another cluster with the opposite way past follows along the path
-    beyond both plateaus, at most half the gap between them (the two shifts would otherwise
-    cancel; the reference then turns harder, within its full limit)."""
-    closed = path[1] != 0.0
-    for j in range(n):
-        mj = meta[j]
-        ramp = math.pi * fp.speed * math.sqrt(mj.delta / fp.max_accel)
-        path_eval(path, mj.tau, h, d1, d2)
-        hn = math.sqrt(d1[0] * d1[0] + d1[1] * d1[1] + d1[2] * d1[2])
-        for k in range(n):
-            mk = meta[k]
-            if mk.cluster == mj.cluster or mk.delta <= 0.0:
-                continue
-            ee = (mj.escape[0] * mk.escape[0] + mj.escape[1] * mk.escape[1]
-                  + mj.escape[2] * mk.escape[2])
-            if ee >= 0.0:
-                continue
-            dtau = abs(mj.tau - mk.tau)
-            if closed:
-                dtau = min(dtau, 1.0 - dtau)
-            gap = dtau * hn - 2.0 * pass_distance
-            if gap > 0.0:
-                ramp = min(ramp, 0.5 * gap)
-        mj.ramp = ramp
-
-
-@njit(cache=True, error_model="numpy")
-def _refine_tau(path, x, tau, step_max, h, d1, d2):
-    """Newton on ``|h(tau) - x|^2`` from ``tau`` (at most ``step_max`` per step, a few steps)."""
-    best = np.inf
-    path_eval(path, tau, h, d1, d2)
-    best = (h[0] - x[0]) ** 2 + (h[1] - x[1]) ** 2 + (h[2] - x[2]) ** 2
-    for _ in range(6):
-        g = 0.0
-        den = 0.0
-        for i in range(3):
-            r = h[i] - x[i]
-            g += r * d1[i]
-            den += d1[i] * d1[i] + r * d2[i]
-        if den <= 0.0:
-            den = d1[0] * d1[0] + d1[1] * d1[1] + d1[2] * d1[2]
-        if den <= 0.0:
-            break
-        step = min(max(-g / den, -step_max), step_max)
-        new = tau + step
-        if path[1] != 0.0:
-            new = new - math.floor(new)
-        else:
-            new = min(max(new, 0.0), 1.0)
-        path_eval(path, new, h, d1, d2)
-        e = (h[0] - x[0]) ** 2 + (h[1] - x[1]) ** 2 + (h[2] - x[2]) ** 2
-        if e >= best:
-            break
-        best, tau = e, new
-    path_eval(path, tau, h, d1, d2)
-    return tau
 
 
 @njit(cache=True, error_model="numpy", inline="always")
