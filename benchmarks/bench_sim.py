@@ -157,7 +157,6 @@ def main() -> None:
     filter_ns = {}
     print("truth: the controller flies on the true state; filter: on the collision-aware")
     print("filter's estimate; +reflex: and the tactile reflex (the paper's method); tactile,")
-    print("mocap and IMU simulated in all three")
     print("mocap and IMU simulated in all; +field: the same on a path flown as the vector")
     print("field (the reflex resumes it; each contact joins the field): the clearance model,")
     print("and the paper's (Eqs. 12-18)")

@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from .bundled import scenario_path
-from .metrics import alive_rows, json_safe, path_records
+from .metrics import alive_rows, finite_mean, json_safe, path_records
 from .scenario import load_scenario
 
 SCENARIOS = ("fig6-ellipse", "fig6-concave", "fig8-prototype")
@@ -56,11 +56,6 @@ PAPER = {
 #: The paper's Figure 8: after the hit the prototype goes round the cube on the inside of
 #: the ellipse, on the next pass it keeps outside.
 PAPER_PATTERN = "inside of the ellipse after the hit, outside on the next pass"
-
-
-def _mean(values) -> float:
-    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], dtype=float)
-    return float(v.mean()) if v.size else math.nan
 
 
 def _write_parquet(rows: list[dict], path: Path) -> None:
@@ -127,12 +122,12 @@ def run_scenario(name_or_path, out: Path, trials: int | None = None, model: str 
         "trials": n,
         "no_ground_contact_rate": float(np.mean([r["success_paper"] for r in recs])),
         "path_completed_rate": float(np.mean([r["path_completed"] for r in recs])),
-        "mean_collisions": _mean([r["collisions"] for r in recs]),
-        "mean_collisions_per_lap": [_mean([r[f"collisions_lap{i + 1}"] for r in recs])
+        "mean_collisions": finite_mean([r["collisions"] for r in recs]),
+        "mean_collisions_per_lap": [finite_mean([r[f"collisions_lap{i + 1}"] for r in recs])
                                     for i in range(laps)],
-        "mean_collisions_known": _mean([r["collisions_known"] for r in recs]),
-        "mean_time_to_complete": _mean([r["time_to_complete"] for r in recs]),
-        "mean_rms_deviation_after_last_collision": _mean(
+        "mean_collisions_known": finite_mean([r["collisions_known"] for r in recs]),
+        "mean_time_to_complete": finite_mean([r["time_to_complete"] for r in recs]),
+        "mean_rms_deviation_after_last_collision": finite_mean(
             [r["rms_deviation_after_last_collision"] for r in recs]),
         "laps": laps,
         "seed": sc.seed,
@@ -333,7 +328,7 @@ def pattern_table(pattern: list[dict], laps: int) -> list[dict]:
                      if n else math.nan,
                      "outside_rate": float(np.mean([p["side"] == "outside" for p in ps]))
                      if n else math.nan,
-                     "mean_offset": _mean([p["offset"] for p in ps]),
+                     "mean_offset": finite_mean([p["offset"] for p in ps]),
                      "above_rate": float(np.mean([p["above"] for p in ps])) if n else math.nan})
     return rows
 

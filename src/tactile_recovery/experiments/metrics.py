@@ -266,7 +266,7 @@ PATH_TRIAL_KEYS = ("trial", "success", "success_paper", "path_completed", "laps_
                    "rms_deviation_after_last_collision", "max_deviation")
 
 
-def _mean(values) -> float:
+def finite_mean(values) -> float:
     """Mean of the finite values (``None`` and NaN left out); NaN if there are none."""
     v = np.asarray([x for x in values if x is not None and np.isfinite(x)], dtype=float)
     return float(v.mean()) if v.size else math.nan
@@ -281,15 +281,15 @@ def path_batch_summary(log, scenario, records: list[dict] | None = None) -> dict
     lap_keys = [f"collisions_lap{i + 1}" for i in range(laps)]
     summary = {
         "laps": laps,
-        "success_rate": _mean([r["success"] for r in recs]),
-        "no_ground_contact_rate": _mean([r["success_paper"] for r in recs]),
-        "path_completed_rate": _mean([r["path_completed"] for r in recs]),
-        "recollision_free_rate": _mean([r["recollision_free"] for r in recs]),
-        "mean_collisions": _mean([r["collisions"] for r in recs]),
-        "mean_collisions_per_lap": [_mean([r[k] for r in recs]) for k in lap_keys],
-        "mean_collisions_known": _mean([r["collisions_known"] for r in recs]),
-        "mean_time_to_complete": _mean([r["time_to_complete"] for r in recs]),
-        "mean_rms_deviation_after_last_collision": _mean(
+        "success_rate": finite_mean([r["success"] for r in recs]),
+        "no_ground_contact_rate": finite_mean([r["success_paper"] for r in recs]),
+        "path_completed_rate": finite_mean([r["path_completed"] for r in recs]),
+        "recollision_free_rate": finite_mean([r["recollision_free"] for r in recs]),
+        "mean_collisions": finite_mean([r["collisions"] for r in recs]),
+        "mean_collisions_per_lap": [finite_mean([r[k] for r in recs]) for k in lap_keys],
+        "mean_collisions_known": finite_mean([r["collisions_known"] for r in recs]),
+        "mean_time_to_complete": finite_mean([r["time_to_complete"] for r in recs]),
+        "mean_rms_deviation_after_last_collision": finite_mean(
             [r["rms_deviation_after_last_collision"] for r in recs]),
         "trials": [{k: r[k] for k in (*PATH_TRIAL_KEYS, *lap_keys)} for r in recs],
     }
