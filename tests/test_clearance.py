@@ -666,3 +666,37 @@ def test_opposite_ways_past_that_follow_closely_are_both_kept(speed):
     assert side[0] < 0.0 < side[1]  # right of the first, left of the second
     # the reference lags its bypass a little where it turns hardest (within 5 %)
     assert min(closest) >= 0.95 * pas, (closest, pas)
+
+
+@pytest.mark.parametrize("tau_per_row", [0.01, 0.06, 0.1, 0.15])
+def test_path_progress_tracks_the_vehicle_at_any_log_rate(tau_per_row):
+    """The path metrics track the nearest point from row to row; a low log rate (the
+    vehicle far along between rows) must not lose it: two laps 0.3 m outside an ellipse
+    count as two laps."""
+    from types import SimpleNamespace
+
+    from tactile_recovery.experiments.metrics import path_progress
+
+    ellipse = Ellipse(center=(0.0, 0.0, 1.5), semi_axes=(6.0, 4.0))
+    taus = np.arange(0.0, 2.0 + 1e-9, tau_per_row) % 1.0
+    hh = np.array([[6.3 * math.cos(2 * math.pi * t), 4.3 * math.sin(2 * math.pi * t), 1.5]
+                   for t in taus])
+    log = SimpleNamespace(path=ellipse.pack()[None], position=hh[:, None, :])
+    laps, dist = path_progress(log, 0)
+    assert laps[-1] == pytest.approx(np.round(2.0 / tau_per_row) * tau_per_row, abs=0.02)
+    assert dist.max() < 0.31
+
+
+def test_min_height_zero_is_eq_11_as_printed_and_positive_floors_the_point():
+    from tactile_recovery.control.reflex import recovery_point
+
+    for min_height, want in ((0.0, 0.3 - 1.0), (0.5, 0.3)):
+        p_rec = np.zeros(3)
+        # straight up from 0.3 m at 1 m/s: Eq. 11 puts p_rec 1 m lower, 0.7 m underground
+        assert recovery_point(np.array([0.0, 0.0, 0.3]), 1.0, np.array([0.0, 0.0, 1.0]),
+                              1.0, False, min_height, p_rec)
+        assert p_rec[2] == pytest.approx(want)
+    p_rec = np.zeros(3)  # above the floor: untouched
+    recovery_point(np.array([0.0, 0.0, 2.0]), 1.0, np.array([0.0, 0.0, 1.0]), 1.0, False,
+                   0.5, p_rec)
+    assert p_rec[2] == pytest.approx(1.0)

@@ -158,7 +158,8 @@ def recovery_point(p, speed, n_c, alpha_gain, level, min_height, p_rec):
         n_c[2] = 0.0
     for i in range(3):
         p_rec[i] = p[i] - alpha * n_c[i]
-    p_rec[2] = max(p_rec[2], min(p[2], min_height))
+    if min_height > 0.0:  # (0: Eq. 11 as printed, a point below any height allowed)
+        p_rec[2] = max(p_rec[2], min(p[2], min_height))
     return True
 
 

@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from .bundled import scenario_path
-from .metrics import alive_rows, finite_mean, json_safe, path_records
+from .metrics import alive_rows, finite_mean, json_safe, path_batch_summary, path_records
 from .scenario import load_scenario
 
 SCENARIOS = ("fig6-ellipse", "fig6-concave", "fig8-prototype")
@@ -117,19 +117,8 @@ def run_scenario(name_or_path, out: Path, trials: int | None = None, model: str 
     laps = int(sc.reference.get("laps", 1))
     summary = {
         "model": sc.field_params.model,
-        "success_rate": float(np.mean([r["success"] for r in recs])),
-        "recollision_free_rate": float(np.mean([r["recollision_free"] for r in recs])),
         "trials": n,
-        "no_ground_contact_rate": float(np.mean([r["success_paper"] for r in recs])),
-        "path_completed_rate": float(np.mean([r["path_completed"] for r in recs])),
-        "mean_collisions": finite_mean([r["collisions"] for r in recs]),
-        "mean_collisions_per_lap": [finite_mean([r[f"collisions_lap{i + 1}"] for r in recs])
-                                    for i in range(laps)],
-        "mean_collisions_known": finite_mean([r["collisions_known"] for r in recs]),
-        "mean_time_to_complete": finite_mean([r["time_to_complete"] for r in recs]),
-        "mean_rms_deviation_after_last_collision": finite_mean(
-            [r["rms_deviation_after_last_collision"] for r in recs]),
-        "laps": laps,
+        **path_batch_summary(log, sc, recs, per_trial=False),  # the rates, as run's
         "seed": sc.seed,
         "clearance_kept": clearance_summary(closest_approaches(log), sc),
         "pass_pattern": (pattern_table(pass_pattern(log, sc.path), laps)

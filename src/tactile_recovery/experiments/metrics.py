@@ -168,11 +168,20 @@ def path_progress(log, b: int) -> tuple[np.ndarray, np.ndarray]:
     (closed, unwrapped, counted from the start) or tau (open) -- and distance to the path."""
     from ..planning.field import TRACK_WINDOW, track_taus
 
-    # the nearest point tracked from row to row (within TRACK_WINDOW of tau), so a path
-    # that crosses itself does not count a jump to the other branch as progress
+    from ..planning.paths import eval_many
+
+    # the nearest point tracked from row to row, so a path that crosses itself does not
+    # count a jump to the other branch as progress: within TRACK_WINDOW of tau, or three
+    # times the farthest the vehicle moved in one row (a low log rate), in tau
+    path = np.ascontiguousarray(log.path[b])
     pts = np.ascontiguousarray(log.position[:, b])
+    hh = np.empty((256, 3, 3))
+    eval_many(path, np.linspace(0.0, 1.0, 256), hh)
+    length = float(np.linalg.norm(np.diff(hh[:, 0], axis=0), axis=1).sum())
+    row_step = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).max()) if len(pts) > 1 else 0.0
+    half = min(0.5, max(TRACK_WINDOW, 3.0 * row_step / max(length, 1e-9)))
     taus, dist = np.empty(len(pts)), np.empty(len(pts))
-    track_taus(np.ascontiguousarray(log.path[b]), pts, TRACK_WINDOW, 16, 4, taus, dist)
+    track_taus(path, pts, half, max(16, int(np.ceil(320 * half))), 4, taus, dist)
     if log.path[b][1] != 0.0:  # closed: unwrap
         step = np.diff(taus)
         step -= np.round(step)
@@ -272,9 +281,11 @@ def finite_mean(values) -> float:
     return float(v.mean()) if v.size else math.nan
 
 
-def path_batch_summary(log, scenario, records: list[dict] | None = None) -> dict:
-    """A path scenario's batch scored like Figure 6 (for ``run``'s summary.json): the rates
-    and means over trials, and per trial the path metrics of :func:`path_records`
+def path_batch_summary(log, scenario, records: list[dict] | None = None,
+                       per_trial: bool = True) -> dict:
+    """A path scenario's batch scored like Figure 6 (``run``'s summary.json and each of
+    ``reproduce fig6``'s scenarios): the rates and means over trials and, with
+    ``per_trial``, under ``"trials"`` the path metrics of :func:`path_records` per trial
     (``records``, if already computed). Non-finite values are ``None`` (strict JSON)."""
     laps = int(scenario.reference.get("laps", 1))
     recs = path_records(log, scenario) if records is None else records
@@ -291,8 +302,9 @@ def path_batch_summary(log, scenario, records: list[dict] | None = None) -> dict
         "mean_time_to_complete": finite_mean([r["time_to_complete"] for r in recs]),
         "mean_rms_deviation_after_last_collision": finite_mean(
             [r["rms_deviation_after_last_collision"] for r in recs]),
-        "trials": [{k: r[k] for k in (*PATH_TRIAL_KEYS, *lap_keys)} for r in recs],
     }
+    if per_trial:
+        summary["trials"] = [{k: r[k] for k in (*PATH_TRIAL_KEYS, *lap_keys)} for r in recs]
     return json_safe(summary)
 
 

@@ -312,7 +312,8 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
                     st.p_des[i] = pc[i]
                     st.v_des[i] = 0.0
                 st.speed_cap = 0.0
-                st.yaw_tau[1] = -1.0  # the restart searches the whole path
+                if rp.resume:  # the restart searches the whole path for the nearest point
+                    st.yaw_tau[1] = -1.0
 
         # 4. reference: the held recovery point, the path's vector field (Eqs. 16-18) or
         # the line ref = [p0, velocity, yaw]
