@@ -282,9 +282,10 @@ def reference_step(path, known, meta, n_known, fp, dt, p_des, v_des, yaw, speed_
     by ``ramp_accel dt``); ``a_ff`` the change of ``v_des`` over the step (clipped);
     ``yaw[0]`` turns along ``v_des`` when it has a horizontal component. The clearance
     model tracks the nearest point from ``yaw[1]`` (the last step's; negative: search the
-    whole path, as after a restart) and then passes ``v_des`` through the barrier (:func:`barrier_filter`) before ``p_des
-    += dt v_des``. Returns the new speed cap and writes ``tau_min`` of the old ``p_des``
-    into ``yaw[1]``.
+    whole path, as after a restart) and then passes ``v_des`` through the barrier
+    (:func:`~tactile_recovery.planning.clearance.barrier_filter`) before ``p_des += dt
+    v_des``. Returns the new speed cap and writes ``tau_min`` of the old ``p_des`` into
+    ``yaw[1]``.
     """
     tau = _model_eval(path, p_des, yaw[1], known, meta, n_known, fp, g1)
     if fp.heun:
@@ -370,13 +371,13 @@ def nearest(path, points, samples: int = 10, newton_steps: int = 3):
     return taus, dists
 
 
-def _known(known, max_rows: int = 0):
-    """``(K, 3)`` float rows of ``known`` (at least ``max_rows``, at least one) and their
-    count; a one-line error when they are not finite."""
+def _known(known):
+    """``(K, 3)`` float rows of ``known`` (at least one row) and their count; a one-line
+    error when they are not finite."""
     pts = np.zeros((0, 3)) if known is None else np.asarray(known, dtype=float).reshape(-1, 3)
     if not np.isfinite(pts).all():
         raise ValueError("known points must be finite")
-    arr = np.zeros((max(len(pts), max_rows, 1), 3))
+    arr = np.zeros((max(len(pts), 1), 3))
     arr[: len(pts)] = pts
     return arr, len(pts)
 
