@@ -168,16 +168,14 @@ def path_progress(log, b: int) -> tuple[np.ndarray, np.ndarray]:
     (closed, unwrapped, counted from the start) or tau (open) -- and distance to the path."""
     from ..planning.field import TRACK_WINDOW, track_taus
 
-    from ..planning.paths import eval_many
+    from ..planning.paths import packed_length
 
     # the nearest point tracked from row to row, so a path that crosses itself does not
     # count a jump to the other branch as progress: within TRACK_WINDOW of tau, or three
     # times the farthest the vehicle moved in one row (a low log rate), in tau
     path = np.ascontiguousarray(log.path[b])
     pts = np.ascontiguousarray(log.position[:, b])
-    hh = np.empty((256, 3, 3))
-    eval_many(path, np.linspace(0.0, 1.0, 256), hh)
-    length = float(np.linalg.norm(np.diff(hh[:, 0], axis=0), axis=1).sum())
+    length = packed_length(path, 256)
     row_step = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).max()) if len(pts) > 1 else 0.0
     half = min(0.5, max(TRACK_WINDOW, 3.0 * row_step / max(length, 1e-9)))
     taus, dist = np.empty(len(pts)), np.empty(len(pts))

@@ -92,6 +92,19 @@ def eval_many(path, taus, out):
         out[n, 2] = d2
 
 
+def sample_points(packed, n: int) -> np.ndarray:
+    """``n`` points ``h(tau)`` (n, 3) at ``tau`` evenly spaced over [0, 1] of a packed path."""
+    out = np.empty((n, 3, 3))
+    eval_many(np.ascontiguousarray(packed, dtype=float), np.linspace(0.0, 1.0, n), out)
+    return out[:, 0]
+
+
+def packed_length(packed, n: int = 2001) -> float:
+    """A packed path's length: the polyline through ``n`` of its points."""
+    pts = sample_points(packed, n)
+    return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+
+
 class Path:
     """Base class: a packed array, open or closed, and vectorised evaluation."""
 
@@ -109,15 +122,14 @@ class Path:
 
     def points(self, n: int = 400) -> np.ndarray:
         """``n`` points along the path (for plots)."""
-        return self.evaluate(np.linspace(0.0, 1.0, n))[0]
+        return sample_points(self.pack(), n)
 
     def max_speed(self, n: int = 2001) -> float:
         """``h'_max``, the largest ``|h'(tau)|`` (Eq. 26), from a dense sampling."""
         return float(np.linalg.norm(self.evaluate(np.linspace(0.0, 1.0, n))[1], axis=1).max())
 
     def length(self, n: int = 2001) -> float:
-        pts = self.points(n)
-        return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+        return packed_length(self.pack(), n)
 
 
 def _vec3(v, what: str) -> np.ndarray:

@@ -231,11 +231,9 @@ class _TrialData:
             self.strings = np.zeros((0, 2), dtype=np.int64)
         self.path = None
         if log.path.shape[1] > 0:
-            from ..planning.paths import eval_many
+            from ..planning.paths import sample_points
 
-            pts = np.empty((800, 3, 3))
-            eval_many(np.asarray(log.path[b], dtype=float), np.linspace(0.0, 1.0, 800), pts)
-            self.path = pts[:, 0]
+            self.path = sample_points(log.path[b], 800)
         self.known, self.known_since = self._known_points(log, b)
         self.packed = log.packed_world()
         self.b_world = b if self.packed.n_trials > 1 else 0

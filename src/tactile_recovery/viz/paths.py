@@ -25,11 +25,9 @@ def _plt():
 
 
 def _path_points(packed_path, n: int = 600) -> np.ndarray:
-    from ..planning.paths import eval_many
+    from ..planning.paths import sample_points
 
-    out = np.empty((n, 3, 3))
-    eval_many(np.asarray(packed_path, dtype=float), np.linspace(0.0, 1.0, n), out)
-    return out[:, 0]
+    return sample_points(packed_path, n)
 
 
 def _trial_world(packed, trial: int):
