@@ -127,22 +127,17 @@ def learn_point(path, known, meta, n, location, fp):
     pass_distance = fp.clearance + fp.extent
     merge = 2.0 * pass_distance
     root = n
-    joined = False
+    merging = np.zeros(n + 1, dtype=np.bool_)  # the clusters the new point joins
     for j in range(n):
         dd = math.sqrt((known[j, 0] - c[0]) ** 2 + (known[j, 1] - c[1]) ** 2
                        + (known[j, 2] - c[2]) ** 2)
         if dd < merge:
-            joined = True
+            merging[meta[j].cluster] = True
             root = min(root, meta[j].cluster)
-    if joined:
-        for j in range(n):
-            dd = math.sqrt((known[j, 0] - c[0]) ** 2 + (known[j, 1] - c[1]) ** 2
-                           + (known[j, 2] - c[2]) ** 2)
-            if dd < merge:
-                old = meta[j].cluster
-                for k in range(n):
-                    if meta[k].cluster == old:
-                        meta[k].cluster = root
+    joined = root < n
+    for k in range(n):
+        if merging[meta[k].cluster]:
+            meta[k].cluster = root
     m.cluster = root
     # the way past: a new cluster beside, on the side of the path; one touched again, over
     path_eval(path, m.tau, h, d1, d2)
