@@ -328,7 +328,8 @@ def cmd_run(args) -> int:
     if args.plot:
         from .viz.plots import plot_log
 
-        paths = plot_log(log, out, trial=args.plot_trial, field_params=sc.field_params)
+        paths = plot_log(log, out, trial=args.plot_trial, field_params=sc.field_params,
+                         vehicle=sc.vehicle, controller=sc.controller)
         print(f"plots: {', '.join(p.name for p in paths)}")
     print(f"wrote {out / 'log.npz'} and {out / 'summary.json'}")
     return 0

@@ -126,9 +126,11 @@ def plot_flights(log, out, title: str = "") -> None:
 
 
 def plot_field(log, out, params, trial: int = 0, title: str = "", n: int = 28, *,
-               reference: bool = False, triggers: bool = False) -> None:
-    """Quiver plot of the field (Eq. 15) at the path's height with trial ``trial``'s known
-    contact points at the end of its flight.
+               reference: bool = False, triggers: bool = False, vehicle=None,
+               controller=None) -> None:
+    """Quiver plot of the field at the path's height with trial ``trial``'s known contact
+    points at the end of its flight (the clearance model's lengths from ``vehicle`` and
+    ``controller``, default the library's).
 
     ``reference``: also draw the position reference the controller was given;
     ``triggers``: also mark where the reflexes were triggered (and their back-off points).
@@ -143,7 +145,7 @@ def plot_field(log, out, params, trial: int = 0, title: str = "", n: int = 28, *
     pts = np.stack([X.ravel(), Y.ravel(), np.full(X.size, z)], axis=1)
     k = int(log.n_known[trial])
     known = log.known_points[trial, :k]
-    g = field(log.path[trial], pts, known, params)
+    g = field(log.path[trial], pts, known, params, vehicle, controller)
     fig, ax = plt.subplots(figsize=(7.5, 6))
     _obstacle_contours(ax, log, trial, z, ext)
     ax.quiver(pts[:, 0], pts[:, 1], g[:, 0], g[:, 1], np.hypot(g[:, 0], g[:, 1]), cmap="viridis",

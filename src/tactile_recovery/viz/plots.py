@@ -314,7 +314,8 @@ def has_path(log) -> bool:
     return log.path.ndim == 2 and log.path.shape[1] > 0
 
 
-def plot_log(log, out_dir, trial: int = 0, field_params=None) -> list[Path]:
+def plot_log(log, out_dir, trial: int = 0, field_params=None, vehicle=None,
+             controller=None) -> list[Path]:
     """Write the single-run plots to ``out_dir``; returns their paths, in this order:
 
     ``position``, ``velocity``, ``attitude``, ``body_rates``, ``motor_thrusts`` (up to 20
@@ -322,7 +323,8 @@ def plot_log(log, out_dir, trial: int = 0, field_params=None) -> list[Path]:
     raster), ``estimate`` (its estimate against the truth), ``estimate_error`` (the error with
     the filter's +-2 sigma band) and, for path scenarios only, ``path_field`` (the top view with
     the field, the flight, the reference and the known points; ``field_params`` the scenario's
-    :class:`~tactile_recovery.planning.field.FieldParams`, default gains if None). Every time
+    :class:`~tactile_recovery.planning.field.FieldParams`, default gains if None; ``vehicle``
+    and ``controller`` size the clearance model's lengths, default the library's). Every time
     series marks trial ``trial``'s contact events, reflex triggers, reflex-active spans and an
     early end.
     """
@@ -358,6 +360,7 @@ def plot_log(log, out_dir, trial: int = 0, field_params=None) -> list[Path]:
 
         p = out / "path_field.png"
         plot_field(log, p, field_params if field_params is not None else FieldParams(), trial,
-                   f"trial {trial} ({log.status_names[trial]})", reference=True, triggers=True)
+                   f"trial {trial} ({log.status_names[trial]})", reference=True, triggers=True,
+                   vehicle=vehicle, controller=controller)
         paths.append(p)
     return paths
