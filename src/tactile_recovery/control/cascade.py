@@ -69,15 +69,19 @@ class ControllerParams:
                                       "yaw spin (default: the motor time constant + dt/2; 0: "
                                       "off)", lo=0, hi=1, optional=True)
 
-    def record(self, default_lead: float = 0.0) -> np.record:
-        """What :func:`cascade_control` reads (``default_lead`` when ``torque_lead`` is
-        None); the tilt limit in radians."""
+    def record(self, default_lead: float = 0.0, vehicle=None) -> np.record:
+        """What :func:`cascade_control` and :func:`recovery_control` read (``default_lead``
+        when ``torque_lead`` is None); the tilt limit in radians; from ``vehicle`` (default
+        the prototype) its motor lag."""
+        from ..vehicle.params import VehicleParams
+
+        veh = vehicle or VehicleParams()
         lead = default_lead if self.torque_lead is None else self.torque_lead
         return record(kind=CONTROLLERS.index(self.type), position_wn=self.position_wn, position_zeta=self.position_zeta,
                       attitude_tau=self.attitude_tau, yaw_tau=self.yaw_tau,
                       rate_tau=np.array(self.rate_tau), max_tilt=math.radians(self.max_tilt_deg),
                       max_rate=self.max_rate, min_vertical_accel=self.min_vertical_accel,
-                      torque_lead=float(lead))
+                      torque_lead=float(lead), motor_lag=float(veh.motor_time_constant))
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -140,6 +144,49 @@ def clip_collective(T, fmin, fmax):
     return min(max(T, T_lo), T_hi)
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def position_accel(p, v, p_ref, v_ref, a_ff, cpar, acc_cmd):
+    """1. The position loop: ``acc_cmd = wn^2 (p_ref - p) + 2 zeta wn (v_ref - v) + a_ff``."""
+    wn, zeta = cpar.position_wn, cpar.position_zeta
+    for i in range(3):
+        acc_cmd[i] = wn * wn * (p_ref[i] - p[i]) + 2.0 * zeta * wn * (v_ref[i] - v[i]) + a_ff[i]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def tilt_error(R, z0, z1, z2):
+    """3. Reduced attitude: the rotation ``(angle, axis0, axis1)`` (rad; unit axis in body
+    xy) that turns body z onto the unit direction ``z`` (world) the short way."""
+    b0 = R[0, 0] * z0 + R[1, 0] * z1 + R[2, 0] * z2
+    b1 = R[0, 1] * z0 + R[1, 1] * z1 + R[2, 1] * z2
+    b2 = R[0, 2] * z0 + R[1, 2] * z1 + R[2, 2] * z2
+    sin_a = math.sqrt(b0 * b0 + b1 * b1)  # |e3 x b|, with e3 x b = (-b1, b0, 0)
+    angle = math.atan2(sin_a, b2)
+    if sin_a > 1e-9:
+        return angle, -b1 / sin_a, b0 / sin_a
+    return angle, 1.0, 0.0  # aligned (angle 0) or exactly inverted: roll about x
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def tilt_rates(angle, ax0, ax1, att_tau, max_rate):
+    """3. The body rates ``(r0, r1)`` that turn the body by ``angle`` about ``axis`` with time
+    constant ``att_tau``, at most ``max_rate``."""
+    r0 = angle * ax0 / att_tau
+    r1 = angle * ax1 / att_tau
+    rn = math.sqrt(r0 * r0 + r1 * r1)
+    if rn > max_rate:
+        r0 *= max_rate / rn
+        r1 *= max_rate / rn
+    return r0, r1
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def yaw_rate(R, yaw_ref, cpar):
+    """3. The yaw rate toward ``yaw_ref`` with time constant ``yaw_tau``, within ``max_rate``."""
+    yaw = math.atan2(R[1, 0], R[0, 0])
+    r2 = _wrap_pi(yaw_ref - yaw) / cpar.yaw_tau
+    return min(max(r2, -cpar.max_rate), cpar.max_rate)
+
+
 @njit(cache=True, error_model="numpy")
 def cascade_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inertia, alloc_inv,
                     fmin, fmax, acc_cmd, rate_cmd, f_cmd):
@@ -149,12 +196,9 @@ def cascade_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inertia
     collective thrust (before mixing).
     """
     g = GRAVITY
-    wn, zeta = cpar.position_wn, cpar.position_zeta
-    att_tau, yaw_tau = cpar.attitude_tau, cpar.yaw_tau
-    max_tilt, max_rate, min_vert = cpar.max_tilt, cpar.max_rate, cpar.min_vertical_accel
+    max_tilt, min_vert = cpar.max_tilt, cpar.min_vertical_accel
     # 1. position loop
-    for i in range(3):
-        acc_cmd[i] = wn * wn * (p_ref[i] - p[i]) + 2.0 * zeta * wn * (v_ref[i] - v[i]) + a_ff[i]
+    position_accel(p, v, p_ref, v_ref, a_ff, cpar, acc_cmd)
     # 2. thrust direction with tilt limit
     t0, t1, t2 = acc_cmd[0], acc_cmd[1], acc_cmd[2] + g
     t2 = max(t2, min_vert)
@@ -168,26 +212,64 @@ def cascade_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inertia
     T = mass * (t0 * R[0, 2] + t1 * R[1, 2] + t2 * R[2, 2])
     T = clip_collective(T, fmin, fmax)
     # 3. reduced attitude: rotate body z (e3) onto the desired direction, in the body frame
-    b0 = R[0, 0] * z0 + R[1, 0] * z1 + R[2, 0] * z2
-    b1 = R[0, 1] * z0 + R[1, 1] * z1 + R[2, 1] * z2
-    b2 = R[0, 2] * z0 + R[1, 2] * z1 + R[2, 2] * z2
-    sin_a = math.sqrt(b0 * b0 + b1 * b1)  # |e3 x b|, with e3 x b = (-b1, b0, 0)
-    angle = math.atan2(sin_a, b2)
-    if sin_a > 1e-9:
-        ax0, ax1 = -b1 / sin_a, b0 / sin_a
-    else:
-        ax0, ax1 = 1.0, 0.0  # aligned (angle 0) or exactly inverted: roll about x
-    r0 = angle * ax0 / att_tau
-    r1 = angle * ax1 / att_tau
-    rn = math.sqrt(r0 * r0 + r1 * r1)
-    if rn > max_rate:
-        r0 *= max_rate / rn
-        r1 *= max_rate / rn
-    yaw = math.atan2(R[1, 0], R[0, 0])
-    r2 = _wrap_pi(yaw_ref - yaw) / yaw_tau
-    r2 = min(max(r2, -max_rate), max_rate)
+    angle, ax0, ax1 = tilt_error(R, z0, z1, z2)
+    r0, r1 = tilt_rates(angle, ax0, ax1, cpar.attitude_tau, cpar.max_rate)
+    r2 = yaw_rate(R, yaw_ref, cpar)
     rate_cmd[0], rate_cmd[1], rate_cmd[2] = r0, r1, r2
     # 4. rate loop, 5. mixer
+    tx, ty, tz = rate_torque(w, r0, r1, r2, cpar, inertia)
+    mix(T, tx, ty, tz, alloc_inv, fmin, fmax, f_cmd)
+    return T
+
+
+@njit(cache=True, error_model="numpy")
+def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inertia, alloc_inv,
+                     fmin, fmax, floor, acc_cmd, rate_cmd, f_cmd):
+    """The recovery controller (``reflex.recovery = "upright"``): the cascade with three
+    changes for a vehicle an impact has tumbled, each from the vehicle's own limits.
+
+    * Ground first: falling at ``v_z < 0`` with the centre ``h = p_z - floor`` above the
+      floor (the ground plus the shell radius), the vertical acceleration is at least the
+      deceleration that stops it there, ``v_z^2 / (2 (h + v_z t_lag))``, ``t_lag`` the
+      motors' and the attitude loop's lag.
+    * Vertical before horizontal: the thrust vector keeps its vertical part and gives the
+      horizontal part only what the motors' collective range has left (and the tilt limit).
+    * Upright first: while the body is tilted beyond half the tilt limit the thrust vector
+      is vertical (turning toward a horizontal demand the body is far from is what tips a
+      tumbling vehicle over), and the yaw rate is sent to zero (a shell's heading does not
+      matter; a spin is what couples the axes).
+
+    The rate loop and the mixer are the cascade's. Writes ``acc_cmd`` (the acceleration the
+    thrust vector asks for), ``rate_cmd``, ``f_cmd``; returns the collective thrust.
+    """
+    g = GRAVITY
+    position_accel(p, v, p_ref, v_ref, a_ff, cpar, acc_cmd)
+    vz = v[2]
+    if vz < 0.0:  # the deceleration that stops the fall above the floor
+        h = p[2] - floor + vz * (cpar.motor_lag + cpar.attitude_tau)
+        acc_cmd[2] = max(acc_cmd[2], vz * vz / (2.0 * max(h, 1e-3)))
+    a_top = 0.0
+    for i in range(fmax.shape[0]):
+        a_top += fmax[i]
+    a_top /= mass  # the largest specific thrust
+    t2 = min(max(acc_cmd[2] + g, cpar.min_vertical_accel), a_top)
+    t0, t1 = acc_cmd[0], acc_cmd[1]
+    hor = math.sqrt(t0 * t0 + t1 * t1)
+    hmax = min(t2 * math.tan(cpar.max_tilt), math.sqrt(max(a_top * a_top - t2 * t2, 0.0)))
+    upright = R[2, 2] >= math.cos(0.5 * cpar.max_tilt)
+    if not upright:  # upright first
+        hmax = 0.0
+    if hor > hmax:
+        t0 *= hmax / hor
+        t1 *= hmax / hor
+    acc_cmd[0], acc_cmd[1], acc_cmd[2] = t0, t1, t2 - g
+    tn = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+    z0, z1, z2 = t0 / tn, t1 / tn, t2 / tn
+    T = clip_collective(mass * (t0 * R[0, 2] + t1 * R[1, 2] + t2 * R[2, 2]), fmin, fmax)
+    angle, ax0, ax1 = tilt_error(R, z0, z1, z2)
+    r0, r1 = tilt_rates(angle, ax0, ax1, cpar.attitude_tau, cpar.max_rate)
+    r2 = yaw_rate(R, yaw_ref, cpar) if upright else 0.0
+    rate_cmd[0], rate_cmd[1], rate_cmd[2] = r0, r1, r2
     tx, ty, tz = rate_torque(w, r0, r1, r2, cpar, inertia)
     mix(T, tx, ty, tz, alloc_inv, fmin, fmax, f_cmd)
     return T

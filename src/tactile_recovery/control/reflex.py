@@ -35,6 +35,9 @@ from numba import njit
 from ..parameters import block, param, record
 
 TRIGGERS = ("none", "tactile", "accelerometer")
+#: What flies the reflex: the recovery controller with a level retreat (docs/envelope.md),
+#: or Eq. 11 and the cascade as printed.
+RECOVERIES = ("upright", "paper")
 AFTER = ("hold", "resume")
 #: preset -> (estimator.collision_jump, reflex.trigger)
 PRESETS = {
@@ -85,6 +88,10 @@ class ReflexParams:
                               "vehicle at the trigger, if it was lower): a banked body's "
                               "upper rod can put Eq. 11's point in the ground; 0 = as printed",
                               lo=0, hi=1e4)
+    recovery: str = param("upright", "", "what flies the reflex: \"upright\", the recovery "
+                          "controller (ground first, vertical before horizontal, upright the "
+                          "quicker way; implies level_retreat), or \"paper\": Eq. 11 and the "
+                          "cascade as printed", kind="choice", choices=RECOVERIES)
 
     def record(self, dt: float) -> np.record:
         """What the reflex stage reads at control step ``dt``: the trigger's index in
@@ -95,8 +102,9 @@ class ReflexParams:
             cos_settle_tilt=math.cos(math.radians(self.settle_tilt_deg)),
             settle_steps=max(1, int(round(self.settle_time / dt))),
             timeout_steps=max(1, int(round(self.timeout / dt))),
-            resume=self.after == "resume", level_retreat=self.level_retreat,
-            min_height=self.min_height)
+            resume=self.after == "resume",
+            level_retreat=self.level_retreat or self.recovery == "upright",
+            min_height=self.min_height, recovery=RECOVERIES.index(self.recovery))
 
 
 #: A reflex's state: running, holding ``p_rec`` afterwards, steps settled in a row and in

@@ -103,6 +103,10 @@ def campaign_records(log, scenario) -> list[dict]:
     """
     if scenario.reference.get("type") == "path":
         return path_records(log, scenario)
+    if scenario.reference.get("type") == "turn":  # the impact envelope's trials
+        from .envelope import envelope_records
+
+        return envelope_records(log, scenario)
     return [_flatten(rec) for rec in trial_summaries(log, scenario.vehicle.vertices)]
 
 

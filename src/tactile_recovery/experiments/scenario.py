@@ -17,7 +17,10 @@ The format, every key optional unless marked (README "Scenario format" lists the
                  velocity_jitter, yaw_jitter_deg
     [reference]  type = "hover" (position, yaw_deg) or "line" (start, velocity, speed, yaw_deg)
                  (speed: the velocity's direction at this magnitude) or "path" (laps,
-                 max_known: the path of [path] flown as the vector field of [field])
+                 max_known: the path of [path] flown as the vector field of [field]) or
+                 "turn" (target, heading_deg, speed, bank_deg, lead_time, lead_deg, yaw_deg:
+                 a level coordinated turn through target; the trial starts on it, see
+                 :func:`turn_start`)
     [path]       type = "line" (start, end) | "ellipse" (center, semi_axes, yaw_deg) |
                  "spline" (waypoints, closed) | "polynomial" (coefficients) |
                  "lissajous" (center, amplitude, frequency, phase)
@@ -45,9 +48,9 @@ from ..estimation.kf import EstimatorParams
 from ..planning.field import FieldParams
 from ..planning.paths import PATH_TYPES
 from ..sensing.sensors import SensorParams
-from ..math3d import quat_from_euler
+from ..math3d import GRAVITY, quat_from_euler, rotmat
 from ..simulation.simulator import Batch, SimLog, SimOptions, hover_state, simulate
-from ..vehicle.dynamics import OMEGA, POS, QUAT
+from ..vehicle.dynamics import OMEGA, POS, QUAT, VEL
 from ..vehicle.params import VehicleParams, vehicle_preset
 from ..world.obstacles import Box, Compound, Cylinder, HalfSpace, Sphere, World, rotation_zyx
 
@@ -69,6 +72,64 @@ BLOCKS = {"sim": SimOptions, "vehicle": VehicleParams, "contact": ContactParams,
           "reflex": ReflexParams, "field": FieldParams}
 #: keys of a block's table that are not fields of its block
 EXTRA_KEYS = {"sim": ("actuated",), "vehicle": ("preset",), "estimator": ("enabled",)}
+
+
+#: [reference] of type "turn": a level coordinated turn at constant speed whose bank the
+#: controller itself commands, meeting ``target`` at ``heading_deg``.
+TURN_SPEC = {
+    "type": lambda v, w: v,
+    "target": lambda v, w: V.vector(v, w),
+    "heading_deg": lambda v, w: V.number(v, w, -360, 360),
+    "speed": lambda v, w: V.number(v, w, 0, 100, lo_open=True),
+    "bank_deg": lambda v, w: V.number(v, w, -80, 80),
+    "lead_time": lambda v, w: V.number(v, w, 0, 60, lo_open=True),
+    "lead_deg": lambda v, w: V.number(v, w, 0, 180, lo_open=True),
+    "yaw_deg": lambda v, w: V.number(v, w, -360, 360),
+}
+#: [initial] keys a turn sets itself (its jitters still apply)
+TURN_SETS = ("position", "velocity", "speed", "attitude_rpy_deg", "omega")
+
+
+def turn_start(target, heading, speed, bank, lead_time=0.5, lead_angle=math.pi / 2,
+               yaw=0.0, mass=None):
+    """Where a level coordinated turn starts: ``(reference row (8,), initial state (17,))``.
+
+    The turn (rate ``w = g tan(bank) / speed``, left for a positive bank) passes ``target``
+    at ``heading`` (rad, the direction of travel) after ``lead_time``, or after turning by
+    ``lead_angle`` if that comes first (so a tight turn comes from outside, not around, what
+    it meets). The vehicle starts on it in the turn's steady state: velocity tangent, body z
+    along the thrust direction ``a_c + g e3`` (``a_c = w e3 x v``, the bank), yaw ``yaw``
+    (rad) from the heading and held relative to it, body rates ``w R^T e3``, motors at the
+    thrust the turn needs (``mass`` given) -- the state a controller flying it settles in,
+    so its bank at ``target`` is its own.
+    """
+    from ..simulation.loop import turn_reference
+
+    w = GRAVITY * math.tan(bank) / speed
+    t0 = lead_time if w == 0.0 else min(lead_time, lead_angle / abs(w))
+    vt = speed * np.array([math.cos(heading), math.sin(heading), 0.0])
+    row = np.array([*target, *vt, heading + yaw, w])
+    p, v, a = np.empty(3), np.empty(3), np.zeros(3)
+    if w == 0.0:
+        p[:] = np.asarray(target, dtype=float) - vt * t0
+        v[:] = vt
+    else:
+        turn_reference(row, -t0, p, v, a)
+    yaw0 = heading + yaw - w * t0
+    row[0:3], row[3:6], row[6] = p, v, yaw0
+    # the bank: body z along a + g e3, seen in the yawed frame (z-y-x Euler angles)
+    c, sn = math.cos(yaw0), math.sin(yaw0)
+    ax, ay = c * a[0] + sn * a[1], -sn * a[0] + c * a[1]
+    roll = math.atan2(-ay, math.hypot(ax, GRAVITY))
+    pitch = math.atan2(ax, GRAVITY)
+    x = np.zeros(17)
+    x[POS], x[VEL] = p, v
+    x[QUAT] = quat_from_euler(roll, pitch, yaw0)
+    R = rotmat(x[QUAT])
+    x[OMEGA] = R.T @ np.array([0.0, 0.0, w])
+    if mass is not None:
+        x[13:17] = mass * math.hypot(math.hypot(a[0], a[1]), GRAVITY) / 4
+    return row, x
 
 
 def _read_fields(table: dict, where: str, spec: dict) -> dict:
@@ -218,7 +279,8 @@ class Scenario:
 
     def build(self, trials: int | None = None, first: int = 0):
         """Per-trial ``(initial_state (B, 17), reference (B, 7), worlds)`` for trials
-        ``first .. first + B - 1``."""
+        ``first .. first + B - 1`` (a turn's reference rows have its rate as an 8th
+        column)."""
         B = self.trials if trials is None else trials
         ini = self.initial
         pos0 = np.array(ini.get("position", [0.0, 0.0, 1.0]))
@@ -229,8 +291,9 @@ class Scenario:
         vj = np.array(ini.get("velocity_jitter", [0.0, 0.0, 0.0]))
         yj = math.radians(ini.get("yaw_jitter_deg", 0.0))
         ref = self.reference
+        turn = ref["type"] == "turn"
         x0 = np.empty((B, 17))
-        refs = np.empty((B, 7))
+        refs = np.empty((B, 8 if turn else 7))
         worlds = []
         for b in range(B):
             rng = self.trial_rng(first + b)
@@ -239,20 +302,30 @@ class Scenario:
             dv = rng.uniform(-1, 1, 3) * vj
             dyaw = rng.uniform(-1, 1) * yj
             offsets = [rng.uniform(-1, 1, 3) * np.asarray(j) for _, j in self.obstacles]
-            x = hover_state(self.vehicle, pos0 + dp, velocity=vel0 + dv)
-            x[QUAT] = quat_from_euler(rpy[0], rpy[1], rpy[2] + dyaw)
-            x[OMEGA] = omega0
-            x0[b] = x
-            if ref["type"] in ("hover", "path"):
-                p_ref = np.array(ref.get("position", pos0 if ref["type"] == "hover" else x[POS]))
-                v_ref = np.zeros(3)
+            if turn:  # starts on the turn: the position jitter moves it, the yaw one the body
+                refs[b], x = turn_start(
+                    np.asarray(ref["target"]) + dp, math.radians(ref["heading_deg"]),
+                    ref["speed"], math.radians(ref["bank_deg"]), ref["lead_time"],
+                    math.radians(ref["lead_deg"]), math.radians(ref["yaw_deg"]) + dyaw,
+                    self.vehicle.mass)
+                x[VEL] += dv
+                x0[b] = x
             else:
-                p_ref = np.array(ref["start"]) if "start" in ref else x[POS]
-                v_ref = np.array(ref["velocity"])
-            refs[b, 0:3], refs[b, 3:6] = p_ref, v_ref
-            refs[b, 6] = math.radians(ref.get("yaw_deg", 0.0))
-            if ref["type"] == "path":
-                refs[b, 6] = rpy[2] + dyaw  # the initial heading; then along the field
+                x = hover_state(self.vehicle, pos0 + dp, velocity=vel0 + dv)
+                x[QUAT] = quat_from_euler(rpy[0], rpy[1], rpy[2] + dyaw)
+                x[OMEGA] = omega0
+                x0[b] = x
+                if ref["type"] in ("hover", "path"):
+                    p_ref = np.array(ref.get("position", pos0 if ref["type"] == "hover"
+                                             else x[POS]))
+                    v_ref = np.zeros(3)
+                else:
+                    p_ref = np.array(ref["start"]) if "start" in ref else x[POS]
+                    v_ref = np.array(ref["velocity"])
+                refs[b, 0:3], refs[b, 3:6] = p_ref, v_ref
+                refs[b, 6] = math.radians(ref.get("yaw_deg", 0.0))
+                if ref["type"] == "path":
+                    refs[b, 6] = rpy[2] + dyaw  # the initial heading; then along the field
             obs = [_shift(o, off) if np.any(off) else o for (o, _), off in zip(self.obstacles, offsets)]
             worlds.append(World(obs, ground=self.ground, ground_height=self.ground_height))
         return x0, refs, worlds
@@ -330,7 +403,8 @@ def scenario_from_dict(d: dict, where: str = "scenario") -> Scenario:
                                       f"{p}initial")
 
     rt = V.get_table(d, "reference", p)
-    rtype = V.choice(rt.get("type", "hover"), f"{p}reference.type", ["hover", "line", "path"])
+    rtype = V.choice(rt.get("type", "hover"), f"{p}reference.type",
+                     ["hover", "line", "path", "turn"])
     path, (fieldp, _) = None, _read_block(d, "field", p)
     if rtype != "path" and "path" in d:
         raise ConfigError(f"{p}path: only with reference.type = \"path\"")
@@ -339,11 +413,24 @@ def scenario_from_dict(d: dict, where: str = "scenario") -> Scenario:
     elif rtype == "path":
         V.check_keys(rt, ("type", "laps", "max_known"), f"{p}reference")
         path = _read_path(V.get_table(d, "path", p), p)
+    elif rtype == "turn":
+        turn = _read_fields(rt, f"{p}reference", TURN_SPEC)
+        for key in ("target", "heading_deg", "speed", "bank_deg"):
+            if key not in turn:
+                raise ConfigError(f"{p}reference.{key}: missing (a turn needs target, "
+                                  "heading_deg, speed and bank_deg)")
+        for key in TURN_SETS:
+            if key in V.get_table(d, "initial", p):
+                raise ConfigError(f"{p}initial.{key}: a turn sets it (it starts on the "
+                                  "turn); only the jitters apply")
     else:
         V.check_keys(rt, ("type", "start", "velocity", "speed", "yaw_deg"), f"{p}reference")
         if "velocity" not in rt:
             raise ConfigError(f"{p}reference.velocity: missing (a line needs its velocity)")
     reference = {"type": rtype}
+    if rtype == "turn":
+        reference = {"lead_time": 0.5, "lead_deg": 90.0, "yaw_deg": 0.0, **turn}
+        rt = {}
     if rtype == "path":
         reference["laps"] = V.number(rt.get("laps", 1), f"{p}reference.laps", 1, 10_000,
                                      integer=True)

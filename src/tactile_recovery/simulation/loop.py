@@ -59,9 +59,9 @@ from collections import namedtuple
 import numpy as np
 from numba import njit, prange
 
-from ..control.cascade import CONTROLLERS, cascade_control, rates_control
-from ..control.reflex import (REFLEX_RUNNING, REFLEX_SETTLED, REFLEX_STATE, contact_location,
-                              reflex_progress, reflex_trigger)
+from ..control.cascade import CONTROLLERS, cascade_control, rates_control, recovery_control
+from ..control.reflex import (RECOVERIES, REFLEX_RUNNING, REFLEX_SETTLED, REFLEX_STATE,
+                              contact_location, reflex_progress, reflex_trigger)
 from ..estimation.kf import (EST_SIZE, JUMP_STATE, N_ERR, filter_predict, jump_start,
                              kf_update_pose)
 from ..math3d import quat_to_rotmat
@@ -72,6 +72,7 @@ from ..sensing.sensors import rand_normal as _normal
 from ..vehicle.dynamics import STATE_SIZE, heun_step, make_workspace
 
 CONTROLLER_RATES = CONTROLLERS.index("rates")
+RECOVERY_UPRIGHT = RECOVERIES.index("upright")
 STATUS_NAMES = ("running", "completed", "ground_contact", "out_of_bounds", "non_finite")
 RUNNING, COMPLETED, GROUND, OUT_OF_BOUNDS, NON_FINITE = range(5)
 
@@ -110,6 +111,26 @@ TrialArrays = namedtuple("TrialArrays", "x xe P rng loop status t_end gyro accel
 LOG_FIELDS = ("state", "acc", "rate", "thrust", "fcmd", "flags", "vforce", "force", "status",
               "est", "pdiag", "tact", "gyro", "accel", "events", "jump", "pfull", "reflex", "ref")
 LogArrays = namedtuple("LogArrays", LOG_FIELDS)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def turn_reference(ref, t, p, v, a):
+    """A coordinated turn at constant speed: ``ref = [p0, v0, yaw0, w]``, the horizontal
+    velocity rotating about world z at ``w`` (rad/s, left positive), the vertical one kept.
+    Writes the position ``p``, velocity ``v`` and acceleration ``a`` (``w e3 x v``, fed
+    forward) at time ``t``."""
+    w = ref[7]
+    c, s = np.cos(w * t), np.sin(w * t)
+    vx, vy = ref[3], ref[4]
+    v[0] = c * vx - s * vy
+    v[1] = s * vx + c * vy
+    v[2] = ref[5]
+    p[0] = ref[0] + (s * vx - (1.0 - c) * vy) / w
+    p[1] = ref[1] + ((1.0 - c) * vx + s * vy) / w
+    p[2] = ref[2] + ref[5] * t
+    a[0] = -w * v[1]
+    a[1] = w * v[0]
+    a[2] = 0.0
 
 
 @njit(cache=True, error_model="numpy")
@@ -195,6 +216,8 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
     V = vertices.shape[0]
     tact_delay, mocap_delay = sp.tactile_delay_steps, sp.mocap_delay_steps
     max_ev = events.shape[0]
+    # the lowest the recovery controller lets the centre fall: the shell on the ground
+    floor = prims[0, 2] + shell_radius if ground_group == 0 else -np.inf
     for s in range(s0, s1):
         k = 0 if one_row else s // log_every
         new_row = one_row or s % log_every == 0
@@ -315,8 +338,8 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
                 if rp.resume:  # the restart searches the whole path for the nearest point
                     st.yaw_tau[1] = -1.0
 
-        # 4. reference: the held recovery point, the path's vector field (Eqs. 16-18) or
-        # the line ref = [p0, velocity, yaw]
+        # 4. reference: the held recovery point, the path's vector field (Eqs. 16-18), the
+        # line ref = [p0, velocity, yaw, 0] or the turn [p0, velocity, yaw, turn rate]
         if st.reflex_on or st.holding:
             for i in range(3):
                 p_ref[i] = st.p_rec[i]
@@ -329,11 +352,13 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
             for i in range(3):
                 p_ref[i] = st.p_des[i]
                 v_ref[i] = st.v_des[i]
-        else:
+        elif ref[7] == 0.0:
             for i in range(3):
                 p_ref[i] = ref[i] + ref[3 + i] * t
                 v_ref[i] = ref[3 + i]
-        yaw_ref = st.yaw_tau[0] if on_path else ref[6]
+        else:
+            turn_reference(ref, t, p_ref, v_ref, st.a_ff)
+        yaw_ref = st.yaw_tau[0] if on_path else ref[6] + ref[7] * t
 
         # 5. control: controller.type (the contract: docs/extending.md) on the controller's
         # view; writes the motor commands and the acc and rate commands the filter predicts
@@ -343,6 +368,10 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
             if ctl.kind == CONTROLLER_RATES:
                 thrust = rates_control(command, Re, wc, ctl, mass, inertia, alloc_inv,
                                        thrust_min, thrust_max, st.acc, st.rate, st.f_cmd)
+            elif st.reflex_on and rp.recovery == RECOVERY_UPRIGHT:
+                thrust = recovery_control(pc, vc, Re, wc, p_ref, v_ref, st.a_ff, yaw_ref, ctl,
+                                          mass, inertia, alloc_inv, thrust_min, thrust_max,
+                                          floor, st.acc, st.rate, st.f_cmd)
             else:
                 thrust = cascade_control(pc, vc, Re, wc, p_ref, v_ref, st.a_ff, yaw_ref, ctl,
                                          mass, inertia, alloc_inv, thrust_min, thrust_max,

@@ -269,7 +269,8 @@ def kernel_params(options, vehicle, controller, contact, sensors, estimator, ref
     one-element array)."""
     return ParamsKernel(
         sim=as_array(options.record(actuated, use_estimator)), contact=as_array(contact.record()),
-        controller=as_array(controller.record(vehicle.motor_time_constant + options.dt / 2)),
+        controller=as_array(controller.record(vehicle.motor_time_constant + options.dt / 2,
+                                              vehicle)),
         sensors=as_array(sensors.record(options.dt)),
         estimator=as_array(estimator.record(options.dt, sensors)),
         reflex=as_array(reflex.record(options.dt)), field=as_array(field.record(vehicle,
@@ -343,9 +344,12 @@ def _setup(initial_state, reference, vehicle, world, controller, contact, option
         raise ValueError(f"initial_state: rows must have {STATE_SIZE} entries, got {x.shape[1]}")
     B = x.shape[0]
     ref = np.atleast_2d(np.asarray(reference, dtype=float))
-    if ref.shape[1] != 7:
-        raise ValueError(f"reference: rows must be [p0 (3), velocity (3), yaw], got {ref.shape[1]}")
-    ref = np.broadcast_to(ref, (B, 7)).copy()  # writable: numba types readonly arrays apart
+    if ref.ndim != 2 or ref.shape[1] not in (7, 8):
+        raise ValueError("reference: rows must be [p0 (3), velocity (3), yaw] or [p0, velocity, "
+                         f"yaw, turn rate], got shape {ref.shape}")
+    if ref.shape[1] == 7:  # no turn: a line
+        ref = np.concatenate([ref, np.zeros((ref.shape[0], 1))], axis=1)
+    ref = np.broadcast_to(ref, (B, 8)).copy()  # writable: numba types readonly arrays apart
     if not (np.isfinite(x).all() and np.isfinite(ref).all()):
         raise ValueError("initial_state/reference: must be finite")
     q_norm = np.linalg.norm(x[:, QUAT], axis=1)
@@ -438,7 +442,10 @@ def simulate(
     ``initial_state``: ``(B, 17)`` (or ``(17,)``) state rows, layout of
     :mod:`tactile_recovery.vehicle.dynamics`. ``reference``: ``(B, 7)`` (or ``(7,)``) rows
     ``[p0 (3), velocity (3), yaw]``: the position reference is ``p0 + velocity * t`` (a hover
-    when the velocity is zero). ``world``: one :class:`World` for all trials, a list with one
+    when the velocity is zero); or ``(B, 8)`` rows with a turn rate ``w`` (rad/s, about world
+    z, left positive) last: the reference turns at constant speed, its horizontal velocity
+    and the yaw rotating at ``w`` (a coordinated turn, banked by the controller to
+    ``atan(w |v| / g)``; :func:`~tactile_recovery.simulation.loop.turn_reference`). ``world``: one :class:`World` for all trials, a list with one
     per trial, or an already packed world. The controller flies on the true state.
     ``actuated=False`` switches the motors off (zero thrust, the initial motor state
     ignored): a free body, for impact and drop experiments.

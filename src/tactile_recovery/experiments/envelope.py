@@ -1,0 +1,328 @@
+"""The impact envelope: recovery from impacts out of a turn, against its physical limit.
+
+``campaigns/impact-envelope.toml`` flies ``scenarios/impact-envelope.toml`` (a level
+coordinated turn into a wall or a pole, docs/envelope.md) over impact speed x bank x
+obstacle, with each recovery controller (``reflex.recovery``). Per trial,
+:func:`envelope_records` measures the impact and what followed it, and classes it:
+
+* ``recovered`` -- no vertex touched the ground in the recovery window;
+* ``physically unrecoverable`` -- the physical-limit oracle
+  (:func:`~tactile_recovery.vehicle.limits.impact_limits`) shows, from the true state after
+  the collision, that no controller with this vehicle's motors could have kept the shell off
+  the ground;
+* ``controller failure`` -- it touched the ground although the oracle did not rule that out;
+* ``no impact`` -- the trial never met the obstacle (left out of every rate).
+
+:func:`run_envelope` runs the campaign and writes ``trials.parquet``, ``envelope.csv`` (one
+row per cell), ``envelope.md`` and ``summary.json`` (:func:`summarize`).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..math3d import tilt_angle
+from ..vehicle.dynamics import MOTORS, OMEGA, POS, QUAT, VEL
+from ..vehicle.limits import impact_limits
+from .bundled import CAMPAIGN_DIR
+from .campaign import Progress, execute, load_campaign
+from .metrics import alive_rows, trial_summaries
+
+DEFAULT_CAMPAIGN = CAMPAIGN_DIR / "impact-envelope.toml"
+OUTCOMES = ("recovered", "physically unrecoverable", "controller failure", "no impact")
+#: A collision ends when the shell has been off the obstacle this long (its bounces within
+#: it are one collision), s.
+COLLISION_GAP = 0.02
+#: Settled: speed and tilt below these for :data:`SETTLE_HOLD`.
+SETTLE_SPEED, SETTLE_TILT_DEG, SETTLE_HOLD = 0.3, 10.0, 0.2
+#: The recovery controllers, in the order the tables show them (``reflex.recovery``).
+RECOVERIES = ("upright", "paper")
+
+
+#: The impact's columns and their value where there was no impact.
+IMPACT_COLUMNS = {
+    "bank_at_impact_deg": np.nan, "approach_yaw_deg": np.nan, "collision_time": np.nan,
+    "vertices_touched": "", "n_vertices_touched": 0, "recontact": False,
+    "altitude_lost": np.nan, "peak_tilt_after_deg": np.nan, "peak_rate": np.nan,
+    "saturation_time": np.nan, "settle_time": np.nan, "post_height": np.nan,
+    "post_tilt_deg": np.nan, "post_rate": np.nan, "post_vz": np.nan,
+    "bound_altitude_loss": np.nan, "bound_min_height": np.nan, "bound_upright_time": np.nan,
+    "unrecoverable": False, "outcome": "no impact",
+}
+
+
+def _settle_index(ok: np.ndarray, start: int, hold: int) -> int | None:
+    """The first row ``>= start`` from which ``ok`` holds for ``hold`` rows in a row."""
+    run = 0
+    for k in range(start, ok.shape[0]):
+        run = run + 1 if ok[k] else 0
+        if run >= hold:
+            return k - hold + 1
+    return None
+
+
+def envelope_records(log, scenario) -> list[dict]:
+    """Per trial of ``log`` (flown from ``scenario``): the Table 2 metrics
+    (:func:`~tactile_recovery.experiments.metrics.trial_summaries`) and the impact's --
+    bank, approach yaw and speed at the impact, altitude lost, peak tilt and body rate,
+    motor saturation time, time to settle, vertices touched, the oracle's bound from the
+    state after the collision and the outcome (:data:`OUTCOMES`)."""
+    vehicle = scenario.vehicle
+    base = trial_summaries(log, vehicle.vertices)
+    dt = float(log.time[1] - log.time[0]) if log.time.size > 1 else 0.0
+    tilt = np.degrees(tilt_angle(log.quaternion))
+    speed = np.linalg.norm(log.velocity, axis=-1)
+    rate = np.linalg.norm(log.omega, axis=-1)
+    fmin, fmax = np.asarray(vehicle.thrust_min), np.asarray(vehicle.thrust_max)
+    sat = ((np.abs(log.motor_cmd - fmin) < 1e-9) | (np.abs(log.motor_cmd - fmax) < 1e-9)).any(-1)
+    gap = max(1, int(round(COLLISION_GAP / dt))) if dt else 1
+    hold = max(1, int(round(SETTLE_HOLD / dt))) if dt else 1
+    settled = (speed < SETTLE_SPEED) & (tilt < SETTLE_TILT_DEG)
+    post, rows = [], []
+    for b, rec in enumerate(base):
+        alive = alive_rows(log, b)
+        n_alive = int(alive.sum())
+        on = (log.contact_flags[:n_alive, b] == 1).any(axis=1)
+        hits = np.flatnonzero(on)
+        row = {k: v for k, v in rec.items() if not isinstance(v, list)}
+        row["first_contact_vertices"] = ",".join(map(str, rec["first_contact_vertices"]))
+        for key in ("first_contact_time", "impact_speed", "recovery_time",
+                    "velocity_error_after_impact"):
+            row[key] = np.nan if row[key] is None else row[key]
+        row.update(IMPACT_COLUMNS)
+        rows.append(row)
+        if hits.size == 0:
+            post.append(None)
+            continue
+        k0 = int(hits[0])
+        kb = max(k0 - 1, 0)
+        # the collision: contact rows with gaps shorter than COLLISION_GAP
+        k1 = k0
+        for k in hits[1:]:
+            if k - k1 > gap:
+                break
+            k1 = int(k)
+        k_post = min(k1 + 1, n_alive - 1)
+        v_b = log.velocity[kb, b]
+        yaw = math.atan2(2 * (log.quaternion[kb, b, 0] * log.quaternion[kb, b, 3]
+                              + log.quaternion[kb, b, 1] * log.quaternion[kb, b, 2]),
+                         1 - 2 * (log.quaternion[kb, b, 2] ** 2 + log.quaternion[kb, b, 3] ** 2))
+        touched = np.flatnonzero((log.contact_flags[k0:k1 + 1, b] == 1).any(axis=0))
+        after = slice(k0, n_alive)
+        k_set = _settle_index(settled[:, b] & alive, k0, hold)
+        row.update(
+            bank_at_impact_deg=float(tilt[kb, b]),
+            approach_yaw_deg=float(math.degrees((yaw - math.atan2(v_b[1], v_b[0]) + math.pi)
+                                                % (2 * math.pi) - math.pi)),
+            collision_time=float((k1 + 1 - k0) * dt),
+            vertices_touched=",".join(map(str, touched.tolist())),
+            n_vertices_touched=int(touched.size),
+            recontact=bool(on[k1 + gap + 1:].any()) if k1 + gap + 1 < n_alive else False,
+            altitude_lost=float(log.position[kb, b, 2] - log.position[after, b, 2].min()),
+            peak_tilt_after_deg=float(tilt[after, b].max()),
+            peak_rate=float(rate[after, b].max()),
+            saturation_time=float(sat[after, b].sum() * dt),
+            settle_time=np.nan if k_set is None else float((k_set - k0) * dt),
+            post_height=float(log.position[k_post, b, 2]),
+            post_tilt_deg=float(tilt[k_post, b]),
+            post_rate=float(rate[k_post, b]),
+            post_vz=float(log.velocity[k_post, b, 2]),
+        )
+        x = np.empty(17)
+        x[POS], x[VEL] = log.position[k_post, b], log.velocity[k_post, b]
+        x[QUAT], x[OMEGA] = log.quaternion[k_post, b], log.omega[k_post, b]
+        x[MOTORS] = log.motor_thrust[k_post, b]
+        post.append(x)
+    have = [b for b, x in enumerate(post) if x is not None]
+    if have:
+        lim = impact_limits(np.array([post[b] for b in have]), vehicle,
+                            ground_height=scenario.ground_height if scenario.ground else -np.inf)
+    for j, b in enumerate(have):
+        row = rows[b]
+        row["bound_altitude_loss"] = float(lim.altitude_loss[j])
+        row["bound_min_height"] = float(lim.min_height[j])
+        row["bound_upright_time"] = float(lim.upright_time[j])
+        row["unrecoverable"] = bool(lim.unrecoverable[j])
+        row["outcome"] = ("recovered" if row["success_paper"] else
+                          "physically unrecoverable" if row["unrecoverable"] else
+                          "controller failure")
+    return rows
+
+
+# --- tabulating ---------------------------------------------------------------------------
+def obstacle_label(obstacle) -> str:
+    """A grid cell's obstacle (its JSON or table) as a short label: "wall", "pole r=0.05"."""
+    ob = json.loads(obstacle) if isinstance(obstacle, str) else obstacle
+    if ob.get("type") == "cylinder":
+        return f"pole r={float(ob['radius']):g}"
+    return str(ob.get("type", "?"))
+
+
+def turn_radius(speed: float, bank_deg: float) -> float:
+    """The radius of the level turn at ``speed`` and ``bank_deg`` (inf when level)."""
+    t = math.tan(math.radians(bank_deg))
+    return math.inf if t == 0 else speed * speed / (9.80665 * t)
+
+
+def _rate(num: int, den: int) -> float | None:
+    return num / den if den else None
+
+
+def tabulate(table, shell_radius: float) -> list[dict]:
+    """One row per (recovery, obstacle, speed, bank) from the campaign's trials table:
+    trials, impacts, the three outcomes, recovered of recoverable, medians of the impact
+    records; ``flyable``: the turn's radius is at least two shell radii (a tighter turn
+    sweeps the shell across what it meets before the impact the cell is about)."""
+    cols = {n: table.column(n).to_pylist() for n in table.column_names}
+    groups: dict = {}
+    for i in range(table.num_rows):
+        key = (cols["recovery"][i], obstacle_label(cols["obstacle"][i]), float(cols["speed"][i]),
+               float(cols["bank_deg"][i]))
+        groups.setdefault(key, []).append(i)
+    order = {r: k for k, r in enumerate(RECOVERIES)}
+    rows = []
+    for (rec, ob, sp, bank), idx in sorted(groups.items(), key=lambda g: (
+            order.get(g[0][0], 9), g[0][1], g[0][2], g[0][3])):
+        out = [cols["outcome"][i] for i in idx]
+        n = {o: out.count(o) for o in OUTCOMES}
+        impacts = len(idx) - n["no impact"]
+        recoverable = n["recovered"] + n["controller failure"]
+
+        def med(name):
+            v = np.array([cols[name][i] for i in idx if cols["outcome"][i] != "no impact"
+                          and cols[name][i] is not None], dtype=float)  # noqa: B023
+            v = v[np.isfinite(v)]
+            return float(np.median(v)) if v.size else None
+
+        rows.append({
+            "recovery": rec, "obstacle": ob, "speed": sp, "bank_deg": bank,
+            "flyable": turn_radius(sp, bank) >= 2 * shell_radius,
+            "trials": len(idx), "impacts": impacts, "recovered": n["recovered"],
+            "unrecoverable": n["physically unrecoverable"],
+            "controller_failures": n["controller failure"],
+            "recoverable_rate": _rate(recoverable, impacts),
+            "recovered_of_recoverable": _rate(n["recovered"], recoverable),
+            "bound_violations": sum(1 for i in idx if cols["outcome"][i] == "recovered"
+                                    and cols["unrecoverable"][i]),
+            "median_bank_at_impact_deg": med("bank_at_impact_deg"),
+            "median_altitude_lost": med("altitude_lost"),
+            "median_peak_tilt_deg": med("peak_tilt_after_deg"),
+            "median_peak_rate": med("peak_rate"),
+            "median_saturation_time": med("saturation_time"),
+            "median_settle_time": med("settle_time"),
+        })
+    return rows
+
+
+def summarize(rows: list[dict], n_trials: int, wall_s: float, seed: int) -> dict:
+    """``summary.json``: the default recovery's totals over the flyable cells at the top,
+    the printed reflex's beside them (``printed_reflex``), per-controller totals and the
+    worst cell, and every cell."""
+    def totals(rec):
+        rs = [r for r in rows if r["recovery"] == rec and r["flyable"]]
+        imp = sum(r["impacts"] for r in rs)
+        ok = sum(r["recovered"] for r in rs)
+        fail = sum(r["controller_failures"] for r in rs)
+        worst = min((r for r in rs if r["recovered_of_recoverable"] is not None),
+                    key=lambda r: r["recovered_of_recoverable"], default=None)
+        return {
+            "trials": sum(r["trials"] for r in rs), "impacts": imp,
+            "recovered_of_recoverable": _rate(ok, ok + fail),
+            "recoverable_rate": _rate(ok + fail, imp),
+            "recovered_rate": _rate(ok, imp),
+            "controller_failures": fail,
+            "unrecoverable": sum(r["unrecoverable"] for r in rs),
+            "bound_violations": sum(r["bound_violations"] for r in rows if r["recovery"] == rec),
+            "cells": len(rs),
+            "cells_at_995": sum(1 for r in rs if (r["recovered_of_recoverable"] or 0) >= 0.995
+                                or r["recovered_of_recoverable"] is None),
+            "worst_cell": None if worst is None else {
+                k: worst[k] for k in ("obstacle", "speed", "bank_deg",
+                                      "recovered_of_recoverable", "controller_failures")},
+        }
+
+    main = totals(RECOVERIES[0])
+    return {
+        "recovered_of_recoverable": main["recovered_of_recoverable"],
+        "recoverable_rate": main["recoverable_rate"],
+        "trials": n_trials,
+        "printed_reflex": totals("paper"),
+        "recovery": {rec: totals(rec) for rec in RECOVERIES},
+        "not_flyable_cells": sorted({(r["speed"], r["bank_deg"]) for r in rows
+                                     if not r["flyable"]}),
+        "seed": seed,
+        "wall_s": round(wall_s, 2),
+        "cells": rows,
+    }
+
+
+def _pct(x) -> str:
+    return "-" if x is None else f"{100 * x:.1f}"
+
+
+def markdown(rows: list[dict], summary: dict) -> str:
+    """``envelope.md``: the totals of each controller, then per obstacle a speed x bank
+    table of recovered-of-recoverable (%) with the counts of controller failures (C) and
+    physically unrecoverable impacts (U)."""
+    lines = ["# The impact envelope", "",
+             "Impacts out of a level coordinated turn (docs/envelope.md). Recovered of "
+             "recoverable: the share of the impacts the physical-limit oracle does not rule "
+             "out that were recovered (no ground contact in 3 s); flyable cells only (turn "
+             "radius >= 2 shell radii).", "",
+             "| recovery | trials | recovered of recoverable | recoverable | recovered | "
+             "controller failures | unrecoverable | cells >= 99.5 % | bound violations |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for rec, t in summary["recovery"].items():
+        lines.append(f"| {rec} | {t['trials']} | {_pct(t['recovered_of_recoverable'])} % | "
+                     f"{_pct(t['recoverable_rate'])} % | {_pct(t['recovered_rate'])} % | "
+                     f"{t['controller_failures']} | {t['unrecoverable']} | "
+                     f"{t['cells_at_995']} / {t['cells']} | {t['bound_violations']} |")
+    banks = sorted({r["bank_deg"] for r in rows})
+    for rec in RECOVERIES:
+        for ob in sorted({r["obstacle"] for r in rows if r["recovery"] == rec}):
+            lines += ["", f"## {rec}: {ob}", "",
+                      "| speed (m/s) | " + " | ".join(f"bank {b:g} deg" for b in banks) + " |",
+                      "|---|" + "---|" * len(banks)]
+            for sp in sorted({r["speed"] for r in rows if r["recovery"] == rec}):
+                cells = []
+                for bank in banks:
+                    r = next((r for r in rows if r["recovery"] == rec and r["obstacle"] == ob
+                              and r["speed"] == sp and r["bank_deg"] == bank), None)
+                    if r is None:
+                        cells.append("")
+                    elif not r["flyable"]:
+                        cells.append("not flyable")
+                    else:
+                        cells.append(f"{_pct(r['recovered_of_recoverable'])} "
+                                     f"(C {r['controller_failures']}, U {r['unrecoverable']})")
+                lines.append(f"| {sp:g} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def run_envelope(out_dir, trials: int | None = None, workers: int | None = None,
+                 campaign=None, progress: Progress | None = None) -> tuple[list[dict], dict]:
+    """Run the envelope campaign (or ``campaign``) into ``out_dir``; write
+    ``envelope.csv``, ``envelope.md`` and ``summary.json``; return ``(rows, summary)``."""
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    camp = load_campaign(campaign or DEFAULT_CAMPAIGN)
+    result = execute(camp, out, trials=trials, workers=workers, progress=progress)
+    from .scenario import scenario_from_dict
+
+    shell = scenario_from_dict(dict(camp.scenario_doc)).vehicle.shell_radius
+    rows = tabulate(result.table, shell)
+    n = trials if trials is not None else camp.trials
+    summary = summarize(rows, n * len(camp.cells), time.perf_counter() - t0, camp.seed)
+    with (out / "envelope.csv").open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    (out / "envelope.md").write_text(markdown(rows, summary), encoding="utf-8")
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return rows, summary

@@ -1,0 +1,197 @@
+"""A physical-limit oracle: a provable lower bound on the altitude any controller loses.
+
+From a state ``x0`` after the contact has ended (free flight, no drag, no further contact),
+:func:`impact_limits` bounds, for EVERY motor command history, how low the centre of mass
+must go. Proof sketch (the kernel follows it step by step on a grid ``t_k = k h``):
+
+1. Motors. ``df/dt = (f_cmd - f)/tau_m`` with ``f_cmd in [fmin, fmax]`` gives
+   ``f_i(t) in [lo_i(t), hi_i(t)]``, ``lo_i = fmin_i + (f_i0 - fmin_i) e^{-t/tau_m}``,
+   ``hi_i = fmax_i - (fmax_i - f_i0) e^{-t/tau_m}`` (both monotone in t). On a step the
+   thrusts lie in the union box ``[min lo, max hi]`` of its two ends; ``T = sum f`` lies in
+   the sums. ``|(I^-1 tau(f))_xy|`` and ``|(I^-1 tau(f))_z|`` are convex in f, so their
+   maxima ``alpha``, ``alpha_z`` over the box are at one of its 16 vertices.
+2. Tilt. ``theta = angle(R e3, e3)``; ``d(R e3)/dt = R (omega x e3) = R (w_y, -w_x, 0)``, so
+   the body z axis moves at speed ``sigma = |omega_xy|`` and ``|dtheta/dt| <= sigma``.
+   Diagonal ``I``: ``dw_x = tau'_x + k1 w_z w_y``, ``dw_y = tau'_y + k2 w_z w_x``,
+   ``dw_z = tau'_z + k3 w_x w_y`` with ``tau' = I^-1 tau``, ``k1 = (Iy-Iz)/Ix``,
+   ``k2 = (Iz-Ix)/Iy``, ``k3 = (Ix-Iy)/Iz``. Along ``omega_xy/sigma`` the gyroscopic part is
+   ``w_z (k1+k2) w_x w_y / sigma``, and ``|w_x w_y| <= sigma^2/2``, hence
+   ``dsigma/dt <= alpha + |k1+k2|/2 |w_z| sigma`` and ``d|w_z|/dt <= alpha_z + |k3|/2 sigma^2``.
+   Any ``I`` (eigenvalues lmin..lmax): ``omega x I omega = omega x (I - lbar) omega`` with
+   ``lbar = (lmin+lmax)/2``, so ``|I^-1 (omega x I omega)| <= (lmax-lmin)/(2 lmin) |omega|^2``
+   and both rates grow at most by that times ``sigma^2 + w_z^2``. The right-hand sides
+   ``F(S, W)``, ``G(S, W)`` are nondecreasing in both. Step: predictor ``Sp = S + 2hF(S, W)``
+   (+eps), ``S' = S + h F(Sp, Wp)`` (same for W). If ``S' < Sp`` and ``W' < Wp`` the true
+   rates cannot leave ``[0, Sp] x [0, Wp]`` during the step (at a first exit they would be
+   at most ``S' < Sp``), so ``sigma <= S'`` on the whole step and
+   ``theta(t_k+1) >= theta_lb(t_k) - h S'``. If the check fails (near a blow-up of the
+   quadratic terms) the tilt bound is dropped (``theta_lb = 0``): still valid.
+3. Vertical. ``z'' = T cos(theta)/m - g`` with ``T >= 0``, ``cos theta <= c = cos theta_lb``
+   (cos decreases on [0, pi]) gives ``T cos theta <= max(Thi c, Tlo c)``. On a step
+   ``theta_lb`` is smallest at its end, so ``a_k = max(Thi_k c_end, Tlo_k c_end)/m - g``
+   (``Thi_k``, ``Tlo_k``: the union box's sums) bounds ``z''`` on the whole step and
+   ``v_ub += h a_k``, ``z_ub += h v_ub + h^2 a_k/2`` bound ``vz, z`` at the grid points
+   exactly. (With ``f0`` inside the limits the continuous bound is nondecreasing in t, as
+   Thi rises, Tlo falls and c rises; the step's box and end tilt make ``a_k`` valid even
+   without that, e.g. for motors off, ``f0 = 0``.) So ``min_t z <= min_k z_ub(t_k) = min_height``. A trial stops when
+   ``theta_lb = 0``, ``v_ub > 0`` and ``sum_i min(hi_i, fmax_i)/m >= g`` (every later
+   ``a_k >= 0``: z_ub only rises), or at the horizon (the minimum over it: still an upper
+   bound of the lowest height).
+4. Ground. Whatever the attitude, the lowest vertex is ``max_j v_j . d`` below the COM for
+   the unit body-frame direction ``d = -R^T e3``, at least :func:`support_depth`
+   ``= min_d max_j v_j . d``. If ``min_height <= ground + support_depth``, some vertex reaches
+   the ground before the trial could stop: ``unrecoverable``.
+
+Looseness, stated honestly: the bound lets all of the tilt-changing rate (the one the impact
+left and the one torque adds) turn the vehicle upright whichever way it points, and it lets
+the motors give maximal torque and extreme collective at once although they share the same
+four thrusts. Both relaxations only lower the bound. It holds for the model's free flight:
+no drag, no contact other than the ground it predicts.
+
+The time loop is a numba kernel, one trial at a time, each stopping on its own: about 60x
+faster (measured at B = 20 and 1000) than a vectorised numpy loop over the batch, which must
+run to the slowest trial with ~30 array calls per step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from scipy.spatial import ConvexHull, QhullError
+
+from ..math3d import GRAVITY
+
+
+def support_depth(vertices) -> float:
+    """``min over unit d of max_j v_j . d``: the smallest facet offset of the convex hull (m)."""
+    v = np.asarray(vertices, dtype=float)
+    if v.ndim != 2 or v.shape[1] != 3 or len(v) < 4 or not np.isfinite(v).all():
+        raise ValueError(f"vertices: expected (V >= 4, 3) finite points, got shape {v.shape}")
+    try:
+        eq = ConvexHull(v).equations  # rows (n, c): n . x + c = 0, n outward unit
+    except QhullError as e:
+        raise ValueError("vertices: their convex hull is degenerate (flat)") from e
+    depth = float((-eq[:, 3]).min())  # each facet's offset from the origin
+    if depth <= 0.0:
+        raise ValueError("vertices: the centre of mass (origin) must lie inside their hull")
+    return depth
+
+
+@dataclass(frozen=True)
+class ImpactLimits:
+    """Per trial ``(B,)``: what no controller can beat."""
+
+    min_height: np.ndarray  # the COM's lowest height any controller can keep, at most (m, world z)
+    altitude_loss: np.ndarray  # z0 - min_height, a lower bound (>= 0)
+    upright_time: np.ndarray  # lower bound on the time to bring the tilt to 0 (s)
+    unrecoverable: np.ndarray  # bool: min_height <= ground_height + support_depth
+
+
+@njit(cache=True, error_model="numpy")
+def _limits_kernel(z0, vz0, theta0, sig0, wz0, f0, fmin, fmax, M, a1, a2, b1, b2,
+                   tau_m, mass, g, n_steps, h, zmin, upright):
+    eps = 1e-12
+    lo_s = np.empty(4)
+    hi_s = np.empty(4)
+    for b in range(z0.shape[0]):
+        z, v, th, S, W = z0[b], vz0[b], theta0[b], sig0[b], wz0[b]
+        zmin[b] = z
+        upright[b] = 0.0 if th <= 0.0 else n_steps * h
+        e_start = 1.0
+        for k in range(n_steps):
+            t = k * h
+            e_end = math.exp(-(t + h) / tau_m)
+            T_lo = 0.0
+            T_hi = 0.0
+            hi_floor = 0.0  # sum_i min(hi_i(t_k+1), fmax_i): every later step's Thi is above
+            for i in range(4):  # step 1: the union box of the step's two ends
+                d_lo, d_hi = f0[b, i] - fmin[i], fmax[i] - f0[b, i]
+                lo_s[i] = fmin[i] + min(d_lo * e_start, d_lo * e_end)
+                hi_s[i] = fmax[i] - min(d_hi * e_start, d_hi * e_end)
+                T_lo += lo_s[i]
+                T_hi += hi_s[i]
+                hi_floor += min(fmax[i] - d_hi * e_end, fmax[i])
+            if th > 0.0:  # step 2: the rates' comparison system, a validated step
+                alpha = 0.0
+                alpha_z = 0.0
+                for vert in range(16):  # the box's vertices: max |(I^-1 tau)_xy|, |.._z|
+                    u0 = u1 = u2 = 0.0
+                    for i in range(4):
+                        fi = hi_s[i] if (vert >> i) & 1 else lo_s[i]
+                        u0 += M[0, i] * fi
+                        u1 += M[1, i] * fi
+                        u2 += M[2, i] * fi
+                    alpha = max(alpha, math.sqrt(u0 * u0 + u1 * u1))
+                    alpha_z = max(alpha_z, abs(u2))
+                F = alpha + a1 * W * S + a2 * (S * S + W * W)  # bounds dsigma/dt
+                G = alpha_z + b1 * S * S + b2 * (S * S + W * W)  # bounds d|w_z|/dt
+                Sp, Wp = S + 2.0 * h * F + eps, W + 2.0 * h * G + eps
+                S1 = S + h * (alpha + a1 * Wp * Sp + a2 * (Sp * Sp + Wp * Wp))
+                W1 = W + h * (alpha_z + b1 * Sp * Sp + b2 * (Sp * Sp + Wp * Wp))
+                if not (S1 < Sp and W1 < Wp):  # no enclosure: give the tilt bound up
+                    upright[b] = t
+                    th = 0.0
+                elif th - h * S1 <= 0.0:  # theta >= th - (s - t) S1 > 0 before t + th/S1
+                    upright[b] = t + th / S1
+                    th = 0.0
+                else:
+                    th -= h * S1
+                S, W = S1, W1
+            c = math.cos(th)  # step 3: the vertical bound, tilt at its smallest on the step
+            a = max(T_hi * c, T_lo * c) / mass - g
+            z += h * v + 0.5 * h * h * a
+            v += h * a
+            zmin[b] = min(zmin[b], z)
+            e_start = e_end
+            if th == 0.0 and v > 0.0 and hi_floor >= mass * g:
+                break
+
+
+def impact_limits(states, vehicle, ground_height=0.0, horizon=3.0, step=2e-4) -> ImpactLimits:
+    """Lower bounds on the altitude loss and the time to upright from ``states`` (B, 17) or
+    (17,) (layout of :mod:`tactile_recovery.vehicle.dynamics`), for any controller of
+    ``vehicle`` (a :class:`~tactile_recovery.vehicle.params.VehicleParams`); see the module
+    docstring for the proof."""
+    x = np.array(states, dtype=float)
+    if x.ndim == 1:
+        x = x[None]
+    if x.ndim != 2 or x.shape[1] != 17:
+        raise ValueError(f"states: expected shape (B, 17) or (17,), got {np.shape(states)}")
+    if not np.isfinite(x).all():
+        raise ValueError("states: contains NaN or infinite values")
+    qn = np.linalg.norm(x[:, 6:10], axis=1)
+    if np.any(qn < 1e-9):
+        raise ValueError("states: a quaternion (columns 6:10) is zero")
+    if np.any(x[:, 13:17] < 0.0):
+        raise ValueError("states: motor thrusts (columns 13:17) must be >= 0")
+    if not np.isfinite(ground_height):
+        raise ValueError(f"ground_height: must be finite, got {ground_height!r}")
+    for name, val in (("horizon", horizon), ("step", step)):
+        if not (np.isfinite(val) and val > 0):
+            raise ValueError(f"{name}: must be finite and > 0, got {val!r}")
+    q = x[:, 6:10] / qn[:, None]
+    cos0 = np.clip(1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2), -1.0, 1.0)  # (R e3) . e3
+    theta0 = np.arccos(cos0)
+    I = np.asarray(vehicle.inertia, dtype=float)
+    M = np.ascontiguousarray(np.linalg.solve(I, vehicle.allocation_matrix()[1:4]))  # f -> dw
+    if np.count_nonzero(I - np.diag(np.diag(I))) == 0:  # principal body axes: step 2's k's
+        Ix, Iy, Iz = np.diag(I)
+        a1, b1, a2, b2 = abs((Iy - Iz) / Ix + (Iz - Ix) / Iy) / 2, abs(Ix - Iy) / (2 * Iz), 0.0, 0.0
+    else:  # any inertia: |I^-1 (w x I w)| <= (lmax - lmin)/(2 lmin) |w|^2
+        lam = np.linalg.eigvalsh(I)
+        a1, b1, a2 = 0.0, 0.0, (lam[-1] - lam[0]) / (2 * lam[0])
+        b2 = a2
+    B = len(x)
+    zmin, upright = np.empty(B), np.empty(B)
+    _limits_kernel(np.ascontiguousarray(x[:, 2]), np.ascontiguousarray(x[:, 5]), theta0,
+                   np.hypot(x[:, 10], x[:, 11]), np.abs(x[:, 12]),
+                   np.ascontiguousarray(x[:, 13:17]), np.asarray(vehicle.thrust_min, float),
+                   np.asarray(vehicle.thrust_max, float), M, a1, a2, b1, b2,
+                   float(vehicle.motor_time_constant), float(vehicle.mass), GRAVITY,
+                   math.ceil(horizon / step - 1e-9), float(step), zmin, upright)
+    depth = support_depth(vehicle.vertices)
+    return ImpactLimits(min_height=zmin, altitude_loss=np.maximum(x[:, 2] - zmin, 0.0),
+                        upright_time=upright, unrecoverable=zmin <= ground_height + depth)
