@@ -118,13 +118,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     rep = sub.add_parser(
         "reproduce",
-        help="reproduce the paper's experiments (all, table2, fig7, fig6)",
+        help="reproduce the paper's experiments (all, table2, fig7, fig6, envelope)",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description="""\
 Run experiments of the paper; write their tables, figures and summary.json beside the
 paper's outcome.
 
-  all     every experiment below into DIR/table2, DIR/fig7 and DIR/fig6, then
+  all     every experiment below into DIR/table2, DIR/fig7, DIR/fig6 and DIR/envelope, then
           DIR/REPORT.md, a self-contained DIR/report.html (figures and the animation
           embedded) and DIR/summary.json (every summary and the run's metadata: version,
           git commit, seeds, trials, wall times, machine); a few minutes on 2 cores
@@ -138,10 +138,13 @@ paper's outcome.
           <scenario>_flights.png, <scenario>_field.png, <scenario>_clearance.png,
           fig8-prototype_passes.png, <scenario>/log.npz, <scenario>/paper/log.npz,
           summary.json
+  envelope  campaigns/impact-envelope.toml (impacts out of a turn at 1-8 m/s, 0-60 deg of
+          bank, into a wall and poles; both recovery controllers) -> DIR/trials.parquet,
+          envelope.csv, envelope.md, envelope.png (heat maps), summary.json
 
 Campaigns resume: rerun the same command after an interruption.""",
     )
-    rep.add_argument("experiment", choices=("all", "table2", "fig7", "fig6"),
+    rep.add_argument("experiment", choices=("all", "table2", "fig7", "fig6", "envelope"),
                      help="which experiment (all: every one, and the report)")
     rep.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     rep.add_argument("--trials", type=_int_at_least(1), metavar="N",
@@ -443,6 +446,16 @@ def cmd_reproduce(args) -> int:
         print((out / "fig6.md").read_text())
         print(f"wrote {out / 'trials.parquet'}, fig6.md, the plots and summary.json "
               f"({summary['wall_s']:.1f} s)")
+        return 0
+    if args.experiment == "envelope":
+        from .reproduce import reproduce_envelope
+
+        with _Progress(args.quiet) as progress:
+            summary = reproduce_envelope(out, trials=args.trials, workers=args.workers,
+                                         progress=progress)
+        print((out / "envelope.md").read_text())
+        print(f"wrote {out / 'trials.parquet'}, envelope.csv, envelope.md, envelope.png and "
+              f"summary.json ({summary['wall_s']:.1f} s)")
         return 0
     if args.experiment == "fig7":
         from .reproduce import reproduce_fig7

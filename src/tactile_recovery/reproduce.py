@@ -15,6 +15,9 @@ runs, into sub-folders of ``out_dir``:
   and an animation of the fastest (``recovery.gif``);
 * ``fig6/`` -- both Figure 6 scenarios and the prototype path scenario of Figure 8, each
   with its own field model and with the paper's (:func:`reproduce_fig6`);
+* ``envelope/`` -- the impact envelope beyond the paper (:func:`reproduce_envelope`):
+  impacts out of a turn at 1-8 m/s and 0-60 deg of bank into a wall and three poles, each
+  recovery controller against the physical-limit oracle;
 
 then ``REPORT.md`` (figures linked), ``report.html`` (one self-contained file: figures and
 the animation embedded as data URIs, no scripts, no external resources) and
@@ -33,11 +36,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .experiments import fig6, fig7, table2
+from .experiments import envelope, fig6, fig7, table2
 from .experiments.campaign import Progress
 from .experiments.metrics import json_safe
 from .experiments.report import build_report, render_html, render_markdown
 from .viz.animate import animate
+from .viz.envelope import plot_envelope
 from .viz.paths import (most_known_trial, plot_clearance, plot_field_models,
                         plot_flights_models, plot_passes)
 from .viz.recovery import plot_recoveries
@@ -80,9 +84,17 @@ def reproduce_all(out_dir, trials: int | None = None, workers: int | None = None
     results["fig6"] = reproduce_fig6(out / "fig6", trials=trials)
     walls["fig6"] = time.perf_counter() - t
 
+    progress.step("The impact envelope (banked and off-centre impacts, each recovery "
+                  "controller against the physical limit)")
+    t = time.perf_counter()
+    results["envelope"] = reproduce_envelope(out / "envelope", trials=trials, workers=workers,
+                                             progress=progress)
+    walls["envelope"] = time.perf_counter() - t
+
     # the seeds the experiments ran with, as their summaries report them
     meta["seeds"] = {"table2 campaign": results["table2"]["seed"],
                      "fig7 campaign": results["fig7"]["seed"],
+                     "envelope campaign": results["envelope"]["seed"],
                      **{n: s["seed"] for n, s in results["fig6"]["scenarios"].items()}}
     meta["wall_s"] = {k: round(v, 1) for k, v in walls.items()}
     meta["wall_s"]["total"] = round(time.perf_counter() - t0, 1)
@@ -103,6 +115,16 @@ def reproduce_table2(out_dir, trials: int | None = None, workers: int | None = N
     rows, summary = table2.run_table2(out_dir, trials=trials, workers=workers, campaign=campaign,
                                       progress=progress, stem=stem, title=title, paper=paper)
     plot_success_rates(rows, Path(out_dir) / f"{stem}.png")
+    return summary
+
+
+def reproduce_envelope(out_dir, trials: int | None = None, workers: int | None = None,
+                       campaign=None, progress: Progress | None = None) -> dict:
+    """The impact envelope (:func:`~tactile_recovery.experiments.envelope.run_envelope`: its
+    campaign or ``campaign``) and its heat maps, ``envelope.png``; returns the summary."""
+    rows, summary = envelope.run_envelope(out_dir, trials=trials, workers=workers,
+                                          campaign=campaign, progress=progress)
+    plot_envelope(rows, Path(out_dir) / "envelope.png")
     return summary
 
 

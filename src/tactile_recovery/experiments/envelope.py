@@ -6,11 +6,14 @@ obstacle, with each recovery controller (``reflex.recovery``). Per trial,
 :func:`envelope_records` measures the impact and what followed it, and classes it:
 
 * ``recovered`` -- no vertex touched the ground in the recovery window;
-* ``physically unrecoverable`` -- the physical-limit oracle
-  (:func:`~tactile_recovery.vehicle.limits.impact_limits`) shows, from the true state after
-  the collision, that no controller with this vehicle's motors could have kept the shell off
-  the ground;
-* ``controller failure`` -- it touched the ground although the oracle did not rule that out;
+* ``controller failure`` -- it touched the ground, but from the true state after the
+  collision a demonstration policy with perfect knowledge of the state
+  (:func:`~tactile_recovery.vehicle.limits.demonstrated_recovery`) keeps the shell off it:
+  a controller could have recovered;
+* ``physically unrecoverable`` -- it touched the ground and no demonstration policy avoids
+  that; ``proved_unrecoverable`` marks those for which the physical-limit bound
+  (:func:`~tactile_recovery.vehicle.limits.impact_limits`) proves that no controller with
+  this vehicle's motors could (the rest lie between the bound and the policies found);
 * ``no impact`` -- the trial never met the obstacle (left out of every rate).
 
 :func:`run_envelope` runs the campaign and writes ``trials.parquet``, ``envelope.csv`` (one
@@ -29,7 +32,7 @@ import numpy as np
 
 from ..math3d import tilt_angle
 from ..vehicle.dynamics import MOTORS, OMEGA, POS, QUAT, VEL
-from ..vehicle.limits import impact_limits
+from ..vehicle.limits import demonstrated_recovery, impact_limits
 from .bundled import CAMPAIGN_DIR
 from .campaign import Progress, execute, load_campaign
 from .metrics import alive_rows, trial_summaries
@@ -53,7 +56,8 @@ IMPACT_COLUMNS = {
     "saturation_time": np.nan, "settle_time": np.nan, "post_height": np.nan,
     "post_tilt_deg": np.nan, "post_rate": np.nan, "post_vz": np.nan,
     "bound_altitude_loss": np.nan, "bound_min_height": np.nan, "bound_upright_time": np.nan,
-    "unrecoverable": False, "outcome": "no impact",
+    "proved_unrecoverable": False, "demonstrated_clearance": np.nan, "unrecoverable": False,
+    "outcome": "no impact",
 }
 
 
@@ -140,15 +144,23 @@ def envelope_records(log, scenario) -> list[dict]:
         x[MOTORS] = log.motor_thrust[k_post, b]
         post.append(x)
     have = [b for b, x in enumerate(post) if x is not None]
+    ground = scenario.ground_height if scenario.ground else -1e9
     if have:
-        lim = impact_limits(np.array([post[b] for b in have]), vehicle,
-                            ground_height=scenario.ground_height if scenario.ground else -np.inf)
+        lim = impact_limits(np.array([post[b] for b in have]), vehicle, ground_height=ground)
+    failed = [b for b in have if not rows[b]["success_paper"]]
+    if failed:  # can a controller with perfect knowledge keep the shell off the ground?
+        shown = demonstrated_recovery(np.array([post[b] for b in failed]), vehicle,
+                                      ground_height=ground)
+        for b, low in zip(failed, shown):
+            rows[b]["demonstrated_clearance"] = float(low - ground)
     for j, b in enumerate(have):
         row = rows[b]
         row["bound_altitude_loss"] = float(lim.altitude_loss[j])
         row["bound_min_height"] = float(lim.min_height[j])
         row["bound_upright_time"] = float(lim.upright_time[j])
-        row["unrecoverable"] = bool(lim.unrecoverable[j])
+        row["proved_unrecoverable"] = bool(lim.unrecoverable[j])
+        row["unrecoverable"] = (not row["success_paper"]
+                                and not row["demonstrated_clearance"] > 0.0)
         row["outcome"] = ("recovered" if row["success_paper"] else
                           "physically unrecoverable" if row["unrecoverable"] else
                           "controller failure")
@@ -208,8 +220,9 @@ def tabulate(table, shell_radius: float) -> list[dict]:
             "controller_failures": n["controller failure"],
             "recoverable_rate": _rate(recoverable, impacts),
             "recovered_of_recoverable": _rate(n["recovered"], recoverable),
+            "proved_unrecoverable": sum(1 for i in idx if cols["proved_unrecoverable"][i]),
             "bound_violations": sum(1 for i in idx if cols["outcome"][i] == "recovered"
-                                    and cols["unrecoverable"][i]),
+                                    and cols["proved_unrecoverable"][i]),
             "median_bank_at_impact_deg": med("bank_at_impact_deg"),
             "median_altitude_lost": med("altitude_lost"),
             "median_peak_tilt_deg": med("peak_tilt_after_deg"),
@@ -238,6 +251,7 @@ def summarize(rows: list[dict], n_trials: int, wall_s: float, seed: int) -> dict
             "recovered_rate": _rate(ok, imp),
             "controller_failures": fail,
             "unrecoverable": sum(r["unrecoverable"] for r in rs),
+            "proved_unrecoverable": sum(r["proved_unrecoverable"] for r in rs),
             "bound_violations": sum(r["bound_violations"] for r in rows if r["recovery"] == rec),
             "cells": len(rs),
             "cells_at_995": sum(1 for r in rs if (r["recovered_of_recoverable"] or 0) >= 0.995

@@ -209,6 +209,41 @@ def _fig6_blocks(s6: dict, out: Path, overview: list) -> list:
 
 
 
+def _envelope_blocks(se: dict, overview: list) -> list:
+    """The impact envelope (beyond the paper): each recovery controller's totals, the heat
+    maps."""
+    rows = []
+    for rec, t in se["recovery"].items():
+        w = t["worst_cell"]
+        rows.append([rec, str(t["impacts"]), _pct(t["recovered_of_recoverable"]),
+                     _pct(t["recoverable_rate"]), str(t["controller_failures"]),
+                     str(t["unrecoverable"]), f"{t['cells_at_995']} / {t['cells']}",
+                     "-" if w is None else f"{w['obstacle']}, {w['speed']:g} m/s, "
+                     f"{w['bank_deg']:g} deg: {_pct(w['recovered_of_recoverable'])}"])
+    main = se["recovery"].get("upright", {})
+    overview.append(["Impact envelope (not in the paper)",
+                     f"{_pct(se['recovered_of_recoverable'])} of the recoverable impacts "
+                     f"recovered (printed reflex {_pct(se['printed_reflex']['recovered_of_recoverable'])})",
+                     f"{main.get('cells_at_995', 0)} / {main.get('cells', 0)} cells at 99.5 %"])
+    return [("h2", "The impact envelope (beyond the paper)"),
+            ("p", "Impacts out of a level coordinated turn, the bank the controller itself "
+                  "commands, at 1-8 m/s and 0-60 deg into a wall and poles of 0.05-0.2 m radius "
+                  "met off-centre, at any approach yaw (docs/envelope.md). A failed trial is "
+                  "physically unrecoverable when the physical-limit oracle proves, from the "
+                  "true state after the collision, that no controller with this vehicle's "
+                  "motors could keep the shell off the ground; otherwise it is a controller "
+                  "failure. The oracle is a lower bound on the altitude loss and a loose one "
+                  "for fast-tumbling bodies, so some failures it cannot rule out may be "
+                  "unavoidable."),
+            ("table", ["recovery", "impacts", "recovered of recoverable", "recoverable",
+                       "controller failures", "unrecoverable", "cells >= 99.5 %",
+                       "worst cell"], rows),
+            ("img", "envelope/envelope.png",
+             "Recovered of recoverable (%) per impact speed and bank, one panel per obstacle, "
+             "the default recovery controller (top) and the printed reflex (bottom); C: "
+             "controller failures, U: proved unrecoverable; hatched: a turn too tight to fly.")]
+
+
 def build_report(results: dict, meta: dict, out: Path) -> list:
     """The report as a list of blocks (see :func:`render_markdown`)."""
     doc: list = [("h1", "tactile-recovery: the paper's experiments, reproduced"),
@@ -281,6 +316,9 @@ def build_report(results: dict, meta: dict, out: Path) -> list:
     s6 = results.get("fig6")
     if s6:
         doc += _fig6_blocks(s6, out, overview)
+    se = results.get("envelope")
+    if se:
+        doc += _envelope_blocks(se, overview)
     doc[2:2] = [("h2", "Overview"), ("table", ["experiment", "ours", "vs the paper"], overview)]
     # metadata
     m = meta
@@ -301,7 +339,7 @@ def build_report(results: dict, meta: dict, out: Path) -> list:
                 ["software", f"Python {mach['python']}, numpy {mach['numpy']}, scipy "
                              f"{mach['scipy']}, numba {mach['numba']}"],
             ]),
-            ("p", "Files: `table2/`, `fig7/`, `fig6/` hold each experiment's trial tables "
+            ("p", "Files: `table2/`, `fig7/`, `fig6/`, `envelope/` hold each experiment's trial tables "
                   "(Parquet), logs (`log.npz`, `SimLog.load`), tables and figures; "
                   "`summary.json` holds every summary and this metadata.")]
     return doc

@@ -62,7 +62,9 @@ import numpy as np
 from numba import njit
 from scipy.spatial import ConvexHull, QhullError
 
-from ..math3d import GRAVITY
+from ..math3d import GRAVITY, quat_to_rotmat, rotmat
+from ..parameters import as_array
+from .dynamics import VehicleArrays, heun_step, make_workspace
 
 
 def support_depth(vertices) -> float:
@@ -91,13 +93,17 @@ class ImpactLimits:
 
 
 @njit(cache=True, error_model="numpy")
-def _limits_kernel(z0, vz0, theta0, sig0, wz0, f0, fmin, fmax, M, a1, a2, b1, b2,
+def _limits_kernel(z0, vz0, theta0, sdot0, sig0, wz0, f0, fmin, fmax, M, a1, a2, b1, b2, kx,
                    tau_m, mass, g, n_steps, h, zmin, upright):
     eps = 1e-12
     lo_s = np.empty(4)
     hi_s = np.empty(4)
     for b in range(z0.shape[0]):
         z, v, th, S, W = z0[b], vz0[b], theta0[b], sig0[b], wz0[b]
+        th_hi = th  # tilt at most (step 2)
+        s_ub = s_lb = math.cos(th)  # s = cos(theta) between these (step 2b) ...
+        sd_ub = sd_lb = sdot0[b]  # ... and its rate
+        rates_ok = True
         zmin[b] = z
         upright[b] = 0.0 if th <= 0.0 else n_steps * h
         e_start = 1.0
@@ -114,7 +120,8 @@ def _limits_kernel(z0, vz0, theta0, sig0, wz0, f0, fmin, fmax, M, a1, a2, b1, b2
                 T_lo += lo_s[i]
                 T_hi += hi_s[i]
                 hi_floor += min(fmax[i] - d_hi * e_end, fmax[i])
-            if th > 0.0:  # step 2: the rates' comparison system, a validated step
+            c = 1.0
+            if rates_ok and (th > 0.0 or s_ub < 1.0):  # step 2: the rates, a validated step
                 alpha = 0.0
                 alpha_z = 0.0
                 for vert in range(16):  # the box's vertices: max |(I^-1 tau)_xy|, |.._z|
@@ -131,22 +138,35 @@ def _limits_kernel(z0, vz0, theta0, sig0, wz0, f0, fmin, fmax, M, a1, a2, b1, b2
                 Sp, Wp = S + 2.0 * h * F + eps, W + 2.0 * h * G + eps
                 S1 = S + h * (alpha + a1 * Wp * Sp + a2 * (Sp * Sp + Wp * Wp))
                 W1 = W + h * (alpha_z + b1 * Sp * Sp + b2 * (Sp * Sp + Wp * Wp))
-                if not (S1 < Sp and W1 < Wp):  # no enclosure: give the tilt bound up
-                    upright[b] = t
+                if not (S1 < Sp and W1 < Wp):  # no enclosure: give the tilt bounds up
+                    rates_ok = False
+                    upright[b] = min(upright[b], t)
                     th = 0.0
-                elif th - h * S1 <= 0.0:  # theta >= th - (s - t) S1 > 0 before t + th/S1
-                    upright[b] = t + th / S1
-                    th = 0.0
+                    s_ub = 1.0
                 else:
-                    th -= h * S1
+                    th = max(th - h * S1, 0.0)  # |dtheta/dt| <= sigma <= S1 on the step
+                    th_hi = min(th_hi + h * S1, math.pi)
+                    # step 2b: s'' <= sin(theta) (|w_z| sigma + |dw_xy|) - s sigma^2
+                    dw = alpha + kx * W1 * S1 + a2 * (S1 * S1 + W1 * W1)
+                    base = S1 * W1 + dw
+                    k_up = base + S1 * S1 * max(0.0, -(s_lb - h * S1))
+                    k_dn = base + S1 * S1 * max(0.0, s_ub + h * S1)
+                    sd_ub = min(sd_ub + h * k_up, S1)
+                    sd_lb = max(sd_lb - h * k_dn, -S1)
+                    s_new = s_ub + h * sd_ub
+                    c = min(1.0, math.cos(th), max(s_ub, s_new))  # s at most, on the step
+                    s_ub = min(1.0, math.cos(th), s_new)
+                    s_lb = max(-1.0, math.cos(th_hi), s_lb + h * sd_lb)
+                    if s_ub >= 1.0 and upright[b] == n_steps * h:
+                        upright[b] = t + h
                 S, W = S1, W1
-            c = math.cos(th)  # step 3: the vertical bound, tilt at its smallest on the step
+            # step 3: the vertical bound, cos(theta) at its largest on the step
             a = max(T_hi * c, T_lo * c) / mass - g
             z += h * v + 0.5 * h * h * a
             v += h * a
             zmin[b] = min(zmin[b], z)
             e_start = e_end
-            if th == 0.0 and v > 0.0 and hi_floor >= mass * g:
+            if s_ub >= 1.0 and sd_ub >= 0.0 and v > 0.0 and hi_floor >= mass * g:
                 break
 
 
@@ -175,23 +195,146 @@ def impact_limits(states, vehicle, ground_height=0.0, horizon=3.0, step=2e-4) ->
     q = x[:, 6:10] / qn[:, None]
     cos0 = np.clip(1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2), -1.0, 1.0)  # (R e3) . e3
     theta0 = np.arccos(cos0)
+    R = rotmat(q)
+    sdot0 = R[:, 2, 0] * x[:, 11] - R[:, 2, 1] * x[:, 10]  # d(cos theta)/dt = e3 . R (w x e3)
     I = np.asarray(vehicle.inertia, dtype=float)
     M = np.ascontiguousarray(np.linalg.solve(I, vehicle.allocation_matrix()[1:4]))  # f -> dw
     if np.count_nonzero(I - np.diag(np.diag(I))) == 0:  # principal body axes: step 2's k's
         Ix, Iy, Iz = np.diag(I)
         a1, b1, a2, b2 = abs((Iy - Iz) / Ix + (Iz - Ix) / Iy) / 2, abs(Ix - Iy) / (2 * Iz), 0.0, 0.0
+        kx = max(abs((Iy - Iz) / Ix), abs((Iz - Ix) / Iy))  # |gyroscopic dw_xy| <= kx |w_z| sigma
     else:  # any inertia: |I^-1 (w x I w)| <= (lmax - lmin)/(2 lmin) |w|^2
         lam = np.linalg.eigvalsh(I)
-        a1, b1, a2 = 0.0, 0.0, (lam[-1] - lam[0]) / (2 * lam[0])
+        a1, b1, a2, kx = 0.0, 0.0, (lam[-1] - lam[0]) / (2 * lam[0]), 0.0
         b2 = a2
     B = len(x)
     zmin, upright = np.empty(B), np.empty(B)
     _limits_kernel(np.ascontiguousarray(x[:, 2]), np.ascontiguousarray(x[:, 5]), theta0,
-                   np.hypot(x[:, 10], x[:, 11]), np.abs(x[:, 12]),
+                   np.ascontiguousarray(sdot0), np.hypot(x[:, 10], x[:, 11]), np.abs(x[:, 12]),
                    np.ascontiguousarray(x[:, 13:17]), np.asarray(vehicle.thrust_min, float),
-                   np.asarray(vehicle.thrust_max, float), M, a1, a2, b1, b2,
+                   np.asarray(vehicle.thrust_max, float), M, a1, a2, b1, b2, kx,
                    float(vehicle.motor_time_constant), float(vehicle.mass), GRAVITY,
                    math.ceil(horizon / step - 1e-9), float(step), zmin, upright)
     depth = support_depth(vehicle.vertices)
     return ImpactLimits(min_height=zmin, altitude_loss=np.maximum(x[:, 2] - zmin, 0.0),
                         upright_time=upright, unrecoverable=zmin <= ground_height + depth)
+
+
+# --- the other side: what a controller with perfect knowledge can demonstrably do ---------
+#: The demonstration policies' (lead, gain, soft): aim lead s ahead (the motors lag, the body
+#: turns meanwhile); the braked tilt-rate profile sqrt(2 gain theta), rad/s^2; within ``soft``
+#: rad of upright the motors not pushing the turn stay at 60 % of their range, not at the
+#: bottom (thrust while the turn ends); beyond 90 deg of tilt the motors pushing the turn go
+#: to ``top`` of their range only (their thrust pushes the vehicle down there).
+DEMO_POLICIES = tuple((lead, gain, soft, top) for lead in (0.0, 0.02, 0.04)
+                      for gain in (100.0, 200.0, 300.0) for soft in (0.0, 0.5, 1.0)
+                      for top in (1.0, 0.5, 0.25))
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _demo_command(x, lead, gain, soft, top, M, inertia, inertia_inv, fmin, fmax, f_cmd):
+    """The demonstration policy: bang-bang motors toward the body rates of a braked turn to
+    upright (``|w_xy| = sqrt(2 gain theta)`` about the axis that rights it), aimed at the
+    attitude and rates ``lead`` s ahead; every motor full once upright and still."""
+    qw, qx, qy, qz = x[6], x[7], x[8], x[9]
+    g0 = 2 * (qx * qz - qw * qy)  # world z in the body frame (R^T e3)
+    g1 = 2 * (qy * qz + qw * qx)
+    g2 = 1 - 2 * (qx * qx + qy * qy)
+    w0, w1, w2 = x[10], x[11], x[12]
+    if g2 > math.cos(0.05) and math.hypot(w0, w1) < 1.0:
+        for i in range(4):
+            f_cmd[i] = fmax[i]
+        return
+    h0 = inertia[0, 0] * w0 + inertia[0, 1] * w1 + inertia[0, 2] * w2
+    h1 = inertia[1, 0] * w0 + inertia[1, 1] * w1 + inertia[1, 2] * w2
+    h2 = inertia[2, 0] * w0 + inertia[2, 1] * w1 + inertia[2, 2] * w2
+    c0, c1, c2 = w1 * h2 - w2 * h1, w2 * h0 - w0 * h2, w0 * h1 - w1 * h0  # w x I w
+    dw = np.zeros(3)
+    for r in range(3):
+        dw[r] = -(inertia_inv[r, 0] * c0 + inertia_inv[r, 1] * c1 + inertia_inv[r, 2] * c2)
+        for i in range(4):
+            dw[r] += M[r, i] * x[13 + i]
+    p0, p1 = w0 + lead * dw[0], w1 + lead * dw[1]  # the rates lead s ahead
+    q0 = g0 - lead * (w1 * g2 - w2 * g1)  # and world z seen from the body then
+    q1 = g1 - lead * (w2 * g0 - w0 * g2)
+    q2 = g2 - lead * (w0 * g1 - w1 * g0)
+    n = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
+    theta = math.acos(min(max(q2 / n, -1.0), 1.0))
+    a0, a1 = -q1, q0  # e3 x g: the axis that turns body z toward world z
+    an = math.hypot(a0, a1)
+    if an > 1e-9:
+        a0, a1 = a0 / an, a1 / an
+    else:
+        a0, a1 = 1.0, 0.0
+    want = math.sqrt(2.0 * gain * theta)
+    d0, d1 = a0 * want - p0, a1 * want - p1
+    low = 0.0 if theta > soft else 0.6
+    high = 1.0 if g2 > 0.0 else top
+    for i in range(4):
+        f_cmd[i] = fmin[i] + (high if d0 * M[0, i] + d1 * M[1, i] > 0.0 else low) * (
+            fmax[i] - fmin[i])
+
+
+@njit(cache=True, error_model="numpy")
+def _demo_kernel(x0, leads, gains, softs, tops, scal, inertia, inertia_inv, alloc, M, vertices, kinds, groups,
+                 prims, n_groups, cp, fmin, fmax, h, n_steps, ground, lowest):
+    V = vertices.shape[0]
+    ws = make_workspace(V, kinds.shape[0], n_groups)
+    R = np.empty((3, 3))
+    f_cmd = np.empty(4)
+    fa, va, fl = np.zeros(3), np.zeros((V, 3)), np.zeros(V, dtype=np.int8)
+    x = np.empty(x0.shape[1])
+    for b in range(x0.shape[0]):
+        best = -np.inf
+        for p in range(leads.shape[0]):
+            x[:] = x0[b]
+            low = np.inf
+            for _ in range(n_steps):
+                _demo_command(x, leads[p], gains[p], softs[p], tops[p], M, inertia, inertia_inv, fmin,
+                              fmax, f_cmd)
+                heun_step(x, h, f_cmd, scal, inertia, inertia_inv, alloc, vertices, kinds, groups,
+                          prims, n_groups, cp, -1, ws, fa, va, fl)
+                quat_to_rotmat(x[6:10], R)
+                for j in range(V):  # the lowest vertex
+                    low = min(low, x[2] + R[2, 0] * vertices[j, 0] + R[2, 1] * vertices[j, 1]
+                              + R[2, 2] * vertices[j, 2])
+                if low <= ground or (x[5] > 0.0 and R[2, 2] > math.cos(0.05)):
+                    break  # down, or climbing upright at full thrust: lowest point passed
+            best = max(best, low)
+            if best > ground + 0.05:
+                break
+        lowest[b] = best
+
+
+def demonstrated_recovery(states, vehicle, ground_height=0.0, duration=2.0, step=5e-4):
+    """The other side of :func:`impact_limits`: per state (``(B,)``, m, world z) the lowest
+    shell vertex height a demonstration policy (:data:`DEMO_POLICIES`, perfect knowledge of
+    the state, the motors commanded every ``step``) keeps, flown for ``duration`` on the
+    simulator's own free-flight dynamics (``heun_step`` without obstacles): the first policy
+    found to keep 5 cm above ``ground_height``, else the best of them all. Above
+    ``ground_height``, a controller could have recovered from that state (shown, not bounded:
+    a better policy may exist); the true limit lies between this and :func:`impact_limits`."""
+    from ..contact.model import ContactParams
+    from ..world.obstacles import World, pack
+
+    x = np.array(states, dtype=float)
+    if x.ndim == 1:
+        x = x[None]
+    if x.ndim != 2 or x.shape[1] != 17 or not np.isfinite(x).all():
+        raise ValueError(f"states: expected finite rows of 17, got shape {np.shape(states)}")
+    arr = VehicleArrays(vehicle)
+    world = pack(World([], ground=False))
+    kinds, groups, prims = world.broadcast(1)
+    I = arr.inertia
+    M = np.ascontiguousarray(np.linalg.solve(I, vehicle.allocation_matrix()[1:4]))
+    leads = np.array([p[0] for p in DEMO_POLICIES])
+    gains = np.array([p[1] for p in DEMO_POLICIES])
+    softs = np.array([p[2] for p in DEMO_POLICIES])
+    tops = np.array([p[3] for p in DEMO_POLICIES])
+    lowest = np.empty(len(x))
+    _demo_kernel(np.ascontiguousarray(x), leads, gains, softs, tops, as_array(arr.record())[0], I,
+                 arr.inertia_inv, arr.alloc, M, arr.vertices, kinds[0], groups[0], prims[0],
+                 world.n_groups, as_array(ContactParams().record())[0], arr.thrust_min,
+                 arr.thrust_max, float(step), math.ceil(duration / step), float(ground_height),
+                 lowest)
+    return lowest
