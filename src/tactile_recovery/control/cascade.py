@@ -224,7 +224,7 @@ def cascade_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inertia
 
 @njit(cache=True, error_model="numpy")
 def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inertia, alloc_inv,
-                     fmin, fmax, floor, acc_cmd, rate_cmd, f_cmd):
+                     fmin, fmax, floor, righting, acc_cmd, rate_cmd, f_cmd):
     """The recovery controller (``reflex.recovery = "upright"``): the cascade with three
     changes for a vehicle an impact has tumbled, each from the vehicle's own limits.
 
@@ -234,13 +234,16 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
       motors' and the attitude loop's lag.
     * Vertical before horizontal: the thrust vector keeps its vertical part and gives the
       horizontal part only what the motors' collective range has left (and the tilt limit).
-    * Upright first: while the body is tilted beyond half the tilt limit the thrust vector
-      is vertical (turning toward a horizontal demand the body is far from is what tips a
-      tumbling vehicle over), and the yaw rate is sent to zero (a shell's heading does not
-      matter; a spin is what couples the axes).
+    * Upright first: once the body is tilted beyond the tilt limit (more than the cascade
+      ever asks for: the impact did it), ``righting`` holds until it is back within half
+      the limit; meanwhile the thrust vector is vertical (turning toward a horizontal demand
+      the body is far from is what tips a tumbling vehicle over) and the yaw rate is sent
+      to zero (a shell's heading does not matter; a spin is what couples the axes). The
+      two thresholds keep it from switching back and forth.
 
     The rate loop and the mixer are the cascade's. Writes ``acc_cmd`` (the acceleration the
-    thrust vector asks for), ``rate_cmd``, ``f_cmd``; returns the collective thrust.
+    thrust vector asks for), ``rate_cmd``, ``f_cmd``; returns the collective thrust and
+    ``righting`` for the next step.
     """
     g = GRAVITY
     position_accel(p, v, p_ref, v_ref, a_ff, cpar, acc_cmd)
@@ -256,8 +259,11 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
     t0, t1 = acc_cmd[0], acc_cmd[1]
     hor = math.sqrt(t0 * t0 + t1 * t1)
     hmax = min(t2 * math.tan(cpar.max_tilt), math.sqrt(max(a_top * a_top - t2 * t2, 0.0)))
-    upright = R[2, 2] >= math.cos(0.5 * cpar.max_tilt)
-    if not upright:  # upright first
+    if R[2, 2] < math.cos(cpar.max_tilt):
+        righting = True
+    elif R[2, 2] > math.cos(0.5 * cpar.max_tilt):
+        righting = False
+    if righting:  # upright first
         hmax = 0.0
     if hor > hmax:
         t0 *= hmax / hor
@@ -268,11 +274,11 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
     T = clip_collective(mass * (t0 * R[0, 2] + t1 * R[1, 2] + t2 * R[2, 2]), fmin, fmax)
     angle, ax0, ax1 = tilt_error(R, z0, z1, z2)
     r0, r1 = tilt_rates(angle, ax0, ax1, cpar.attitude_tau, cpar.max_rate)
-    r2 = yaw_rate(R, yaw_ref, cpar) if upright else 0.0
+    r2 = 0.0 if righting else yaw_rate(R, yaw_ref, cpar)
     rate_cmd[0], rate_cmd[1], rate_cmd[2] = r0, r1, r2
     tx, ty, tz = rate_torque(w, r0, r1, r2, cpar, inertia)
     mix(T, tx, ty, tz, alloc_inv, fmin, fmax, f_cmd)
-    return T
+    return T, righting
 
 
 @njit(cache=True, error_model="numpy", inline="always")

@@ -232,15 +232,16 @@ DEMO_POLICIES = tuple((lead, gain, soft, top) for lead in (0.0, 0.02, 0.04)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _demo_command(x, lead, gain, soft, top, M, inertia, inertia_inv, fmin, fmax, f_cmd):
-    """The demonstration policy: bang-bang motors toward the body rates of a braked turn to
-    upright (``|w_xy| = sqrt(2 gain theta)`` about the axis that rights it), aimed at the
-    attitude and rates ``lead`` s ahead; every motor full once upright and still."""
-    qw, qx, qy, qz = x[6], x[7], x[8], x[9]
-    g0 = 2 * (qx * qz - qw * qy)  # world z in the body frame (R^T e3)
-    g1 = 2 * (qy * qz + qw * qx)
-    g2 = 1 - 2 * (qx * qx + qy * qy)
-    w0, w1, w2 = x[10], x[11], x[12]
+def upright_command(g0, g1, g2, w, f, lead, gain, soft, top, M, inertia, inertia_inv, fmin,
+                    fmax, f_cmd):
+    """A time-optimal turn upright: bang-bang motor commands ``f_cmd`` toward the body rates
+    of a braked turn (``|w_xy| = sqrt(2 gain theta)`` about the axis that rights the body),
+    aimed at the attitude and rates ``lead`` s ahead (the motors lag). ``g``: world z in the
+    body frame (``R^T e3``), ``w`` the body rates, ``f`` the motor thrusts, ``M = I^-1`` times
+    the allocation's torque rows. Within ``soft`` rad of upright the motors not pushing the
+    turn stay at 60 % of their range; beyond 90 deg the ones pushing it go to ``top`` of it
+    (their thrust points down there). Every motor full once upright and still."""
+    w0, w1, w2 = w[0], w[1], w[2]
     if g2 > math.cos(0.05) and math.hypot(w0, w1) < 1.0:
         for i in range(4):
             f_cmd[i] = fmax[i]
@@ -253,7 +254,7 @@ def _demo_command(x, lead, gain, soft, top, M, inertia, inertia_inv, fmin, fmax,
     for r in range(3):
         dw[r] = -(inertia_inv[r, 0] * c0 + inertia_inv[r, 1] * c1 + inertia_inv[r, 2] * c2)
         for i in range(4):
-            dw[r] += M[r, i] * x[13 + i]
+            dw[r] += M[r, i] * f[i]
     p0, p1 = w0 + lead * dw[0], w1 + lead * dw[1]  # the rates lead s ahead
     q0 = g0 - lead * (w1 * g2 - w2 * g1)  # and world z seen from the body then
     q1 = g1 - lead * (w2 * g0 - w0 * g2)
@@ -290,8 +291,11 @@ def _demo_kernel(x0, leads, gains, softs, tops, scal, inertia, inertia_inv, allo
             x[:] = x0[b]
             low = np.inf
             for _ in range(n_steps):
-                _demo_command(x, leads[p], gains[p], softs[p], tops[p], M, inertia, inertia_inv, fmin,
-                              fmax, f_cmd)
+                g0 = 2 * (x[7] * x[9] - x[6] * x[8])  # world z in the body frame
+                g1 = 2 * (x[8] * x[9] + x[6] * x[7])
+                g2 = 1 - 2 * (x[7] * x[7] + x[8] * x[8])
+                upright_command(g0, g1, g2, x[10:13], x[13:17], leads[p], gains[p], softs[p],
+                                tops[p], M, inertia, inertia_inv, fmin, fmax, f_cmd)
                 heun_step(x, h, f_cmd, scal, inertia, inertia_inv, alloc, vertices, kinds, groups,
                           prims, n_groups, cp, -1, ws, fa, va, fl)
                 quat_to_rotmat(x[6:10], R)

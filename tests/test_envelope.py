@@ -1,0 +1,286 @@
+"""The impact envelope: the turn reference, the recovery controller (stable from any attitude,
+within the motors' limits), the two sides of the physical-limit oracle, the experiment's
+records and `reproduce envelope`."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from tactile_recovery.cli import main
+from tactile_recovery.control.cascade import ControllerParams, recovery_control
+from tactile_recovery.errors import ConfigError
+from tactile_recovery.experiments.envelope import OUTCOMES, obstacle_label, turn_radius
+from tactile_recovery.experiments.scenario import scenario_from_dict, turn_start
+from tactile_recovery.math3d import GRAVITY, quat_from_euler, quat_to_rotmat, rotmat
+from tactile_recovery.parameters import as_array
+from tactile_recovery.simulation.loop import turn_reference
+from tactile_recovery.simulation.simulator import hover_state
+from tactile_recovery.vehicle.dynamics import VehicleArrays, heun_step, make_workspace
+from tactile_recovery.vehicle.limits import demonstrated_recovery, impact_limits, support_depth
+from tactile_recovery.vehicle.params import VehicleParams
+from tactile_recovery.world.obstacles import World, pack
+from tactile_recovery.contact.model import ContactParams
+
+VEH = VehicleParams()
+
+
+def _turn_doc(**ref):
+    return {"preset": "tactile", "trials": 4, "sim": {"duration": 1.0, "log_rate": 500},
+            "reference": {"type": "turn", "target": [0.0, 0.0, 1.5], "heading_deg": 0.0,
+                          "speed": 4.0, "bank_deg": 30.0, **ref},
+            "reflex": {"after": "hold"}}
+
+
+# --- the turn -------------------------------------------------------------------------------
+def test_turn_reference_is_a_circle_flown_at_constant_speed():
+    row = np.array([1.0, 2.0, 1.5, 3.0, -1.0, 0.0, 0.0, 0.8])
+    p, v, a = np.empty(3), np.empty(3), np.empty(3)
+    ts = np.linspace(0.0, 5.0, 501)
+    P, Vv, A = [], [], []
+    for t in ts:
+        turn_reference(row, t, p, v, a)
+        P.append(p.copy()), Vv.append(v.copy()), A.append(a.copy())
+    P, Vv, A = map(np.array, (P, Vv, A))
+    speed, w = math.hypot(3.0, -1.0), 0.8
+    assert np.allclose(np.linalg.norm(Vv, axis=1), speed)
+    centre = P[0, :2] + np.array([-row[4], row[3]]) / w  # left of the velocity, at v / w
+    assert np.allclose(np.linalg.norm(P[:, :2] - centre, axis=1), speed / w)
+    # the velocity and acceleration are the position's derivatives
+    assert np.allclose(np.gradient(P, ts, axis=0)[1:-1], Vv[1:-1], atol=2e-3)
+    assert np.allclose(np.gradient(Vv, ts, axis=0)[1:-1], A[1:-1], atol=3e-3)
+    assert np.allclose(np.linalg.norm(A, axis=1), speed * w)
+
+
+@pytest.mark.parametrize("bank", [0.0, 20.0, -45.0, 60.0])
+def test_turn_start_is_the_steady_banked_turn_through_the_target(bank):
+    target, v = np.array([0.3, -0.2, 1.2]), 5.0
+    row, x = turn_start(target, 0.4, v, math.radians(bank), lead_time=0.5,
+                        mass=VEH.mass)
+    w = row[7]
+    assert math.isclose(w, GRAVITY * math.tan(math.radians(bank)) / v, abs_tol=1e-12)
+    t0 = 0.5 if w == 0 else min(0.5, (math.pi / 2) / abs(w))
+    p, vv, a = np.empty(3), np.empty(3), np.zeros(3)
+    if w == 0:
+        p, vv = row[0:3] + row[3:6] * t0, row[3:6]
+    else:
+        turn_reference(row, t0, p, vv, a)
+    assert np.allclose(p, target, atol=1e-9)  # reaches the target after the lead
+    assert np.allclose(vv, v * np.array([math.cos(0.4), math.sin(0.4), 0.0]), atol=1e-9)
+    R = rotmat(x[6:10])
+    tilt = math.degrees(math.acos(R[2, 2]))
+    assert math.isclose(tilt, abs(bank), abs_tol=1e-6)  # the bank of the turn
+    a0 = np.zeros(3) if w == 0 else np.array([-w * x[4], w * x[3], 0.0])
+    thrust_dir = (a0 + [0, 0, GRAVITY]) / np.linalg.norm(a0 + [0, 0, GRAVITY])
+    assert np.allclose(R[:, 2], thrust_dir, atol=1e-9)
+    assert np.allclose(x[10:13], R.T @ [0, 0, w])  # the turning frame's rate
+    assert math.isclose(x[13:17].sum(), VEH.mass * math.hypot(abs(v * w), GRAVITY))
+
+
+def test_the_controller_flies_the_turn_at_its_bank():
+    doc = _turn_doc(lead_time=2.0, lead_deg=180.0)
+    doc["reference"]["target"] = [0.0, 0.0, 1.5]
+    log = scenario_from_dict(doc).run()
+    tilt = np.degrees(np.arccos(np.clip(rotmat(log.quaternion)[..., 2, 2], -1, 1)))
+    late = log.time > 0.3
+    assert np.all(np.abs(tilt[late] - 30.0) < 3.0), (tilt[late].min(), tilt[late].max())
+    speed = np.linalg.norm(log.velocity, axis=-1)
+    assert np.all(np.abs(speed[late] - 4.0) < 0.25)
+
+
+def test_a_turn_rejects_what_it_sets_and_needs_its_keys():
+    doc = _turn_doc()
+    doc["initial"] = {"position": [0, 0, 1]}
+    with pytest.raises(ConfigError, match=r"initial.position: a turn sets it"):
+        scenario_from_dict(doc)
+    doc = _turn_doc()
+    del doc["reference"]["bank_deg"]
+    with pytest.raises(ConfigError, match=r"reference.bank_deg: missing"):
+        scenario_from_dict(doc)
+    with pytest.raises(ConfigError, match=r"reference.bank_deg"):
+        scenario_from_dict(_turn_doc(bank_deg=85.0))
+    with pytest.raises(ConfigError, match=r"reference.spin"):
+        scenario_from_dict(_turn_doc(spin=1.0))
+
+
+def test_labels_and_turn_radius():
+    assert obstacle_label('{"type": "cylinder", "radius": 0.05}') == "pole r=0.05"
+    assert obstacle_label({"type": "wall"}) == "wall"
+    assert turn_radius(4.0, 0.0) == math.inf
+    assert math.isclose(turn_radius(4.0, 45.0), 16.0 / 9.80665)
+
+
+# --- the recovery controller, in its own loop on the simulator's dynamics ---------------------
+def _fly_recovery(x0, duration=3.0, dt=0.002, substeps=4):
+    """Fly the recovery controller on the true state from ``x0`` (rows), no contact, no
+    ground: hold the start position. Returns the states (steps, B, 17) and every motor
+    command."""
+    arr = VehicleArrays(VEH)
+    cpar = as_array(ControllerParams().record(VEH.motor_time_constant + dt / 2, VEH))[0]
+    scal = as_array(arr.record())[0]
+    cp = as_array(ContactParams().record())[0]
+    world = pack(World([], ground=False))
+    kinds, groups, prims = (a[0] for a in world.broadcast(1))
+    ws = make_workspace(12, kinds.shape[0], world.n_groups)
+    fa, va, fl = np.zeros(3), np.zeros((12, 3)), np.zeros(12, dtype=np.int8)
+    R = np.empty((3, 3))
+    acc, rate, f = np.zeros(3), np.zeros(3), np.zeros(4)
+    out, cmds = [], []
+    for x in np.array(x0, dtype=float):
+        p_ref = x[0:3].copy()
+        traj = []
+        for _ in range(round(duration / dt)):
+            quat_to_rotmat(x[6:10], R)
+            recovery_control(x[0:3], x[3:6], R, x[10:13], p_ref, np.zeros(3), np.zeros(3), 0.0,
+                             cpar, VEH.mass, arr.inertia, arr.alloc_inv, arr.thrust_min,
+                             arr.thrust_max, -np.inf, acc, rate, f)
+            cmds.append(f.copy())
+            for _ in range(substeps):
+                heun_step(x, dt / substeps, f, scal, arr.inertia, arr.inertia_inv, arr.alloc,
+                          arr.vertices, kinds, groups, prims, world.n_groups, cp, -1, ws, fa, va,
+                          fl)
+            traj.append(x.copy())
+        out.append(traj)
+    return np.array(out).transpose(1, 0, 2), np.array(cmds)
+
+
+def test_recovery_controller_returns_to_hover_from_any_attitude_up_to_90_deg():
+    rng = np.random.default_rng(5)
+    x0 = []
+    for _ in range(12):
+        x = hover_state(VEH, [0.0, 0.0, 20.0])
+        tilt, az, yaw = rng.uniform(0, math.pi / 2), rng.uniform(0, 2 * math.pi), rng.uniform(-3, 3)
+        x[6:10] = quat_from_euler(tilt * math.cos(az), tilt * math.sin(az), yaw)
+        d = rng.normal(size=3)
+        x[10:13] = d / np.linalg.norm(d) * rng.uniform(0, ControllerParams().max_rate)
+        x[3:6] = rng.uniform(-2, 2, 3)
+        x0.append(x)
+    traj, cmds = _fly_recovery(x0)
+    assert np.isfinite(traj).all()
+    assert np.all(cmds >= VEH.thrust_min - 1e-12) and np.all(cmds <= VEH.thrust_max + 1e-12)
+    end = traj[-1]
+    assert np.all(np.linalg.norm(end[:, 3:6], axis=1) < 0.1)  # at rest ...
+    assert np.all(rotmat(end[:, 6:10])[:, 2, 2] > math.cos(math.radians(3)))  # ... level ...
+    assert np.all(np.linalg.norm(end[:, 0:3] - np.array(x0)[:, 0:3], axis=1) < 0.1)  # ... home
+
+
+def test_recovery_controller_rights_an_inverted_vehicle_without_nan():
+    x = hover_state(VEH, [0.0, 0.0, 20.0])
+    x[6:10] = [0.0, 1.0, 0.0, 0.0]  # exactly 180 deg, no rate: the reduced attitude's edge
+    y = x.copy()
+    y[6:10] = [0.0, 0.0, 1.0, 0.0]
+    traj, cmds = _fly_recovery([x, y], duration=3.0)
+    assert np.isfinite(traj).all() and np.isfinite(cmds).all()
+    assert np.all(rotmat(traj[-1][:, 6:10])[:, 2, 2] > math.cos(math.radians(3)))
+
+
+# --- the oracle's two sides ---------------------------------------------------------------
+def test_demonstrated_recovery_never_beats_the_bound():
+    """What a policy shows possible can never be better than what the bound allows: its
+    lowest vertex is at most the bound's lowest centre height less the support depth."""
+    rng = np.random.default_rng(3)
+    x = np.zeros((40, 17))
+    x[:, 2] = rng.uniform(0.6, 1.5, 40)
+    x[:, 5] = rng.uniform(-3, 1, 40)
+    for k in range(40):
+        x[k, 6:10] = quat_from_euler(*rng.uniform(-math.pi, math.pi, 3))
+    x[:, 10:13] = rng.normal(size=(40, 3)) * 20
+    x[:, 13:17] = rng.uniform(VEH.thrust_min, VEH.thrust_max, (40, 4))
+    lim = impact_limits(x, VEH)
+    low = demonstrated_recovery(x, VEH)
+    assert np.all(low <= lim.min_height - support_depth(VEH.vertices) + 1e-6)
+    # a level hover keeps its height; the oracle's classes agree with each other
+    assert math.isclose(demonstrated_recovery(hover_state(VEH, [0, 0, 1.0]), VEH)[0],
+                        1.0 + VEH.vertices[:, 2].min(), abs_tol=1e-3)
+    assert not np.any(lim.unrecoverable & (low > 0))
+
+
+def test_the_tilt_rate_bound_holds_on_the_true_dynamics():
+    """The second-order tilt bound of impact_limits: d2(cos theta)/dt2 <= sin(theta)
+    (|w_z| sigma + |dw_xy/dt|) - cos(theta) sigma^2, on random states and motor thrusts."""
+    rng = np.random.default_rng(9)
+    arr = VehicleArrays(VEH)
+    A = VEH.allocation_matrix()
+    for _ in range(200):
+        q = quat_from_euler(*rng.uniform(-math.pi, math.pi, 3))
+        w = rng.normal(size=3) * 25
+        f = rng.uniform(VEH.thrust_min, VEH.thrust_max)
+        dw = arr.inertia_inv @ (A[1:4] @ f - np.cross(w, arr.inertia @ w))
+
+        def s_of(t):  # cos(theta) along the motion, to second order in t
+            wt = w + dw * t
+            ang = w * t + 0.5 * dw * t * t
+            n = np.linalg.norm(ang)
+            Rq = rotmat(q)
+            if n > 0:
+                k = np.array([[0, -ang[2], ang[1]], [ang[2], 0, -ang[0]], [-ang[1], ang[0], 0]]) / n
+                Rq = Rq @ (np.eye(3) + math.sin(n) * k + (1 - math.cos(n)) * k @ k)
+            return Rq[2, 2], wt
+
+        h = 1e-5
+        s_dd = (s_of(h)[0] - 2 * s_of(0)[0] + s_of(-h)[0]) / h**2
+        s, sig = rotmat(q)[2, 2], math.hypot(w[0], w[1])
+        bound = math.sqrt(max(0.0, 1 - s * s)) * (abs(w[2]) * sig + math.hypot(dw[0], dw[1])) \
+            - s * sig * sig
+        assert s_dd <= bound + 1e-3 * (1 + abs(bound)), (s_dd, bound)
+
+
+# --- the experiment -----------------------------------------------------------------------
+CAMPAIGN = """name = "env-test"
+scenario = "{scenario}"
+seed = 4
+trials = 3
+chunk = 3
+[grid]
+recovery = {{ paths = ["reflex.recovery"], values = ["upright", "paper"] }}
+speed = {{ paths = ["reference.speed"], values = [1.0, 6.0] }}
+bank_deg = {{ paths = ["reference.bank_deg"], values = [0.0, 45.0] }}
+obstacle = {{ paths = ["obstacles[0]"], values = [
+    {{ type = "wall", point = [0.0, 0.0, 0.0], normal = [-1.0, 0.0, 0.0] }},
+    {{ type = "cylinder", center = [0.1, 0.0, 1.5], radius = 0.1, length = 3.0 }},
+] }}
+"""
+
+
+def test_reproduce_envelope_writes_its_tables_heat_maps_and_summary(tmp_path):
+    from tactile_recovery.experiments.bundled import SCENARIO_DIR
+    from tactile_recovery.reproduce import reproduce_envelope
+    import pyarrow.parquet as pq
+
+    camp = tmp_path / "env.toml"
+    camp.write_text(CAMPAIGN.format(scenario=SCENARIO_DIR / "impact-envelope.toml"))
+    out = tmp_path / "env"
+    s = reproduce_envelope(out, campaign=camp, workers=1)
+    for f in ("trials.parquet", "envelope.csv", "envelope.md", "envelope.png", "summary.json"):
+        assert (out / f).is_file() and (out / f).stat().st_size > 0
+    on_disk = json.loads((out / "summary.json").read_text())
+    for key in ("recovered_of_recoverable", "recoverable_rate", "trials", "wall_s"):
+        assert key in on_disk
+    assert on_disk["trials"] == 2 * 2 * 2 * 2 * 3
+    assert "recovered_of_recoverable" in on_disk["printed_reflex"]
+    t = pq.read_table(out / "trials.parquet")
+    outcome = t.column("outcome").to_pylist()
+    assert set(outcome) <= set(OUTCOMES)
+    ok = np.array(t.column("success_paper").to_pylist())
+    assert all((o == "recovered") == k for o, k in zip(outcome, ok) if o != "no impact")
+    # what the oracle proves unrecoverable was never recovered
+    proved = np.array(t.column("proved_unrecoverable").to_pylist())
+    assert not np.any(proved & ok)
+    # the bank at the impact is the turn's
+    bank = np.array(t.column("bank_deg").to_pylist())
+    at = np.array(t.column("bank_at_impact_deg").to_pylist(), dtype=float)
+    hit = np.isfinite(at) & (np.array(t.column("speed").to_pylist()) == 6.0)
+    assert np.all(np.abs(at[hit] - bank[hit]) < 5.0)
+    for v in (s["recovered_of_recoverable"], s["recoverable_rate"]):
+        assert v is None or 0.0 <= v <= 1.0
+    assert "not flyable" in (out / "envelope.md").read_text()  # 1 m/s at 45 deg: too tight
+
+
+def test_cli_reproduce_envelope_runs_the_shipped_campaign(tmp_path, capsys):
+    out = tmp_path / "e"
+    assert main(["reproduce", "envelope", "--out", str(out), "--trials", "1", "--workers", "2",
+                 "--quiet"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["trials"] == 320  # 8 speeds x 5 banks x 4 obstacles x 2 controllers
+    assert "impact envelope" in capsys.readouterr().out.lower()
