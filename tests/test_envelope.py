@@ -100,7 +100,7 @@ def test_a_turn_rejects_what_it_sets_and_needs_its_keys():
         scenario_from_dict(doc)
     with pytest.raises(ConfigError, match=r"reference.bank_deg"):
         scenario_from_dict(_turn_doc(bank_deg=85.0))
-    with pytest.raises(ConfigError, match=r"reference.spin"):
+    with pytest.raises(ConfigError, match=r"reference: unknown key 'spin'"):
         scenario_from_dict(_turn_doc(spin=1.0))
 
 
@@ -130,11 +130,13 @@ def _fly_recovery(x0, duration=3.0, dt=0.002, substeps=4):
     for x in np.array(x0, dtype=float):
         p_ref = x[0:3].copy()
         traj = []
+        stage = 0
         for _ in range(round(duration / dt)):
             quat_to_rotmat(x[6:10], R)
-            recovery_control(x[0:3], x[3:6], R, x[10:13], p_ref, np.zeros(3), np.zeros(3), 0.0,
-                             cpar, VEH.mass, arr.inertia, arr.alloc_inv, arr.thrust_min,
-                             arr.thrust_max, -np.inf, acc, rate, f)
+            _, stage = recovery_control(
+                x[0:3], x[3:6], R, x[10:13], p_ref, np.zeros(3), np.zeros(3), 0.0, cpar,
+                VEH.mass, arr.inertia, arr.alloc_inv, arr.thrust_min, arr.thrust_max, -np.inf,
+                stage, acc, rate, f)
             cmds.append(f.copy())
             for _ in range(substeps):
                 heun_step(x, dt / substeps, f, scal, arr.inertia, arr.inertia_inv, arr.alloc,
@@ -156,7 +158,7 @@ def test_recovery_controller_returns_to_hover_from_any_attitude_up_to_90_deg():
         x[10:13] = d / np.linalg.norm(d) * rng.uniform(0, ControllerParams().max_rate)
         x[3:6] = rng.uniform(-2, 2, 3)
         x0.append(x)
-    traj, cmds = _fly_recovery(x0)
+    traj, cmds = _fly_recovery(x0, duration=5.0)
     assert np.isfinite(traj).all()
     assert np.all(cmds >= VEH.thrust_min - 1e-12) and np.all(cmds <= VEH.thrust_max + 1e-12)
     end = traj[-1]

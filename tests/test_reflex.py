@@ -111,6 +111,7 @@ def test_level_retreat_backs_off_level_from_a_side_contact_of_a_banked_body():
     d.update(trials=6)
     d["sim"].update(duration=2.5, log_rate=500)
     out = {}
+    d["reflex"]["recovery"] = "paper"  # (the recovery controller retreats level anyway)
     for level in (False, True):
         d["reflex"]["level_retreat"] = level
         sc = scenario_from_dict(d)

@@ -30,7 +30,9 @@ def test_reproduce_all_writes_every_promised_file(report_dir):
                 "table2/table2.png", "table2/summary.json",
                 "fig7/trials.parquet", "fig7/fig7.csv", "fig7/fig7.md", "fig7/fig7.png",
                 "fig7/summary.json", "fig7/fig7_flights.png", "fig7/recovery.gif",
-                "fig6/trials.parquet", "fig6/fig6.md", "fig6/summary.json"]
+                "fig6/trials.parquet", "fig6/fig6.md", "fig6/summary.json",
+                "envelope/trials.parquet", "envelope/envelope.csv", "envelope/envelope.md",
+                "envelope/envelope.png", "envelope/summary.json"]
     for speed in ("2.3", "2.6", "3.0", "3.3", "3.7"):
         expected.append(f"fig7/example-{speed}/log.npz")
     for name in SCENARIOS:
@@ -43,7 +45,8 @@ def test_reproduce_all_writes_every_promised_file(report_dir):
 
 def test_summary_holds_every_experiment_and_the_metadata(report_dir):
     s = json.loads((report_dir / "summary.json").read_text())
-    assert set(s["experiments"]) == {"table2", "fig7", "fig6"}
+    assert set(s["experiments"]) == {"table2", "fig7", "fig6", "envelope"}
+    assert s["experiments"]["envelope"]["trials"] == TRIALS * 320
     assert s["experiments"]["table2"]["trials_per_cell"] == TRIALS
     assert s["experiments"]["fig7"]["trials_per_cell"] == TRIALS
     assert {v["trials"] for v in s["experiments"]["fig6"]["scenarios"].values()} == {TRIALS}
@@ -52,7 +55,8 @@ def test_summary_holds_every_experiment_and_the_metadata(report_dir):
     assert m["command"] == f"tactile-recovery reproduce all --out {report_dir} --trials {TRIALS} " \
                            "--workers 1 --quiet"
     assert m["wall_s"]["total"] >= m["wall_s"]["table2"] > 0
-    assert set(m["seeds"]) >= {"table2 campaign", "fig7 campaign", *SCENARIOS}
+    assert set(m["seeds"]) >= {"table2 campaign", "fig7 campaign", "envelope campaign",
+                               *SCENARIOS}
     assert m["machine"]["cpus"] >= 1 and m["machine"]["python"]
     # a checkout: the commit is a 40-hex sha; an sdist/wheel install: null
     assert m["git_commit"] is None or re.fullmatch(r"[0-9a-f]{40}", m["git_commit"])
@@ -64,8 +68,9 @@ def test_report_links_every_figure_and_sets_ours_beside_the_paper(report_dir):
     figures = {str(p.relative_to(report_dir)) for ext in ("png", "gif")
                for p in report_dir.rglob(f"*.{ext}")}
     assert set(links) == figures  # every figure written is in the report, and only those
-    # table2 1, fig7 3, fig6 3 per scenario (flights, field, clearance) + fig8's passes
-    assert len(links) == len(set(links)) == 14
+    # table2 1, fig7 3, fig6 3 per scenario (flights, field, clearance) + fig8's passes,
+    # the envelope's heat maps
+    assert len(links) == len(set(links)) == 15
     assert "fig7/recovery.gif" in links
     for heading in ("Table 2", "Figure 7", "Figure 6", "Figure 8", "This run"):
         assert f"## {heading}" in md

@@ -222,48 +222,66 @@ def cascade_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inertia
     return T
 
 
+#: The recovery controller's stages (:func:`recovery_control`).
+STAGE_NORMAL, STAGE_RIGHTING, STAGE_ARRESTING = 0, 1, 2
+
+
 @njit(cache=True, error_model="numpy")
 def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inertia, alloc_inv,
-                     fmin, fmax, floor, righting, acc_cmd, rate_cmd, f_cmd):
+                     fmin, fmax, floor, stage, acc_cmd, rate_cmd, f_cmd):
     """The recovery controller (``reflex.recovery = "upright"``): the cascade with three
     changes for a vehicle an impact has tumbled, each from the vehicle's own limits.
 
-    * Ground first: falling at ``v_z < 0`` with the centre ``h = p_z - floor`` above the
-      floor (the ground plus the shell radius), the vertical acceleration is at least the
-      deceleration that stops it there, ``v_z^2 / (2 (h + v_z t_lag))``, ``t_lag`` the
-      motors' and the attitude loop's lag.
+    * Ground first: a barrier on ``b = h + v_z t_lag - v_z^2 / (2 a_brake)`` (a discrete-
+      time control barrier function; ``h = p_z - floor``, the floor the ground plus the
+      shell radius; ``t_lag`` the motors' and the attitude loop's lag; ``a_brake`` half the
+      largest net upward acceleration): falling, the vertical acceleration is at least
+      ``(|v_z| - b / t_lag) / (t_lag + |v_z| / a_brake)``, so ``db/dt >= -b / t_lag``:
+      no constraint far above the floor, a growing one as the stop at ``a_brake`` stops
+      fitting.
     * Vertical before horizontal: the thrust vector keeps its vertical part and gives the
       horizontal part only what the motors' collective range has left (and the tilt limit).
-    * Upright first: once the body is tilted beyond the tilt limit (more than the cascade
-      ever asks for: the impact did it), ``righting`` holds until it is back within half
-      the limit; meanwhile the thrust vector is vertical (turning toward a horizontal demand
-      the body is far from is what tips a tumbling vehicle over) and the yaw rate is sent
-      to zero (a shell's heading does not matter; a spin is what couples the axes). The
-      two thresholds keep it from switching back and forth.
+    * Stages, as in the collision-recovery literature (attitude, then the fall, then the
+      position): once the body is tilted beyond the tilt limit (more than the cascade ever
+      asks for: the impact did it) it is *righting* until back within half the limit: the
+      thrust vector is vertical (turning toward a horizontal demand the body is far from
+      is what tips a tumbling vehicle over) and the yaw rate is sent to zero (a shell's
+      heading does not matter; a spin is what couples the axes). Then *arresting*, until
+      it no longer falls: the vertical acceleration is at least ``-v_z / t_lag``. Then the
+      cascade with the barrier. The two tilt thresholds keep it from switching back and
+      forth.
 
     The rate loop and the mixer are the cascade's. Writes ``acc_cmd`` (the acceleration the
-    thrust vector asks for), ``rate_cmd``, ``f_cmd``; returns the collective thrust and
-    ``righting`` for the next step.
+    thrust vector asks for), ``rate_cmd``, ``f_cmd``; returns the collective thrust and the
+    stage for the next step (:data:`STAGE_NORMAL` at the reflex's start).
     """
     g = GRAVITY
     position_accel(p, v, p_ref, v_ref, a_ff, cpar, acc_cmd)
-    vz = v[2]
-    if vz < 0.0:  # the deceleration that stops the fall above the floor
-        h = p[2] - floor + vz * (cpar.motor_lag + cpar.attitude_tau)
-        acc_cmd[2] = max(acc_cmd[2], vz * vz / (2.0 * max(h, 1e-3)))
     a_top = 0.0
     for i in range(fmax.shape[0]):
         a_top += fmax[i]
     a_top /= mass  # the largest specific thrust
+    vz = v[2]
+    lag = cpar.motor_lag + cpar.attitude_tau
+    if R[2, 2] < math.cos(cpar.max_tilt):  # tipped beyond what the cascade asks for
+        stage = STAGE_RIGHTING
+    elif stage == STAGE_RIGHTING and R[2, 2] > math.cos(0.5 * cpar.max_tilt):
+        stage = STAGE_ARRESTING
+    if stage == STAGE_ARRESTING and vz >= 0.0:
+        stage = STAGE_NORMAL
+    if vz < 0.0:
+        if stage != STAGE_NORMAL:  # arrest the fall at the lag's rate
+            acc_cmd[2] = max(acc_cmd[2], -vz / lag)
+        # the floor's barrier: keep the stop at a_brake above it reachable,
+        # db/dt = v_z + a_z (t_lag - v_z / a_brake) >= -b / t_lag
+        a_brake = 0.5 * (a_top - g)
+        b = p[2] - floor + vz * lag - vz * vz / (2.0 * a_brake)
+        acc_cmd[2] = max(acc_cmd[2], (-vz - b / lag) / (lag - vz / a_brake))
     t2 = min(max(acc_cmd[2] + g, cpar.min_vertical_accel), a_top)
     t0, t1 = acc_cmd[0], acc_cmd[1]
     hor = math.sqrt(t0 * t0 + t1 * t1)
     hmax = min(t2 * math.tan(cpar.max_tilt), math.sqrt(max(a_top * a_top - t2 * t2, 0.0)))
-    if R[2, 2] < math.cos(cpar.max_tilt):
-        righting = True
-    elif R[2, 2] > math.cos(0.5 * cpar.max_tilt):
-        righting = False
-    if righting:  # upright first
+    if stage == STAGE_RIGHTING:  # upright first
         hmax = 0.0
     if hor > hmax:
         t0 *= hmax / hor
@@ -274,11 +292,11 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
     T = clip_collective(mass * (t0 * R[0, 2] + t1 * R[1, 2] + t2 * R[2, 2]), fmin, fmax)
     angle, ax0, ax1 = tilt_error(R, z0, z1, z2)
     r0, r1 = tilt_rates(angle, ax0, ax1, cpar.attitude_tau, cpar.max_rate)
-    r2 = 0.0 if righting else yaw_rate(R, yaw_ref, cpar)
+    r2 = 0.0 if stage == STAGE_RIGHTING else yaw_rate(R, yaw_ref, cpar)
     rate_cmd[0], rate_cmd[1], rate_cmd[2] = r0, r1, r2
     tx, ty, tz = rate_torque(w, r0, r1, r2, cpar, inertia)
     mix(T, tx, ty, tz, alloc_inv, fmin, fmax, f_cmd)
-    return T, righting
+    return T, stage
 
 
 @njit(cache=True, error_model="numpy", inline="always")

@@ -87,7 +87,7 @@ LOOP_STATE = np.dtype([("step", np.int64)] + JUMP_STATE.descr + REFLEX_STATE.des
     ("a_ff", np.float64, 3),  # its acceleration, fed forward
     ("acc", np.float64, 3), ("rate", np.float64, 3), ("f_cmd", np.float64, 4),  # commands
     ("thrust_cmd", np.float64),  # the last collective thrust command, N
-    ("righting", np.bool_),  # the recovery controller is turning the body upright first
+    ("recovery_stage", np.int64),  # the recovery controller's stage (control.cascade)
     ("tact_seen", np.bool_),  # any instrumented vertex on, as the estimator last saw it
     ("steps_in_row", np.int64), ("events_in_row", np.int64),  # the log row's aggregates
     ("force_sum", np.float64, 3),
@@ -303,7 +303,7 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
         if rp.trigger != 0 and actuated and reflex_trigger(
                 st, rp, rp.trigger, event, active, Re, rod_dirs, accel, st.thrust_cmd / mass,
                 pc, speed_before):
-            st.righting = False
+            st.recovery_stage = 0
             e = n_events[b]
             if e < max_ev:
                 ev = events[e]
@@ -371,10 +371,10 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
                 thrust = rates_control(command, Re, wc, ctl, mass, inertia, alloc_inv,
                                        thrust_min, thrust_max, st.acc, st.rate, st.f_cmd)
             elif st.reflex_on and rp.recovery == RECOVERY_UPRIGHT:
-                thrust, st.righting = recovery_control(
+                thrust, st.recovery_stage = recovery_control(
                     pc, vc, Re, wc, p_ref, v_ref, st.a_ff, yaw_ref, ctl, mass, inertia,
-                    alloc_inv, thrust_min, thrust_max, floor, st.righting, st.acc, st.rate,
-                    st.f_cmd)
+                    alloc_inv, thrust_min, thrust_max, floor, st.recovery_stage, st.acc,
+                    st.rate, st.f_cmd)
             else:
                 thrust = cascade_control(pc, vc, Re, wc, p_ref, v_ref, st.a_ff, yaw_ref, ctl,
                                          mass, inertia, alloc_inv, thrust_min, thrust_max,

@@ -26,8 +26,7 @@ def plot_envelope(rows, path) -> None:
     banks = sorted({r["bank_deg"] for r in rows})
     fig, axes = plt.subplots(len(recs), len(obstacles), squeeze=False,
                              figsize=(2.7 * len(obstacles) + 1.2, 2.9 * len(recs)))
-    cmap = plt.get_cmap("RdYlGn").copy()
-    cmap.set_bad("0.85")
+    cmap = plt.get_cmap("RdYlGn").with_extremes(bad="0.85")
     im = None
     for i, rec in enumerate(recs):
         for j, ob in enumerate(obstacles):
