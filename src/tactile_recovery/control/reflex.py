@@ -89,9 +89,10 @@ class ReflexParams:
                               "upper rod can put Eq. 11's point in the ground; 0 = as printed",
                               lo=0, hi=1e4)
     recovery: str = param("upright", "", "what flies the reflex: \"upright\", the recovery "
-                          "controller (ground first, vertical before horizontal, upright the "
-                          "quicker way; implies level_retreat), or \"paper\": Eq. 11 and the "
-                          "cascade as printed", kind="choice", choices=RECOVERIES)
+                          "controller (upright, then the fall, then the position; a barrier "
+                          "above the ground; implies level_retreat and keeps p_rec above the "
+                          "ground), or \"paper\": Eq. 11 and the cascade as printed",
+                          kind="choice", choices=RECOVERIES)
 
     def record(self, dt: float) -> np.record:
         """What the reflex stage reads at control step ``dt``: the trigger's index in
@@ -147,12 +148,12 @@ def accel_excess_direction(Re, accel, thrust_accel, threshold, n_c):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def recovery_point(p, speed, n_c, alpha_gain, level, min_height, p_rec):
+def recovery_point(p, speed, n_c, alpha_gain, level, lowest, p_rec):
     """Eq. 11: normalise ``n_c`` in place and set ``p_rec = p - alpha_gain sqrt(speed) n_c``.
     With ``level`` a side contact (``|n_c,z|`` below its horizontal part) backs off level:
-    ``n_c`` loses its vertical part first. ``p_rec`` is never lower than ``min_height``
-    (world z), nor than ``p`` if that was lower. Returns False (nothing set) when ``n_c``
-    has no direction."""
+    ``n_c`` loses its vertical part first. ``p_rec`` is never lower than ``lowest`` (world
+    z; ``-inf``: as printed), nor than ``p`` if that was lower. Returns False (nothing set)
+    when ``n_c`` has no direction."""
     nn = np.sqrt(n_c[0] * n_c[0] + n_c[1] * n_c[1] + n_c[2] * n_c[2])
     if nn <= 1e-9:
         return False
@@ -166,8 +167,7 @@ def recovery_point(p, speed, n_c, alpha_gain, level, min_height, p_rec):
         n_c[2] = 0.0
     for i in range(3):
         p_rec[i] = p[i] - alpha * n_c[i]
-    if min_height > 0.0:  # (0: Eq. 11 as printed, a point below any height allowed)
-        p_rec[2] = max(p_rec[2], min(p[2], min_height))
+    p_rec[2] = max(p_rec[2], min(p[2], lowest))
     return True
 
 
@@ -201,11 +201,14 @@ def settle_count(v, Re, settle_speed, cos_settle_tilt, count):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def reflex_trigger(rs, rp, trigger, event, active, Re, rod_dirs, accel, thrust_accel, p, speed):
+def reflex_trigger(rs, rp, trigger, event, active, Re, rod_dirs, accel, thrust_accel, p, speed,
+                   floor):
     """Start a reflex (Eq. 11) unless one is running: ``trigger`` 1 (tactile) fires on a
     contact ``event`` of the ``active`` vertices, 2 (accelerometer) on the specific force
     ``accel`` (body) departing from ``thrust_accel`` along body z. ``p``, ``speed``: the
-    position estimate and the speed before the news. Returns whether it started."""
+    position estimate and the speed before the news. ``floor``: the lowest the centre may
+    go (the ground plus the shell radius; ``-inf`` if unknown), which the recovery
+    controller's recovery point keeps above. Returns whether it started."""
     if rs.reflex_on:
         return False
     fire = False
@@ -214,8 +217,11 @@ def reflex_trigger(rs, rp, trigger, event, active, Re, rod_dirs, accel, thrust_a
         fire = True
     elif trigger == 2:
         fire = accel_excess_direction(Re, accel, thrust_accel, rp.accel_threshold, rs.n_c)
-    if fire and recovery_point(p, speed, rs.n_c, rp.alpha_gain, rp.level_retreat,
-                                     rp.min_height, rs.p_rec):
+    lowest = rp.min_height if rp.min_height > 0.0 else -np.inf  # (0: Eq. 11 as printed)
+    if rp.recovery == 0:  # the recovery controller: never into the ground
+        lowest = max(lowest, floor)
+    if fire and recovery_point(p, speed, rs.n_c, rp.alpha_gain, rp.level_retreat, lowest,
+                               rs.p_rec):
         rs.reflex_on = True
         rs.holding = not rp.resume
         rs.settle = 0
@@ -290,7 +296,7 @@ class Reflex:
         Re = self._rot(q)
         p = np.asarray(p, dtype=float)
         if not reflex_trigger(self._state[0], self._rp, kind, True, touched, Re, self._rods,
-                              accel, thrust_accel, p, float(speed)):
+                              accel, thrust_accel, p, float(speed), -np.inf):
             return False
         contact_location(p, Re, self._vertices, touched, self._shell, self._state.n_c[0],
                          self.location)

@@ -302,7 +302,7 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
         # joins the field (section 4.2.2) and on a path the reference restarts here, at rest
         if rp.trigger != 0 and actuated and reflex_trigger(
                 st, rp, rp.trigger, event, active, Re, rod_dirs, accel, st.thrust_cmd / mass,
-                pc, speed_before):
+                pc, speed_before, floor):
             st.recovery_stage = 0
             e = n_events[b]
             if e < max_ev:
