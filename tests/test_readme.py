@@ -125,7 +125,7 @@ def test_readme_documents_every_scenario_and_campaign_key():
     fmt = _section("Scenario format")
     tables = _toml_tables(re.search(r"```toml\n(.*?)```", fmt, flags=re.S).group(1))
     specs = {**S.EXTRA_KEYS, "initial": S.INITIAL_SPEC,
-             "reference": ("type", "position", "yaw_deg", "start", "velocity", "speed", "laps",
+             "reference": ("type", "position", "yaw_deg", "start", "velocity", "speed", "laps", *S.TURN_SPEC,
                            "max_known"),
              "world": ("ground", "ground_height")}
     missing = [f"{t}.{k}" for t, keys in specs.items() for k in keys

@@ -25,7 +25,7 @@ def plot_envelope(rows, path) -> None:
     speeds = sorted({r["speed"] for r in rows})
     banks = sorted({r["bank_deg"] for r in rows})
     fig, axes = plt.subplots(len(recs), len(obstacles), squeeze=False,
-                             figsize=(2.7 * len(obstacles) + 1.2, 2.9 * len(recs)))
+                             figsize=(3.3 * len(obstacles) + 1.4, 3.5 * len(recs)))
     cmap = plt.get_cmap("RdYlGn").with_extremes(bad="0.85")
     im = None
     for i, rec in enumerate(recs):
