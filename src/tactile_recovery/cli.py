@@ -448,34 +448,28 @@ def cmd_reproduce(args) -> int:
               f"({summary['wall_s']:.1f} s)")
         return 0
     if args.experiment == "envelope":
-        from .reproduce import reproduce_envelope
-
-        with _Progress(args.quiet) as progress:
-            summary = reproduce_envelope(out, trials=args.trials, workers=args.workers,
-                                         progress=progress)
-        print((out / "envelope.md").read_text())
-        print(f"wrote {out / 'trials.parquet'}, envelope.csv, envelope.md, envelope.png and "
-              f"summary.json ({summary['wall_s']:.1f} s)")
-        return 0
+        return _campaign_experiment(args, out, "envelope", (
+            "trials.parquet", "envelope.csv, envelope.md, envelope.png and summary.json"))
     if args.experiment == "fig7":
-        from .reproduce import reproduce_fig7
+        return _campaign_experiment(args, out, "fig7", (
+            "fig7.csv", "fig7.md, fig7.png, fig7_flights.png, the example logs"
+            f"{'' if args.no_animation else ', recovery.gif'} and summary.json"),
+            animation=not args.no_animation)
+    return _campaign_experiment(args, out, "table2", (
+        "table2.csv", "table2.md, table2.png, summary.json"))
 
-        with _Progress(args.quiet) as progress:
-            summary = reproduce_fig7(out, trials=args.trials, workers=args.workers,
-                                     progress=progress, animation=not args.no_animation)
-        print((out / "fig7.md").read_text())
-        print(f"wrote {out / 'fig7.csv'}, fig7.md, fig7.png, fig7_flights.png, the example "
-              f"logs{'' if args.no_animation else ', recovery.gif'} and summary.json "
-              f"({summary['wall_s']:.1f} s)")
-        return 0
-    from .reproduce import reproduce_table2
+
+def _campaign_experiment(args, out: Path, name: str, wrote: tuple, **kw) -> int:
+    """``reproduce NAME`` of a campaign experiment: run it with progress lines, print its
+    table (``NAME.md``) and what it wrote (``wrote``: the first file, then the others)."""
+    from . import reproduce
 
     with _Progress(args.quiet) as progress:
-        summary = reproduce_table2(out, trials=args.trials, workers=args.workers,
-                                   progress=progress)
-    print((out / "table2.md").read_text())
-    print(f"wrote {out / 'table2.csv'}, table2.md, table2.png, summary.json "
-          f"({summary['wall_s']:.1f} s)")
+        summary = getattr(reproduce, f"reproduce_{name}")(out, trials=args.trials,
+                                                          workers=args.workers,
+                                                          progress=progress, **kw)
+    print((out / f"{name}.md").read_text())
+    print(f"wrote {out / wrote[0]}, {wrote[1]} ({summary['wall_s']:.1f} s)")
     return 0
 
 

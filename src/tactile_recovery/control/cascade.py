@@ -232,8 +232,8 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
     """The recovery controller (``reflex.recovery = "upright"``): the cascade with three
     changes for a vehicle an impact has tumbled, each from the vehicle's own limits.
 
-    * Ground first: a barrier on ``b = h + v_z t_lag - v_z^2 / (2 a_brake)`` (a discrete-
-      time control barrier function; ``h = p_z - floor``, the floor the ground plus the
+    * Ground first: a barrier on ``b = h + v_z t_lag - v_z^2 / (2 a_brake)`` (a control
+      barrier function; ``h = p_z - floor``, the floor the ground plus the
       shell radius; ``t_lag`` the motors' and the attitude loop's lag; ``a_brake`` half the
       largest net upward acceleration): falling, the vertical acceleration is at least
       ``(|v_z| - b / t_lag) / (t_lag + |v_z| / a_brake)``, so ``db/dt >= -b / t_lag``:

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..math3d import tilt_angle
+from ..math3d import GRAVITY, tilt_angle
 from ..vehicle.dynamics import MOTORS, OMEGA, POS, QUAT, VEL
 from ..vehicle.limits import demonstrated_recovery, impact_limits
 from .bundled import CAMPAIGN_DIR
@@ -179,7 +179,7 @@ def obstacle_label(obstacle) -> str:
 def turn_radius(speed: float, bank_deg: float) -> float:
     """The radius of the level turn at ``speed`` and ``bank_deg`` (inf when level)."""
     t = math.tan(math.radians(bank_deg))
-    return math.inf if t == 0 else speed * speed / (9.80665 * t)
+    return math.inf if t == 0 else speed * speed / (GRAVITY * t)
 
 
 def _rate(num: int, den: int) -> float | None:

@@ -212,36 +212,41 @@ def _fig6_blocks(s6: dict, out: Path, overview: list) -> list:
 def _envelope_blocks(se: dict, overview: list) -> list:
     """The impact envelope (beyond the paper): each recovery controller's totals, the heat
     maps."""
+    def pct1(x):
+        return "n/a" if x is None else f"{100 * x:.1f} %"
+
     rows = []
     for rec, t in se["recovery"].items():
         w = t["worst_cell"]
-        rows.append([rec, str(t["impacts"]), _pct(t["recovered_of_recoverable"]),
-                     _pct(t["recoverable_rate"]), str(t["controller_failures"]),
-                     str(t["unrecoverable"]), f"{t['cells_at_995']} / {t['cells']}",
+        rows.append([rec, str(t["impacts"]), pct1(t["recovered_of_recoverable"]),
+                     pct1(t["recoverable_rate"]), str(t["controller_failures"]),
+                     f"{t['unrecoverable']} ({t.get('proved_unrecoverable', 0)})",
+                     f"{t['cells_at_995']} / {t['cells']}",
                      "-" if w is None else f"{w['obstacle']}, {w['speed']:g} m/s, "
-                     f"{w['bank_deg']:g} deg: {_pct(w['recovered_of_recoverable'])}"])
+                     f"{w['bank_deg']:g} deg: {pct1(w['recovered_of_recoverable'])}"])
     main = se["recovery"].get("upright", {})
     overview.append(["Impact envelope (not in the paper)",
-                     f"{_pct(se['recovered_of_recoverable'])} of the recoverable impacts "
-                     f"recovered (printed reflex {_pct(se['printed_reflex']['recovered_of_recoverable'])})",
+                     f"{pct1(se['recovered_of_recoverable'])} of the recoverable impacts "
+                     f"recovered (printed reflex "
+                     f"{pct1(se['printed_reflex']['recovered_of_recoverable'])})",
                      f"{main.get('cells_at_995', 0)} / {main.get('cells', 0)} cells at 99.5 %"])
     return [("h2", "The impact envelope (beyond the paper)"),
             ("p", "Impacts out of a level coordinated turn, the bank the controller itself "
                   "commands, at 1-8 m/s and 0-60 deg into a wall and poles of 0.05-0.2 m radius "
-                  "met off-centre, at any approach yaw (docs/envelope.md). A failed trial is "
-                  "physically unrecoverable when the physical-limit oracle proves, from the "
-                  "true state after the collision, that no controller with this vehicle's "
-                  "motors could keep the shell off the ground; otherwise it is a controller "
-                  "failure. The oracle is a lower bound on the altitude loss and a loose one "
-                  "for fast-tumbling bodies, so some failures it cannot rule out may be "
-                  "unavoidable."),
+                  "met off-centre, at any approach yaw (docs/envelope.md); flyable cells only. "
+                  "A failed trial is a controller failure when a demonstration policy with "
+                  "perfect knowledge of the state keeps the shell off the ground from the true "
+                  "state after the collision, and physically unrecoverable when none does; in "
+                  "brackets, those a provable lower bound on the altitude loss shows no "
+                  "controller could save. The true limit lies between the two, so the "
+                  "recoverable share is the policies', not a proof."),
             ("table", ["recovery", "impacts", "recovered of recoverable", "recoverable",
-                       "controller failures", "unrecoverable", "cells >= 99.5 %",
+                       "controller failures", "unrecoverable (proved)", "cells >= 99.5 %",
                        "worst cell"], rows),
             ("img", "envelope/envelope.png",
              "Recovered of recoverable (%) per impact speed and bank, one panel per obstacle, "
              "the default recovery controller (top) and the printed reflex (bottom); C: "
-             "controller failures, U: proved unrecoverable; hatched: a turn too tight to fly.")]
+             "controller failures, U: unrecoverable; hatched: a turn too tight to fly.")]
 
 
 def build_report(results: dict, meta: dict, out: Path) -> list:

@@ -45,8 +45,9 @@ the compiled rules it is made of (the same ones the Python classes for one's own
 4. reference: the held recovery point, ``reference_step`` on the path's vector field
    (Eqs. 12-18; ``FieldReference``) or the scenario's line;
 5. control: the controller ``controller.type`` (``cascade_control`` or ``rates_control``;
-   the contract in docs/extending.md) on the estimate (or the truth when the estimator is
-   off), the rate loop on the gyroscope (or the true rates);
+   the contract in docs/extending.md; while a reflex runs the cascade is
+   ``recovery_control``, unless ``reflex.recovery = "paper"``) on the estimate (or the
+   truth when the estimator is off), the rate loop on the gyroscope (or the true rates);
 6. physics: ``substeps`` ``heun_step`` with the motor command held, then the sensors read
    what the step did; the trial's end;
 7. log: into the row of the log interval (:data:`LOG_FIELDS`).
