@@ -690,12 +690,22 @@ def test_path_progress_tracks_the_vehicle_at_any_log_rate(tau_per_row):
 def test_min_height_zero_is_eq_11_as_printed_and_positive_floors_the_point():
     from tactile_recovery.control.reflex import recovery_point
 
-    for min_height, want in ((0.0, 0.3 - 1.0), (0.5, 0.3)):
+    for lowest, want in ((-np.inf, 0.3 - 1.0), (0.5, 0.3)):
         p_rec = np.zeros(3)
         # straight up from 0.3 m at 1 m/s: Eq. 11 puts p_rec 1 m lower, 0.7 m underground
         assert recovery_point(np.array([0.0, 0.0, 0.3]), 1.0, np.array([0.0, 0.0, 1.0]),
-                              1.0, False, min_height, p_rec)
+                              1.0, False, lowest, p_rec)
         assert p_rec[2] == pytest.approx(want)
+    # reflex.min_height = 0 is Eq. 11 as printed (the printed reflex)
+    from tactile_recovery.control.reflex import Reflex, ReflexParams
+
+    veh = VehicleParams()
+    up = int(np.argmax(veh.vertex_normals[:, 2]))  # the top vertex: its rod points up
+    touched = np.zeros(veh.n_vertices, dtype=bool)
+    touched[up] = True
+    r = Reflex(ReflexParams(trigger="tactile", recovery="paper", min_height=0.0), veh)
+    assert r.trigger_tactile([0.0, 0.0, 0.3], 1.0, [1.0, 0.0, 0.0, 0.0], touched)
+    assert r.p_rec[2] == pytest.approx(0.3 - 1.0)
     p_rec = np.zeros(3)  # above the floor: untouched
     recovery_point(np.array([0.0, 0.0, 2.0]), 1.0, np.array([0.0, 0.0, 1.0]), 1.0, False,
                    0.5, p_rec)

@@ -108,7 +108,7 @@ def test_labels_and_turn_radius():
     assert obstacle_label('{"type": "cylinder", "radius": 0.05}') == "pole r=0.05"
     assert obstacle_label({"type": "wall"}) == "wall"
     assert turn_radius(4.0, 0.0) == math.inf
-    assert math.isclose(turn_radius(4.0, 45.0), 16.0 / 9.80665)
+    assert math.isclose(turn_radius(4.0, 45.0), 16.0 / GRAVITY)
 
 
 # --- the recovery controller, in its own loop on the simulator's dynamics ---------------------
