@@ -39,7 +39,8 @@ WHY_TABLE2 = {
         "(`estimator.mocap_gate = 600`, off by default) the first fixes after a fast impact are "
         "rejected, the filter keeps flying on the pre-impact velocity -- the paper's "
         "description -- and the baseline recovers every trial up to 3.0 m/s, the paper's "
-        "figure (measured 2026-12-12, 100 trials per cell). We leave the gate off rather than "
+        "figure (measured 2026-12-12 with the printed reflex and again 2026-12-16 with the "
+        "recovery controller, 100 trials per cell). We leave the gate off rather than "
         "pick the value that lands on the paper's number; README \"What we measured\" and "
         "docs/estimator.md give the study."),
     "agnostic": (
