@@ -89,6 +89,21 @@ def test_the_controller_flies_the_turn_at_its_bank():
     assert np.all(np.abs(speed[late] - 4.0) < 0.25)
 
 
+def test_a_held_reflex_stops_the_turns_yaw():
+    """After an impact out of a turn the reflex holds the recovery point, and the yaw the
+    turn had at the trigger: the vehicle ends at rest, not turning at the turn's rate."""
+    from tactile_recovery.experiments.bundled import SCENARIO_DIR
+    import tomllib
+
+    d = tomllib.loads((SCENARIO_DIR / "impact-envelope.toml").read_text())
+    d.update(trials=4, seed=2)
+    d["reference"].update(speed=3.0, bank_deg=45.0)
+    log = scenario_from_dict(d).run()
+    done = log.status == 1
+    assert done.sum() >= 3 and (log.n_reflex_events[done] >= 1).all()
+    assert np.all(np.abs(log.final_state[done, 12]) < 0.2)  # turn rate 3.3 rad/s before
+
+
 def test_a_turn_rejects_what_it_sets_and_needs_its_keys():
     doc = _turn_doc()
     doc["initial"] = {"position": [0, 0, 1]}
@@ -102,6 +117,8 @@ def test_a_turn_rejects_what_it_sets_and_needs_its_keys():
         scenario_from_dict(_turn_doc(bank_deg=85.0))
     with pytest.raises(ConfigError, match=r"reference: unknown key 'spin'"):
         scenario_from_dict(_turn_doc(spin=1.0))
+    with pytest.raises(ConfigError, match=r"turns at .* rad/s, more than controller.max_rate"):
+        scenario_from_dict(_turn_doc(speed=0.1, bank_deg=60.0))
 
 
 def test_labels_and_turn_radius():
@@ -277,6 +294,19 @@ def test_reproduce_envelope_writes_its_tables_heat_maps_and_summary(tmp_path):
     for v in (s["recovered_of_recoverable"], s["recoverable_rate"]):
         assert v is None or 0.0 <= v <= 1.0
     assert "not flyable" in (out / "envelope.md").read_text()  # 1 m/s at 45 deg: too tight
+
+
+def test_an_envelope_campaign_without_its_grid_columns_is_one_clear_error(tmp_path, capsys):
+    from tactile_recovery.experiments.bundled import SCENARIO_DIR
+
+    camp = tmp_path / "bad.toml"
+    camp.write_text(f'scenario = "{SCENARIO_DIR / "impact-envelope.toml"}"\ntrials = 1\n'
+                    '[grid]\nspeed = { paths = ["reference.speed"], values = [2.0] }\n')
+    from tactile_recovery.reproduce import reproduce_envelope
+
+    with pytest.raises(ConfigError, match=r"grid: the impact envelope needs the columns"):
+        reproduce_envelope(tmp_path / "o", campaign=camp, workers=1)
+    assert turn_radius(4.0, -45.0) == turn_radius(4.0, 45.0)  # either way round
 
 
 def test_cli_reproduce_envelope_runs_the_shipped_campaign(tmp_path, capsys):

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import ConfigError
 from ..math3d import GRAVITY, tilt_angle
 from ..vehicle.dynamics import MOTORS, OMEGA, POS, QUAT, VEL
 from ..vehicle.limits import demonstrated_recovery, impact_limits
@@ -46,6 +47,8 @@ COLLISION_GAP = 0.02
 SETTLE_SPEED, SETTLE_TILT_DEG, SETTLE_HOLD = 0.3, 10.0, 0.2
 #: The recovery controllers, in the order the tables show them (``reflex.recovery``).
 RECOVERIES = ("upright", "paper")
+#: The grid columns an envelope campaign must have (its tables are keyed by them).
+GRID_COLUMNS = ("recovery", "speed", "bank_deg", "obstacle")
 
 
 #: The impact's columns and their value where there was no impact.
@@ -105,7 +108,7 @@ def envelope_records(log, scenario) -> list[dict]:
             post.append(None)
             continue
         k0 = int(hits[0])
-        kb = max(k0 - 1, 0)
+        kb = k0  # row k0: the state at the start of the step the contact began in
         # the collision: contact rows with gaps shorter than COLLISION_GAP
         k1 = k0
         for k in hits[1:]:
@@ -178,7 +181,7 @@ def obstacle_label(obstacle) -> str:
 
 def turn_radius(speed: float, bank_deg: float) -> float:
     """The radius of the level turn at ``speed`` and ``bank_deg`` (inf when level)."""
-    t = math.tan(math.radians(bank_deg))
+    t = abs(math.tan(math.radians(bank_deg)))
     return math.inf if t == 0 else speed * speed / (GRAVITY * t)
 
 
@@ -252,7 +255,7 @@ def summarize(rows: list[dict], n_trials: int, wall_s: float, seed: int) -> dict
             "controller_failures": fail,
             "unrecoverable": sum(r["unrecoverable"] for r in rs),
             "proved_unrecoverable": sum(r["proved_unrecoverable"] for r in rs),
-            "bound_violations": sum(r["bound_violations"] for r in rows if r["recovery"] == rec),
+            "bound_violations": sum(r["bound_violations"] for r in rs),
             "cells": len(rs),
             "cells_at_995": sum(1 for r in rs if (r["recovered_of_recoverable"] or 0) >= 0.995
                                 or r["recovered_of_recoverable"] is None),
@@ -286,16 +289,20 @@ def markdown(rows: list[dict], summary: dict) -> str:
     physically unrecoverable impacts (U)."""
     lines = ["# The impact envelope", "",
              "Impacts out of a level coordinated turn (docs/envelope.md). Recovered of "
-             "recoverable: the share of the impacts the physical-limit oracle does not rule "
-             "out that were recovered (no ground contact in 3 s); flyable cells only (turn "
-             "radius >= 2 shell radii).", "",
+             "recoverable: of the impacts recovered (no ground contact in 3 s) or that a "
+             "demonstration policy with perfect knowledge of the state recovers from, the "
+             "share recovered; C: controller failures, U: impacts no demonstration policy "
+             "recovers (in brackets in the totals: those the lower bound proves "
+             "unrecoverable); flyable cells only (turn radius >= 2 shell radii).", "",
              "| recovery | trials | recovered of recoverable | recoverable | recovered | "
-             "controller failures | unrecoverable | cells >= 99.5 % | bound violations |",
+             "controller failures | unrecoverable (proved) | cells >= 99.5 % | "
+             "bound violations |",
              "|---|---|---|---|---|---|---|---|---|"]
     for rec, t in summary["recovery"].items():
         lines.append(f"| {rec} | {t['trials']} | {_pct(t['recovered_of_recoverable'])} % | "
                      f"{_pct(t['recoverable_rate'])} % | {_pct(t['recovered_rate'])} % | "
-                     f"{t['controller_failures']} | {t['unrecoverable']} | "
+                     f"{t['controller_failures']} | {t['unrecoverable']} "
+                     f"({t['proved_unrecoverable']}) | "
                      f"{t['cells_at_995']} / {t['cells']} | {t['bound_violations']} |")
     banks = sorted({r["bank_deg"] for r in rows})
     for rec in RECOVERIES:
@@ -326,6 +333,10 @@ def run_envelope(out_dir, trials: int | None = None, workers: int | None = None,
     t0 = time.perf_counter()
     out = Path(out_dir)
     camp = load_campaign(campaign or DEFAULT_CAMPAIGN)
+    missing = [c for c in GRID_COLUMNS if c not in {g.name for g in camp.grid}]
+    if missing:
+        raise ConfigError(f"{camp.path}: grid: the impact envelope needs the columns "
+                          f"{list(GRID_COLUMNS)}; missing {missing}")
     result = execute(camp, out, trials=trials, workers=workers, progress=progress)
     from .scenario import scenario_from_dict
 

@@ -423,6 +423,12 @@ def scenario_from_dict(d: dict, where: str = "scenario") -> Scenario:
             if key in V.get_table(d, "initial", p):
                 raise ConfigError(f"{p}initial.{key}: a turn sets it (it starts on the "
                                   "turn); only the jitters apply")
+        rate = GRAVITY * math.tan(math.radians(abs(turn["bank_deg"]))) / turn["speed"]
+        if rate > controller.max_rate:
+            raise ConfigError(
+                f"{p}reference: a turn at {turn['speed']:g} m/s and {turn['bank_deg']:g} deg "
+                f"of bank turns at {rate:.3g} rad/s, more than controller.max_rate "
+                f"({controller.max_rate:g} rad/s)")
     else:
         V.check_keys(rt, ("type", "start", "velocity", "speed", "yaw_deg"), f"{p}reference")
         if "velocity" not in rt:

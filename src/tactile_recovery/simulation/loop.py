@@ -89,6 +89,7 @@ LOOP_STATE = np.dtype([("step", np.int64)] + JUMP_STATE.descr + REFLEX_STATE.des
     ("acc", np.float64, 3), ("rate", np.float64, 3), ("f_cmd", np.float64, 4),  # commands
     ("thrust_cmd", np.float64),  # the last collective thrust command, N
     ("recovery_stage", np.int64),  # the recovery controller's stage (control.cascade)
+    ("yaw_hold", np.float64),  # a line's or turn's yaw at the last reflex's trigger
     ("tact_seen", np.bool_),  # any instrumented vertex on, as the estimator last saw it
     ("steps_in_row", np.int64), ("events_in_row", np.int64),  # the log row's aggregates
     ("force_sum", np.float64, 3),
@@ -305,6 +306,7 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
                 st, rp, rp.trigger, event, active, Re, rod_dirs, accel, st.thrust_cmd / mass,
                 pc, speed_before, floor):
             st.recovery_stage = 0
+            st.yaw_hold = ref[6] + ref[7] * t  # a turn's yaw stops turning while held
             e = n_events[b]
             if e < max_ev:
                 ev = events[e]
@@ -361,7 +363,12 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
                 v_ref[i] = ref[3 + i]
         else:
             turn_reference(ref, t, p_ref, v_ref, st.a_ff)
-        yaw_ref = st.yaw_tau[0] if on_path else ref[6] + ref[7] * t
+        if on_path:
+            yaw_ref = st.yaw_tau[0]
+        elif st.reflex_on or st.holding:
+            yaw_ref = st.yaw_hold
+        else:
+            yaw_ref = ref[6] + ref[7] * t
 
         # 5. control: controller.type (the contract: docs/extending.md) on the controller's
         # view; writes the motor commands and the acc and rate commands the filter predicts

@@ -25,27 +25,38 @@ must go. Proof sketch (the kernel follows it step by step on a grid ``t_k = k h`
    rates cannot leave ``[0, Sp] x [0, Wp]`` during the step (at a first exit they would be
    at most ``S' < Sp``), so ``sigma <= S'`` on the whole step and
    ``theta(t_k+1) >= theta_lb(t_k) - h S'``. If the check fails (near a blow-up of the
-   quadratic terms) the tilt bound is dropped (``theta_lb = 0``): still valid.
-3. Vertical. ``z'' = T cos(theta)/m - g`` with ``T >= 0``, ``cos theta <= c = cos theta_lb``
-   (cos decreases on [0, pi]) gives ``T cos theta <= max(Thi c, Tlo c)``. On a step
-   ``theta_lb`` is smallest at its end, so ``a_k = max(Thi_k c_end, Tlo_k c_end)/m - g``
+   quadratic terms) both tilt bounds are dropped (``c = 1`` from then on): still valid.
+2b. The direction of the tilt. ``s = cos(theta) = e3 . R e3``; with ``g = R^T e3``,
+   ``s'' = g_x (w_z w_x + dw_y) + g_y (w_z w_y - dw_x) - s sigma^2``, and
+   ``|g_xy| = sin(theta)``, so ``s'' <= sigma |w_z| + |dw_xy| - s sigma^2``, where
+   ``|dw_xy| <= alpha + kx |w_z| sigma`` (the gyroscopic part; ``kx = max(|k1|, |k2|)``)
+   and ``-s sigma^2 <= S^2 max(0, -s_lb)``; the same below, ``s'' >= -(...) - S^2
+   max(0, s_ub)``. Integrated from the true ``s(0)`` and ``s'(0) = e3 . R (w x e3)`` with
+   ``|s'| <= S``, and ``s`` kept within ``[cos(theta0 + int S), cos theta_lb]``, these keep
+   the way the impact left the body turning: a body tumbling away from upright must first
+   turn back. A test checks the inequality on the true dynamics.
+3. Vertical. ``z'' = T cos(theta)/m - g`` with ``T >= 0``, ``cos theta <= c`` (the upper
+   bound of 2 and 2b at its largest on the step) gives ``T cos theta <= max(Thi c, Tlo c)``,
+   so ``a_k = max(Thi_k c, Tlo_k c)/m - g``
    (``Thi_k``, ``Tlo_k``: the union box's sums) bounds ``z''`` on the whole step and
    ``v_ub += h a_k``, ``z_ub += h v_ub + h^2 a_k/2`` bound ``vz, z`` at the grid points
-   exactly. (With ``f0`` inside the limits the continuous bound is nondecreasing in t, as
-   Thi rises, Tlo falls and c rises; the step's box and end tilt make ``a_k`` valid even
-   without that, e.g. for motors off, ``f0 = 0``.) So ``min_t z <= min_k z_ub(t_k) = min_height``. A trial stops when
-   ``theta_lb = 0``, ``v_ub > 0`` and ``sum_i min(hi_i, fmax_i)/m >= g`` (every later
-   ``a_k >= 0``: z_ub only rises), or at the horizon (the minimum over it: still an upper
-   bound of the lowest height).
+   exactly (the step's box makes ``a_k`` valid even for motors outside their limits, e.g.
+   off, ``f0 = 0``). So ``min_t z <= min_k z_ub(t_k) = min_height``. A trial stops when
+   the bound on ``s`` is 1 and not falling, ``v_ub > 0`` and
+   ``sum_i min(hi_i, fmax_i)/m >= g`` (every later ``a_k >= 0``: z_ub only rises), or at
+   the horizon (the minimum over it: still an upper bound of the lowest height).
+   ``upright_time``: the step at which the bound on ``s`` first reaches 1.
 4. Ground. Whatever the attitude, the lowest vertex is ``max_j v_j . d`` below the COM for
    the unit body-frame direction ``d = -R^T e3``, at least :func:`support_depth`
    ``= min_d max_j v_j . d``. If ``min_height <= ground + support_depth``, some vertex reaches
    the ground before the trial could stop: ``unrecoverable``.
 
-Looseness, stated honestly: the bound lets all of the tilt-changing rate (the one the impact
-left and the one torque adds) turn the vehicle upright whichever way it points, and it lets
-the motors give maximal torque and extreme collective at once although they share the same
-four thrusts. Both relaxations only lower the bound. It holds for the model's free flight:
+Looseness, stated honestly: a body spinning fast can, by the bound, swing through upright
+and use full thrust there at once (nothing in it asks that the spin be stopped first, which
+takes the motors some 0.17 s and 240 deg at 50 rad/s), and it lets the motors give maximal
+torque and extreme collective at once although they share the same four thrusts. Both
+relaxations only lower the bound; for fast tumbles it is far below what any policy found
+achieves (docs/envelope.md). It holds for the model's free flight:
 no drag, no contact other than the ground it predicts.
 
 The time loop is a numba kernel, one trial at a time, each stopping on its own: about 60x
@@ -158,7 +169,7 @@ def _limits_kernel(z0, vz0, theta0, sdot0, sig0, wz0, f0, fmin, fmax, M, a1, a2,
                     s_ub = min(1.0, math.cos(th), s_new)
                     s_lb = max(-1.0, math.cos(th_hi), s_lb + h * sd_lb)
                     if s_ub >= 1.0 and upright[b] == n_steps * h:
-                        upright[b] = t + h
+                        upright[b] = t  # (upright no earlier than this step)
                 S, W = S1, W1
             # step 3: the vertical bound, cos(theta) at its largest on the step
             a = max(T_hi * c, T_lo * c) / mass - g
@@ -221,7 +232,7 @@ def impact_limits(states, vehicle, ground_height=0.0, horizon=3.0, step=2e-4) ->
 
 
 # --- the other side: what a controller with perfect knowledge can demonstrably do ---------
-#: The demonstration policies' (lead, gain, soft): aim lead s ahead (the motors lag, the body
+#: The demonstration policies' (lead, gain, soft, top): aim lead s ahead (the motors lag, the body
 #: turns meanwhile); the braked tilt-rate profile sqrt(2 gain theta), rad/s^2; within ``soft``
 #: rad of upright the motors not pushing the turn stay at 60 % of their range, not at the
 #: bottom (thrust while the turn ends); beyond 90 deg of tilt the motors pushing the turn go
@@ -302,8 +313,9 @@ def _demo_kernel(x0, leads, gains, softs, tops, scal, inertia, inertia_inv, allo
                 for j in range(V):  # the lowest vertex
                     low = min(low, x[2] + R[2, 0] * vertices[j, 0] + R[2, 1] * vertices[j, 1]
                               + R[2, 2] * vertices[j, 2])
-                if low <= ground or (x[5] > 0.0 and R[2, 2] > math.cos(0.05)):
-                    break  # down, or climbing upright at full thrust: lowest point passed
+                if low <= ground or (x[5] > 0.0 and R[2, 2] > math.cos(0.05)
+                                     and math.hypot(x[10], x[11]) < 1.0):
+                    break  # down, or climbing upright and still: the lowest point passed
             best = max(best, low)
             if best > ground + 0.05:
                 break

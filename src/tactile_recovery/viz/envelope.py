@@ -1,8 +1,8 @@
 """The impact envelope's heat maps (``envelope.png``): per recovery controller (rows) and
-obstacle (columns), impact speed x bank coloured by the share of the recoverable impacts
-recovered, each cell annotated with its controller failures (C) and the impacts the
-physical-limit oracle proved unrecoverable (U); cells whose turn is too tight to fly
-(docs/envelope.md) hatched."""
+obstacle (columns), the cell's speed x bank coloured by the share of the recoverable
+impacts recovered, each cell annotated with its controller failures (C) and the impacts no
+demonstration policy recovers (U); cells whose turn is too tight to fly (docs/envelope.md)
+hatched."""
 
 from __future__ import annotations
 
@@ -50,9 +50,9 @@ def plot_envelope(rows, path) -> None:
             ax.set_xticks(range(len(banks)), [f"{b:g}" for b in banks])
             ax.set_yticks(range(len(speeds)), [f"{s:g}" for s in speeds])
             if i == len(recs) - 1:
-                ax.set_xlabel("bank at impact [deg]")
+                ax.set_xlabel("bank of the turn [deg]")
             if j == 0:
-                ax.set_ylabel(f"{rec}\nimpact speed [m/s]")
+                ax.set_ylabel(f"{rec}\nspeed [m/s]")
             if i == 0:
                 ax.set_title(ob)
     fig.colorbar(im, ax=axes, shrink=0.8, label="recovered of recoverable [%]")
