@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from tactile_recovery.cli import main
+from tactile_recovery.contact.model import ContactParams
 from tactile_recovery.control.cascade import ControllerParams, recovery_control
 from tactile_recovery.errors import ConfigError
 from tactile_recovery.experiments.envelope import OUTCOMES, obstacle_label, turn_radius
@@ -21,7 +22,6 @@ from tactile_recovery.vehicle.dynamics import VehicleArrays, heun_step, make_wor
 from tactile_recovery.vehicle.limits import demonstrated_recovery, impact_limits, support_depth
 from tactile_recovery.vehicle.params import VehicleParams
 from tactile_recovery.world.obstacles import World, pack
-from tactile_recovery.contact.model import ContactParams
 
 VEH = VehicleParams()
 
@@ -92,8 +92,9 @@ def test_the_controller_flies_the_turn_at_its_bank():
 def test_a_held_reflex_stops_the_turns_yaw():
     """After an impact out of a turn the reflex holds the recovery point, and the yaw the
     turn had at the trigger: the vehicle ends at rest, not turning at the turn's rate."""
-    from tactile_recovery.experiments.bundled import SCENARIO_DIR
     import tomllib
+
+    from tactile_recovery.experiments.bundled import SCENARIO_DIR
 
     d = tomllib.loads((SCENARIO_DIR / "impact-envelope.toml").read_text())
     d.update(trials=4, seed=2)
@@ -227,7 +228,7 @@ def test_the_tilt_rate_bound_holds_on_the_true_dynamics():
         f = rng.uniform(VEH.thrust_min, VEH.thrust_max)
         dw = arr.inertia_inv @ (A[1:4] @ f - np.cross(w, arr.inertia @ w))
 
-        def s_of(t):  # cos(theta) along the motion, to second order in t
+        def s_of(t, w=w, dw=dw, q=q):  # cos(theta) along the motion, to second order in t
             wt = w + dw * t
             ang = w * t + 0.5 * dw * t * t
             n = np.linalg.norm(ang)
@@ -263,9 +264,10 @@ obstacle = {{ paths = ["obstacles[0]"], values = [
 
 
 def test_reproduce_envelope_writes_its_tables_heat_maps_and_summary(tmp_path):
+    import pyarrow.parquet as pq
+
     from tactile_recovery.experiments.bundled import SCENARIO_DIR
     from tactile_recovery.reproduce import reproduce_envelope
-    import pyarrow.parquet as pq
 
     camp = tmp_path / "env.toml"
     camp.write_text(CAMPAIGN.format(scenario=SCENARIO_DIR / "impact-envelope.toml"))

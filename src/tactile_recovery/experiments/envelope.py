@@ -88,8 +88,8 @@ def envelope_records(log, scenario) -> list[dict]:
     rate = np.linalg.norm(log.omega, axis=-1)
     fmin, fmax = np.asarray(vehicle.thrust_min), np.asarray(vehicle.thrust_max)
     sat = ((np.abs(log.motor_cmd - fmin) < 1e-9) | (np.abs(log.motor_cmd - fmax) < 1e-9)).any(-1)
-    gap = max(1, int(round(COLLISION_GAP / dt))) if dt else 1
-    hold = max(1, int(round(SETTLE_HOLD / dt))) if dt else 1
+    gap = max(1, round(COLLISION_GAP / dt)) if dt else 1
+    hold = max(1, round(SETTLE_HOLD / dt)) if dt else 1
     settled = (speed < SETTLE_SPEED) & (tilt < SETTLE_TILT_DEG)
     post, rows = [], []
     for b, rec in enumerate(base):
@@ -209,9 +209,9 @@ def tabulate(table, shell_radius: float) -> list[dict]:
         impacts = len(idx) - n["no impact"]
         recoverable = n["recovered"] + n["controller failure"]
 
-        def med(name):
+        def med(name, idx=idx):
             v = np.array([cols[name][i] for i in idx if cols["outcome"][i] != "no impact"
-                          and cols[name][i] is not None], dtype=float)  # noqa: B023
+                          and cols[name][i] is not None], dtype=float)
             v = v[np.isfinite(v)]
             return float(np.median(v)) if v.size else None
 
@@ -288,15 +288,15 @@ def markdown(rows: list[dict], summary: dict) -> str:
     table of recovered-of-recoverable (%) with the counts of controller failures (C) and
     physically unrecoverable impacts (U)."""
     lines = ["# The impact envelope", "",
-             "Impacts out of a level coordinated turn (docs/envelope.md). Recovered of "
-             "recoverable: of the impacts recovered (no ground contact in 3 s) or that a "
-             "demonstration policy with perfect knowledge of the state recovers from, the "
-             "share recovered; C: controller failures, U: impacts no demonstration policy "
-             "recovers (in brackets in the totals: those the lower bound proves "
-             "unrecoverable); flyable cells only (turn radius >= 2 shell radii).", "",
-             "| recovery | trials | recovered of recoverable | recoverable | recovered | "
-             "controller failures | unrecoverable (proved) | cells >= 99.5 % | "
-             "bound violations |",
+             ("Impacts out of a level coordinated turn (docs/envelope.md). Recovered of "
+              "recoverable: of the impacts recovered (no ground contact in 3 s) or that a "
+              "demonstration policy with perfect knowledge of the state recovers from, the "
+              "share recovered; C: controller failures, U: impacts no demonstration policy "
+              "recovers (in brackets in the totals: those the lower bound proves "
+              "unrecoverable); flyable cells only (turn radius >= 2 shell radii)."), "",
+             ("| recovery | trials | recovered of recoverable | recoverable | recovered | "
+              "controller failures | unrecoverable (proved) | cells >= 99.5 % | "
+              "bound violations |"),
              "|---|---|---|---|---|---|---|---|---|"]
     for rec, t in summary["recovery"].items():
         lines.append(f"| {rec} | {t['trials']} | {_pct(t['recovered_of_recoverable'])} % | "
