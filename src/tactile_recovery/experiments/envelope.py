@@ -31,12 +31,13 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ConfigError
-from ..math3d import GRAVITY, tilt_angle
+from ..math3d import euler_from_quat, tilt_angle
 from ..vehicle.dynamics import MOTORS, OMEGA, POS, QUAT, VEL
 from ..vehicle.limits import demonstrated_recovery, impact_limits
 from .bundled import CAMPAIGN_DIR
 from .campaign import Progress, execute, load_campaign
-from .metrics import alive_rows, trial_summaries
+from .metrics import alive_rows, flat_record, trial_summaries
+from .scenario import scenario_from_dict, turn_rate
 
 DEFAULT_CAMPAIGN = CAMPAIGN_DIR / "impact-envelope.toml"
 OUTCOMES = ("recovered", "physically unrecoverable", "controller failure", "no impact")
@@ -97,11 +98,7 @@ def envelope_records(log, scenario) -> list[dict]:
         n_alive = int(alive.sum())
         on = (log.contact_flags[:n_alive, b] == 1).any(axis=1)
         hits = np.flatnonzero(on)
-        row = {k: v for k, v in rec.items() if not isinstance(v, list)}
-        row["first_contact_vertices"] = ",".join(map(str, rec["first_contact_vertices"]))
-        for key in ("first_contact_time", "impact_speed", "recovery_time",
-                    "velocity_error_after_impact"):
-            row[key] = np.nan if row[key] is None else row[key]
+        row = flat_record(rec)
         row.update(IMPACT_COLUMNS)
         rows.append(row)
         if hits.size == 0:
@@ -117,9 +114,7 @@ def envelope_records(log, scenario) -> list[dict]:
             k1 = int(k)
         k_post = min(k1 + 1, n_alive - 1)
         v_b = log.velocity[kb, b]
-        yaw = math.atan2(2 * (log.quaternion[kb, b, 0] * log.quaternion[kb, b, 3]
-                              + log.quaternion[kb, b, 1] * log.quaternion[kb, b, 2]),
-                         1 - 2 * (log.quaternion[kb, b, 2] ** 2 + log.quaternion[kb, b, 3] ** 2))
+        yaw = float(euler_from_quat(log.quaternion[kb, b])[2])
         touched = np.flatnonzero((log.contact_flags[k0:k1 + 1, b] == 1).any(axis=0))
         after = slice(k0, n_alive)
         k_set = _settle_index(settled[:, b] & alive, k0, hold)
@@ -181,8 +176,8 @@ def obstacle_label(obstacle) -> str:
 
 def turn_radius(speed: float, bank_deg: float) -> float:
     """The radius of the level turn at ``speed`` and ``bank_deg`` (inf when level)."""
-    t = abs(math.tan(math.radians(bank_deg)))
-    return math.inf if t == 0 else speed * speed / (GRAVITY * t)
+    w = abs(turn_rate(speed, math.radians(bank_deg)))
+    return math.inf if w == 0 else speed / w
 
 
 def _rate(num: int, den: int) -> float | None:
@@ -338,8 +333,6 @@ def run_envelope(out_dir, trials: int | None = None, workers: int | None = None,
         raise ConfigError(f"{camp.path}: grid: the impact envelope needs the columns "
                           f"{list(GRID_COLUMNS)}; missing {missing}")
     result = execute(camp, out, trials=trials, workers=workers, progress=progress)
-    from .scenario import scenario_from_dict
-
     shell = scenario_from_dict(dict(camp.scenario_doc)).vehicle.shell_radius
     rows = tabulate(result.table, shell)
     n = trials if trials is not None else camp.trials

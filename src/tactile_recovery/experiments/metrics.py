@@ -107,10 +107,12 @@ def campaign_records(log, scenario) -> list[dict]:
         from .envelope import envelope_records
 
         return envelope_records(log, scenario)
-    return [_flatten(rec) for rec in trial_summaries(log, scenario.vehicle.vertices)]
+    return [flat_record(rec) for rec in trial_summaries(log, scenario.vehicle.vertices)]
 
 
-def _flatten(rec: dict) -> dict:
+def flat_record(rec: dict) -> dict:
+    """A :func:`trial_summaries` record with scalars only (a campaign's Parquet row): the
+    touched vertices as "i,j", the final position as final_x/y/z, None as NaN."""
     flat = {k: v for k, v in rec.items() if not isinstance(v, list)}
     flat["first_contact_vertices"] = ",".join(str(i) for i in rec["first_contact_vertices"])
     flat["final_x"], flat["final_y"], flat["final_z"] = rec["final_position"]
@@ -262,7 +264,7 @@ def path_records(log, scenario) -> list[dict]:
     laps = int(scenario.reference.get("laps", 1))
     out = []
     for rec in path_summaries(log, scenario.vehicle.vertices, laps):
-        flat = _flatten(rec)
+        flat = flat_record(rec)
         for i, n in enumerate(rec["collisions_per_lap"]):
             flat[f"collisions_lap{i + 1}"] = n
         for key in ("time_to_complete", "rms_deviation_after_last_collision"):

@@ -90,6 +90,12 @@ TURN_SPEC = {
 TURN_SETS = ("position", "velocity", "speed", "attitude_rpy_deg", "omega")
 
 
+def turn_rate(speed: float, bank: float) -> float:
+    """The rate (rad/s, left positive) of a level coordinated turn at ``speed`` banked by
+    ``bank`` (rad): ``g tan(bank) / speed``."""
+    return GRAVITY * math.tan(bank) / speed
+
+
 def turn_start(target, heading, speed, bank, lead_time=0.5, lead_angle=math.pi / 2,
                yaw=0.0, mass=None):
     """Where a level coordinated turn starts: ``(reference row (8,), initial state (17,))``.
@@ -105,7 +111,7 @@ def turn_start(target, heading, speed, bank, lead_time=0.5, lead_angle=math.pi /
     """
     from ..simulation.loop import turn_reference
 
-    w = GRAVITY * math.tan(bank) / speed
+    w = turn_rate(speed, bank)
     t0 = lead_time if w == 0.0 else min(lead_time, lead_angle / abs(w))
     vt = speed * np.array([math.cos(heading), math.sin(heading), 0.0])
     row = np.array([*target, *vt, heading + yaw, w])
@@ -423,7 +429,7 @@ def scenario_from_dict(d: dict, where: str = "scenario") -> Scenario:
             if key in V.get_table(d, "initial", p):
                 raise ConfigError(f"{p}initial.{key}: a turn sets it (it starts on the "
                                   "turn); only the jitters apply")
-        rate = GRAVITY * math.tan(math.radians(abs(turn["bank_deg"]))) / turn["speed"]
+        rate = abs(turn_rate(turn["speed"], math.radians(turn["bank_deg"])))
         if rate > controller.max_rate:
             raise ConfigError(
                 f"{p}reference: a turn at {turn['speed']:g} m/s and {turn['bank_deg']:g} deg "

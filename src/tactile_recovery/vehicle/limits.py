@@ -73,7 +73,7 @@ import numpy as np
 from numba import njit
 from scipy.spatial import ConvexHull, QhullError
 
-from ..math3d import GRAVITY, quat_to_rotmat, rotmat
+from ..math3d import GRAVITY, quat_to_rotmat, rotmat, tilt_angle
 from ..parameters import as_array
 from .dynamics import VehicleArrays, heun_step, make_workspace
 
@@ -91,6 +91,12 @@ def support_depth(vertices) -> float:
     if depth <= 0.0:
         raise ValueError("vertices: the centre of mass (origin) must lie inside their hull")
     return depth
+
+
+def _rate_per_thrust(vehicle) -> np.ndarray:
+    """``I^-1`` times the allocation's torque rows: the body's angular acceleration per
+    newton of each motor's thrust, ``(3, 4)``."""
+    return np.ascontiguousarray(np.linalg.solve(vehicle.inertia, vehicle.allocation_matrix()[1:4]))
 
 
 @dataclass(frozen=True)
@@ -204,12 +210,11 @@ def impact_limits(states, vehicle, ground_height=0.0, horizon=3.0, step=2e-4) ->
         if not (np.isfinite(val) and val > 0):
             raise ValueError(f"{name}: must be finite and > 0, got {val!r}")
     q = x[:, 6:10] / qn[:, None]
-    cos0 = np.clip(1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2), -1.0, 1.0)  # (R e3) . e3
-    theta0 = np.arccos(cos0)
+    theta0 = tilt_angle(q)
     R = rotmat(q)
     sdot0 = R[:, 2, 0] * x[:, 11] - R[:, 2, 1] * x[:, 10]  # d(cos theta)/dt = e3 . R (w x e3)
     I = np.asarray(vehicle.inertia, dtype=float)
-    M = np.ascontiguousarray(np.linalg.solve(I, vehicle.allocation_matrix()[1:4]))  # f -> dw
+    M = _rate_per_thrust(vehicle)
     if np.count_nonzero(I - np.diag(np.diag(I))) == 0:  # principal body axes: step 2's k's
         Ix, Iy, Iz = np.diag(I)
         a1, b1, a2, b2 = abs((Iy - Iz) / Ix + (Iz - Ix) / Iy) / 2, abs(Ix - Iy) / (2 * Iz), 0.0, 0.0
@@ -301,12 +306,11 @@ def _demo_kernel(x0, leads, gains, softs, tops, scal, inertia, inertia_inv, allo
         for p in range(leads.shape[0]):
             x[:] = x0[b]
             low = np.inf
-            for _ in range(n_steps):
-                g0 = 2 * (x[7] * x[9] - x[6] * x[8])  # world z in the body frame
-                g1 = 2 * (x[8] * x[9] + x[6] * x[7])
-                g2 = 1 - 2 * (x[7] * x[7] + x[8] * x[8])
-                upright_command(g0, g1, g2, x[10:13], x[13:17], leads[p], gains[p], softs[p],
-                                tops[p], M, inertia, inertia_inv, fmin, fmax, f_cmd)
+            quat_to_rotmat(x[6:10], R)
+            for _ in range(n_steps):  # R's last row: world z in the body frame
+                upright_command(R[2, 0], R[2, 1], R[2, 2], x[10:13], x[13:17], leads[p],
+                                gains[p], softs[p], tops[p], M, inertia, inertia_inv, fmin,
+                                fmax, f_cmd)
                 heun_step(x, h, f_cmd, scal, inertia, inertia_inv, alloc, vertices, kinds, groups,
                           prims, n_groups, cp, -1, ws, fa, va, fl)
                 quat_to_rotmat(x[6:10], R)
@@ -342,11 +346,8 @@ def demonstrated_recovery(states, vehicle, ground_height=0.0, duration=2.0, step
     world = pack(World([], ground=False))
     kinds, groups, prims = world.broadcast(1)
     I = arr.inertia
-    M = np.ascontiguousarray(np.linalg.solve(I, vehicle.allocation_matrix()[1:4]))
-    leads = np.array([p[0] for p in DEMO_POLICIES])
-    gains = np.array([p[1] for p in DEMO_POLICIES])
-    softs = np.array([p[2] for p in DEMO_POLICIES])
-    tops = np.array([p[3] for p in DEMO_POLICIES])
+    M = _rate_per_thrust(vehicle)
+    leads, gains, softs, tops = (np.ascontiguousarray(c) for c in np.array(DEMO_POLICIES).T)
     lowest = np.empty(len(x))
     _demo_kernel(np.ascontiguousarray(x), leads, gains, softs, tops, as_array(arr.record())[0], I,
                  arr.inertia_inv, arr.alloc, M, arr.vertices, kinds[0], groups[0], prims[0],
