@@ -118,18 +118,25 @@ def build_parser() -> argparse.ArgumentParser:
 
     rep = sub.add_parser(
         "reproduce",
-        help="reproduce the paper's experiments (all, table2, fig7, fig6, envelope)",
+        help="reproduce the paper's experiments (all, table2, sensitivity, fig7, fig6, "
+             "envelope)",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description="""\
 Run experiments of the paper; write their tables, figures and summary.json beside the
 paper's outcome.
 
-  all     every experiment below into DIR/table2, DIR/fig7, DIR/fig6 and DIR/envelope, then
-          DIR/REPORT.md, a self-contained DIR/report.html (figures and the animation
-          embedded) and DIR/summary.json (every summary and the run's metadata: version,
-          git commit, seeds, trials, wall times, machine); a few minutes on 2 cores
+  all     every experiment below into DIR/table2, DIR/sensitivity, DIR/fig7, DIR/fig6 and
+          DIR/envelope, then DIR/REPORT.md, a self-contained DIR/report.html (figures and
+          the animation embedded) and DIR/summary.json (every summary and the run's
+          metadata: version, git commit, seeds, trials, wall times, machine); a few minutes
+          on 2 cores
   table2  campaigns/table2.toml -> DIR/trials.parquet, table2.csv, table2.md,
-          table2.png, summary.json
+          table2.png (both criteria), table2_outcomes.png (outcome classes per speed),
+          table2_estimate.png (the velocity estimate after the impact), summary.json
+  sensitivity  campaigns/table2-latency.toml, table2-rate.toml and table2-gate.toml
+          (Table 2 with the motion-capture latency, rate or position gate varied; 30
+          trials per cell) -> DIR/<sweep>/trials.parquet, sensitivity.csv,
+          sensitivity.md, sensitivity.png, summary.json
   fig7    campaigns/prototype-fig7.toml (two front sensors, 4 ms latency, 2.3-3.7 m/s)
           -> the same files named fig7.*, example-<speed>/log.npz (one flight per
           speed), fig7_flights.png and recovery.gif
@@ -144,7 +151,8 @@ paper's outcome.
 
 Campaigns resume: rerun the same command after an interruption.""",
     )
-    rep.add_argument("experiment", choices=("all", "table2", "fig7", "fig6", "envelope"),
+    rep.add_argument("experiment", choices=("all", "table2", "sensitivity", "fig7", "fig6",
+                                            "envelope"),
                      help="which experiment (all: every one, and the report)")
     rep.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     rep.add_argument("--trials", type=_int_at_least(1), metavar="N",
@@ -447,6 +455,10 @@ def cmd_reproduce(args) -> int:
         print(f"wrote {out / 'trials.parquet'}, fig6.md, the plots and summary.json "
               f"({summary['wall_s']:.1f} s)")
         return 0
+    if args.experiment == "sensitivity":
+        return _campaign_experiment(args, out, "sensitivity", (
+            "sensitivity.csv", "sensitivity.md, sensitivity.png, summary.json and each sweep's "
+            "trials in DIR/<sweep>/"))
     if args.experiment == "envelope":
         return _campaign_experiment(args, out, "envelope", (
             "trials.parquet", "envelope.csv, envelope.md, envelope.png and summary.json"))
@@ -456,7 +468,8 @@ def cmd_reproduce(args) -> int:
             f"{'' if args.no_animation else ', recovery.gif'} and summary.json"),
             animation=not args.no_animation)
     return _campaign_experiment(args, out, "table2", (
-        "table2.csv", "table2.md, table2.png, summary.json"))
+        "table2.csv", "table2.md, table2.png, table2_outcomes.png, table2_estimate.png, "
+        "summary.json"))
 
 
 def _campaign_experiment(args, out: Path, name: str, wrote: tuple, **kw) -> int:

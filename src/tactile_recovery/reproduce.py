@@ -6,7 +6,10 @@ functions here run them, draw their figures (:mod:`tactile_recovery.viz`) and wr
 report (:mod:`~tactile_recovery.experiments.report`). ``reproduce_all(out_dir, trials)``
 runs, into sub-folders of ``out_dir``:
 
-* ``table2/`` -- Table 2 (:func:`reproduce_table2`);
+* ``table2/`` -- Table 2 (:func:`reproduce_table2`): both success criteria, the outcome
+  classes and the velocity estimate after the impact;
+* ``sensitivity/`` -- where Table 2's numbers sit (:func:`reproduce_sensitivity`): each
+  controller's all-recovered speed against the motion-capture latency, rate and gate;
 * ``fig7/`` -- the prototype's recovery (Figure 7, :func:`reproduce_fig7`):
   ``campaigns/prototype-fig7.toml`` (two front sensors, 4 ms contact latency, 2.3-3.7 m/s)
   tabulated like Table 2 (``fig7.csv``, ``fig7.md``, ``fig7.png``), plus one example flight
@@ -36,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .experiments import envelope, fig6, fig7, table2
+from .experiments import envelope, fig6, fig7, sensitivity, table2
 from .experiments.campaign import Progress
 from .experiments.metrics import json_safe
 from .experiments.report import build_report, render_html, render_markdown
@@ -45,7 +48,8 @@ from .viz.envelope import plot_envelope
 from .viz.paths import (most_known_trial, plot_clearance, plot_field_models,
                         plot_flights_models, plot_passes)
 from .viz.recovery import plot_recoveries
-from .viz.success import plot_success_rates
+from .viz.success import (plot_estimate_error, plot_outcomes, plot_sensitivity,
+                          plot_success_rates)
 
 
 # --- the run ------------------------------------------------------------------------------
@@ -72,6 +76,12 @@ def reproduce_all(out_dir, trials: int | None = None, workers: int | None = None
     results["table2"] = reproduce_table2(out / "table2", trials=trials, workers=workers,
                                          progress=progress)
     walls["table2"] = time.perf_counter() - t
+
+    progress.step("Where Table 2's numbers sit (motion-capture latency, rate and gate)")
+    t = time.perf_counter()
+    results["sensitivity"] = reproduce_sensitivity(out / "sensitivity", trials=trials,
+                                                   workers=workers, progress=progress)
+    walls["sensitivity"] = time.perf_counter() - t
 
     progress.step("Figure 7 (the prototype's recovery)")
     t = time.perf_counter()
@@ -111,10 +121,26 @@ def reproduce_table2(out_dir, trials: int | None = None, workers: int | None = N
                      campaign=None, progress: Progress | None = None, stem: str = "table2",
                      title: str = table2.TITLE, paper: dict | None = None) -> dict:
     """Table 2 (:func:`~tactile_recovery.experiments.table2.run_table2`: its campaign or
-    ``campaign``) and its figure, ``<stem>.png``; returns the summary."""
+    ``campaign``) and its figures: ``<stem>.png`` (success by both criteria),
+    ``<stem>_outcomes.png`` (the outcome classes stacked per speed) and
+    ``<stem>_estimate.png`` (the velocity estimate's error and re-convergence after the
+    impact); returns the summary."""
     rows, summary = table2.run_table2(out_dir, trials=trials, workers=workers, campaign=campaign,
                                       progress=progress, stem=stem, title=title, paper=paper)
     plot_success_rates(rows, Path(out_dir) / f"{stem}.png")
+    plot_outcomes(rows, Path(out_dir) / f"{stem}_outcomes.png")
+    plot_estimate_error(rows, Path(out_dir) / f"{stem}_estimate.png")
+    return summary
+
+
+def reproduce_sensitivity(out_dir, trials: int | None = None, workers: int | None = None,
+                          progress: Progress | None = None) -> dict:
+    """Where Table 2's numbers sit (:func:`~tactile_recovery.experiments.sensitivity.
+    run_sensitivity`: the latency, rate and gate sweeps) and its figure,
+    ``sensitivity.png``; returns the summary."""
+    _, summary = sensitivity.run_sensitivity(out_dir, trials=trials, workers=workers,
+                                             progress=progress)
+    plot_sensitivity(summary, Path(out_dir) / "sensitivity.png")
     return summary
 
 

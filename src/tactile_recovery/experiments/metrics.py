@@ -34,13 +34,103 @@ HOVER_SPEED = 0.3
 HOVER_TILT_DEG = 10.0
 #: The velocity-estimate error is read this long after the first obstacle contact, s.
 ESTIMATE_ERROR_DELAY = 0.020
+#: The window after the impact over which the median velocity-estimate error is taken, s.
+ESTIMATE_ERROR_WINDOW = 0.100
+#: The estimate has re-converged once its velocity error stays below this, m/s.
+ESTIMATE_CONVERGED = 0.5
+
+# --- outcome classes ----------------------------------------------------------------------
+#: What became of an impact trial, in the order the rules are tried (docs/metrics.md):
+#:
+#: * ``non_finite`` -- the state left the floats (a simulator failure, never expected);
+#: * ``flipped``, ``slid_down``, ``fell_upright`` -- a vertex touched the ground: tilted past
+#:   :data:`FLIP_TILT_DEG` before it did (the thrust no longer held it up); else still
+#:   touching the obstacle within :data:`SLIDE_WINDOW` of the ground contact (it came down
+#:   along the obstacle); else it lost the height upright (too little thrust or too late);
+#: * ``out_of_bounds`` -- it left the scenario's bounds;
+#: * ``pinned`` -- airborne at the end but touching the obstacle within the last
+#:   :data:`PINNED_WINDOW` of the window: pressed against it, not recovered from it;
+#: * ``recovered`` -- clear of the obstacle and hovering (speed < :data:`HOVER_SPEED`, tilt
+#:   < :data:`HOVER_TILT_DEG`) at the end;
+#: * ``unsettled`` -- clear and airborne, but still moving or tilted at the end.
+OUTCOMES = ("recovered", "unsettled", "pinned", "fell_upright", "slid_down", "flipped",
+            "out_of_bounds", "non_finite")
+#: The classes as a reader reads them (plots, tables).
+OUTCOME_LABELS = {"recovered": "recovered (hovering clear)", "unsettled": "airborne, not settled",
+                  "pinned": "pinned to the obstacle", "fell_upright": "fell upright",
+                  "slid_down": "fell: slid down the obstacle", "flipped": "fell: flipped",
+                  "out_of_bounds": "out of bounds", "non_finite": "non-finite state"}
+#: An obstacle contact this close to the end of the window classes an airborne trial pinned, s.
+PINNED_WINDOW = 0.5
+#: A fall with the tilt beyond this before the ground contact is a flip, deg.
+FLIP_TILT_DEG = 90.0
+#: A fall still touching the obstacle this close before the ground contact slid down it, s.
+SLIDE_WINDOW = 0.2
+
+
+def outcome_class(time, t_end: float, status: str, obstacle, ground, tilt_deg,
+                  final_speed: float, final_tilt_deg: float) -> str:
+    """The :data:`OUTCOMES` class of one trial from its log rows: ``time (T,)``, the trial's
+    end time and final status (:data:`~tactile_recovery.simulation.STATUS_NAMES`),
+    ``obstacle (T,)`` and ``ground (T,)`` (some vertex touching an obstacle / the ground in
+    the row), ``tilt_deg (T,)``, and the final speed and tilt."""
+    time = np.asarray(time, dtype=float)
+    obstacle, ground = np.asarray(obstacle, dtype=bool), np.asarray(ground, dtype=bool)
+    tilt_deg = np.asarray(tilt_deg, dtype=float)
+    if status == "non_finite":
+        return "non_finite"
+    alive = time < t_end - 1e-12
+    alive[0] = True
+    # the ground contact that ended the trial is logged in the row at t_end, if at all
+    reached = alive | (time <= t_end + 1e-12)
+    touched = ground & reached
+    if status == "ground_contact" or touched.any():
+        k = int(np.flatnonzero(touched)[0]) if touched.any() else int(np.flatnonzero(reached)[-1])
+        t_ground = time[k]
+        before = reached & (time <= t_ground + 1e-12)
+        if np.nanmax(tilt_deg[before]) > FLIP_TILT_DEG:
+            return "flipped"
+        if (obstacle & before & (time >= t_ground - SLIDE_WINDOW - 1e-12)).any():
+            return "slid_down"
+        return "fell_upright"
+    if status == "out_of_bounds":
+        return "out_of_bounds"
+    if (obstacle & alive & (time >= t_end - PINNED_WINDOW - 1e-12)).any():
+        return "pinned"
+    if final_speed < HOVER_SPEED and final_tilt_deg < HOVER_TILT_DEG:
+        return "recovered"
+    return "unsettled"
+
+
+def estimate_recovery(time, error, t_impact: float, alive) -> tuple[float, float]:
+    """After an impact at ``t_impact``: the median velocity-estimate error ``error (T,)``
+    over the :data:`ESTIMATE_ERROR_WINDOW` that follows (rows of ``alive``), and the time
+    from the impact until it stays below :data:`ESTIMATE_CONVERGED` for the rest of the
+    trial (0 if it never exceeded it; infinite if it still did in the trial's last row: not
+    re-converged while the trial lasted)."""
+    time, error = np.asarray(time, dtype=float), np.asarray(error, dtype=float)
+    after = np.asarray(alive, dtype=bool) & (time >= t_impact - 1e-12)
+    if not after.any():
+        return math.nan, math.nan
+    window = after & (time <= t_impact + ESTIMATE_ERROR_WINDOW + 1e-12)
+    median = float(np.median(error[window]))
+    rows = np.flatnonzero(after)
+    over = rows[error[rows] > ESTIMATE_CONVERGED]
+    if not over.size:
+        return median, 0.0
+    if over[-1] == rows[-1]:
+        return median, math.inf
+    nxt = rows[np.searchsorted(rows, over[-1]) + 1]
+    return median, float(time[nxt] - t_impact)
 
 
 def trial_summaries(log, vertices: np.ndarray) -> list[dict]:
     """One dict per trial: status, end time, first obstacle contact, impact speed, peak
     contact force, lowest centre and vertex height, peak tilt and speed, the two success
     criteria (the paper's: no ground contact; ours: hovering again at the end), the first
-    reflex's recovery time and the velocity-estimate error 20 ms after the impact."""
+    reflex's recovery time, the velocity-estimate error 20 ms after the impact, its median
+    over the 100 ms after it and the time it took to re-converge (:func:`estimate_recovery`),
+    and the trial's outcome class (:func:`outcome_class`)."""
     out = []
     dt_log = log.time[1] - log.time[0] if log.time.size > 1 else 0.0
     heights = vertex_heights(log, vertices)
@@ -72,8 +162,12 @@ def trial_summaries(log, vertices: np.ndarray) -> list[dict]:
         # the paper's criterion: no vertex touched the ground (and the trial ran to its end)
         rec["success_paper"] = bool(rec["status"] == "completed"
                                     and not (log.contact_flags[alive, b] == 2).any())
-        rec["success_hover"] = bool(rec["success_paper"] and rec["final_speed"] < HOVER_SPEED
-                                    and rec["final_tilt_deg"] < HOVER_TILT_DEG)
+        rec["outcome"] = outcome_class(log.time, rec["t_end"], rec["status"],
+                                       (log.contact_flags[:, b] == 1).any(axis=1),
+                                       (log.contact_flags[:, b] == 2).any(axis=1), tilt[:, b],
+                                       rec["final_speed"], rec["final_tilt_deg"])
+        # ours: recovered -- hovering again at the end, clear of the obstacle
+        rec["success_hover"] = bool(rec["success_paper"] and rec["outcome"] == "recovered")
         n_ev = int(log.n_reflex_events[b])
         ev = log.reflex_events[b, 0]
         rec["n_reflex"] = n_ev
@@ -83,6 +177,11 @@ def trial_summaries(log, vertices: np.ndarray) -> list[dict]:
         rec["velocity_error_after_impact"] = (
             float(np.linalg.norm(log.est_velocity[j, b] - log.velocity[j, b]))
             if j is not None and j < len(log.time) and alive[j] else None)
+        med, settle = ((math.nan, math.nan) if k is None else estimate_recovery(
+            log.time, np.linalg.norm(log.est_velocity[:, b] - log.velocity[:, b], axis=1),
+            log.time[k], alive))
+        rec["velocity_error_window"] = None if not np.isfinite(med) else med
+        rec["estimate_converged_time"] = None if np.isnan(settle) else settle
         out.append(rec)
     return out
 
@@ -118,7 +217,8 @@ def flat_record(rec: dict) -> dict:
     flat["final_x"], flat["final_y"], flat["final_z"] = rec["final_position"]
     flat["first_contact_time"] = (np.nan if rec["first_contact_time"] is None
                                   else rec["first_contact_time"])
-    for key in ("impact_speed", "recovery_time", "velocity_error_after_impact"):
+    for key in ("impact_speed", "recovery_time", "velocity_error_after_impact",
+                "velocity_error_window", "estimate_converged_time"):
         flat[key] = np.nan if rec[key] is None else rec[key]
     return flat
 

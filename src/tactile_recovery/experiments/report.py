@@ -35,14 +35,16 @@ WHY_TABLE2 = {
     "accelerometer": (
         "Our accelerometer baseline survives faster impacts than the paper's because our filter "
         "accepts every motion-capture pose, so the collision-agnostic estimate re-converges "
-        "within 40-50 ms of the impact. With a motion-capture outlier gate "
+        "some 30-60 ms after the impact (the estimate figure below). With a motion-capture "
+        "outlier gate "
         "(`estimator.mocap_gate = 600`, off by default) the first fixes after a fast impact are "
         "rejected, the filter keeps flying on the pre-impact velocity -- the paper's "
         "description -- and the baseline recovers every trial up to 3.0 m/s, the paper's "
         "figure (measured 2026-12-12 with the printed reflex and again 2026-12-16 with the "
-        "recovery controller, 100 trials per cell). We leave the gate off rather than "
-        "pick the value that lands on the paper's number; README \"What we measured\" and "
-        "docs/estimator.md give the study."),
+        "recovery controller, 100 trials per cell); the sensitivity figure below shows the "
+        "same for every gate from 3 to 25 sigma. We leave the gate off: the gates deployed "
+        "filters ship (5 sigma) also break our tactile filter, which the paper's did not do; "
+        "README \"What we measured\" and docs/estimator.md give the study."),
     "agnostic": (
         "The agnostic controller never triggers a reflex; by the paper's criterion (no ground "
         "contact) it sometimes \"recovers\" by bouncing off and pressing on, but it never "
@@ -68,16 +70,96 @@ WHY_FIG6 = (
     "nor its obstacles', and we did not tune gains toward its outcome.")
 
 
+def _classes_text(rates: dict | None) -> str:
+    """The outcome classes besides "recovered", most frequent first: ``"pinned 97 %, ..."``."""
+    if not rates:
+        return ""
+    other = sorted(((r, o) for o, r in rates.items() if o != "recovered" and r), reverse=True)
+    return ", ".join(f"{o} {_pct(r)}" for r, o in other)
+
+
 def _table2_rows(s: dict) -> tuple[list, list]:
+    """Cells: the paper's criterion / ours, then the other outcome classes (summaries
+    written before the classes existed have none)."""
     ctrls = [c for c in CONTROLLERS if c in s["success_rate"]]
     speeds = sorted({float(k) for c in ctrls for k in s["success_rate"][c]})
     header = ["speed [m/s]"] + ctrls
+    classes = s.get("outcome_rates") or {}
     rows = []
     for v in speeds:
         key = f"{v:.1f}"
-        rows.append([key] + [f"{_pct(s['success_rate'][c].get(key))} / "
-                             f"{_pct(s['hover_rate'][c].get(key))}" for c in ctrls])
+        cells = []
+        for c in ctrls:
+            text = f"{_pct(s['success_rate'][c].get(key))} / {_pct(s['hover_rate'][c].get(key))}"
+            other = _classes_text(classes.get(c, {}).get(key))
+            cells.append(f"{text} · {other}" if other else text)
+        rows.append([key] + cells)
     return header, rows
+
+
+def _outcome_reading(s: dict) -> str:
+    """One sentence on the classes: what the trials that touched no ground really did."""
+    parts = []
+    for c, per in s["outcome_rates"].items():
+        ok = sum(s["success_rate"][c].values())
+        if ok <= 0:
+            parts.append(f"the {c} controller's trials all touched the ground")
+            continue
+        rec = sum(r["recovered"] for r in per.values())
+        pinned = sum(r["pinned"] for r in per.values())
+        moving = sum(r["unsettled"] for r in per.values())
+        parts.append(f"the {c} controller's {_pct(rec / ok)} hovered clear, {_pct(pinned / ok)} "
+                     f"ended pinned to the wall and {_pct(moving / ok)} were still moving")
+    return ("Reading: a trial that touched no ground (the paper's success) is not always a "
+            "recovered one -- of those, " + "; ".join(parts) + ".")
+
+
+def _estimate_reading(s: dict) -> str:
+    """One sentence on the estimate after the fastest impact, per controller."""
+    speeds = sorted({float(k) for per in s["estimate_error"].values() for k in per})
+    key = f"{speeds[-1]:.1f}"
+    parts = []
+    for c, per in s["estimate_error"].items():
+        e = per.get(key)
+        if not e:
+            continue
+        t, rate = e["median_converged_time"], e.get("converged_rate")
+        when = (f"re-converged after a median {1000 * t:.0f} ms" if t is not None else
+                f"had re-converged in only {_pct(rate)} of the trials by their end")
+        parts.append(f"{c} {e['median_velocity_error_after_20ms']:.1f} m/s off 20 ms after "
+                     f"the impact, {when}" if e.get("median_velocity_error_after_20ms")
+                     is not None else f"{c} {when}")
+    return (f"Reading, at {key} m/s: " + "; ".join(parts) + ". Without the contact jump the "
+            "estimate flies on in its pre-impact direction until the motion capture pulls it "
+            "back; pinned to the wall, the agnostic filter's model keeps predicting the "
+            "commanded push, so its estimate carries a standing velocity error.")
+
+
+def _sensitivity_reading(s: dict) -> str:
+    """One sentence per baseline: the range of its all-recovered speed per sweep and the
+    settings that land within 0.5 m/s of the paper's figure."""
+    from .sensitivity import SWEEPS, value_text
+
+    parts = []
+    for c, paper in s["paper"].items():
+        if c == "tactile":
+            continue
+        ranges, near = [], []
+        for name, _, _, _ in SWEEPS:
+            sw = s["sweeps"].get(name)
+            if not sw or c not in sw["max_speed_all_recovered"]:
+                continue
+            v = [x or 0.0 for x in sw["max_speed_all_recovered"][c]]
+            ranges.append(f"{name} {min(v):.1f}-{max(v):.1f} m/s" if min(v) != max(v)
+                          else f"{name} {v[0]:.1f} m/s")
+            hits = [value_text(name, val) for val, x in zip(sw["values"], v)
+                    if abs(x - paper) <= 0.5 + 1e-9]
+            if hits:
+                near.append(f"every {name}" if len(hits) == len(v) else
+                            f"{name} {', '.join(hits)}")
+        parts.append(f"{c} (paper {paper:.1f} m/s): {', '.join(ranges)}; within 0.5 m/s of "
+                     f"the paper's with {'; '.join(near) if near else 'no setting'}")
+    return "Reading, by the paper's criterion -- " + "; ".join(parts) + "."
 
 
 def _verdict_rows(s: dict, paper: dict) -> list:
@@ -270,7 +352,10 @@ def build_report(results: dict, meta: dict, out: Path) -> list:
                       "Level flight into a wall at 0.5-8 m/s (height, lateral point and approach "
                       "angle randomised), recovered by each of the paper's three controllers. "
                       "Cells: success by the paper's criterion (no vertex touches the ground in "
-                      "the 3 s after the impact) / by ours (hovering again at the end)."),
+                      "the 3 s after the impact) / by ours (recovered: hovering clear of the "
+                      "wall at the end), then what became of the other trials (docs/metrics.md): "
+                      "pinned to the wall, airborne but not settled (unsettled), fallen upright "
+                      "(fell_upright), slid down the wall (slid_down), flipped."),
                 ("table", header, rows),
                 ("p", "All trials recovered up to:"),
                 ("table", ["controller", "ours (paper's criterion)", "ours (hovering)", "paper",
@@ -281,6 +366,28 @@ def build_report(results: dict, meta: dict, out: Path) -> list:
             doc.append(("p", "Where we differ, and why:"))
             doc.append(("list", why))
         doc.append(("img", "table2/table2.png", "Success rate against impact speed."))
+        if s2.get("outcome_rates") and (out / "table2/table2_outcomes.png").is_file():
+            doc += [("img", "table2/table2_outcomes.png",
+                     "What became of every trial, stacked per speed (docs/metrics.md): "
+                     "recovered (hovering clear of the wall), airborne but not settled, pinned "
+                     "to the wall, or fallen -- upright, sliding down the wall, or flipped; "
+                     "the dashed line is the paper's criterion."),
+                    ("p", _outcome_reading(s2))]
+        if s2.get("estimate_error") and (out / "table2/table2_estimate.png").is_file():
+            doc += [("img", "table2/table2_estimate.png",
+                     "The velocity estimate after the impact per controller: its median error "
+                     "20 ms after the impact and over the 100 ms after it, and the median time "
+                     "until it stays within 0.5 m/s of the truth."),
+                    ("p", _estimate_reading(s2))]
+        sens = results.get("sensitivity")
+        if sens and (out / "sensitivity/sensitivity.png").is_file():
+            doc += [("img", "sensitivity/sensitivity.png",
+                     f"Where the paper's numbers sit ({sens['trials_per_cell']} trials per cell, "
+                     "0.5-8 m/s): each controller's all-recovered speed against the "
+                     "motion-capture latency, its rate and the position innovation gate "
+                     "(k sigma: NIS <= k^2), the paper's speeds dotted; docs/estimator.md "
+                     "argues which is the better model of the paper's filter."),
+                    ("p", _sensitivity_reading(sens))]
         overview.append(["Table 2", ", ".join(f"{r[0]} {r[1]} (paper {r[3]})" for r in verdict),
                          "matches" if all(r[4] == "matches" for r in verdict) else
                          "differs: " + ", ".join(r[0] for r in verdict if r[4] == "differs")])

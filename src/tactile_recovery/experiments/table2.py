@@ -5,15 +5,22 @@ through :mod:`~tactile_recovery.experiments.campaign` and writes next to its
 ``trials.parquet``:
 
 * ``table2.csv`` -- one row per (controller, speed): trials, success rate by the paper's
-  criterion (no vertex touched the ground during the recovery window), by ours (hovering
-  again at the end: speed < 0.3 m/s and tilt < 10 deg), median peak tilt, median lowest
-  vertex, median recovery time, median velocity-estimate error 20 ms after the impact;
-* ``table2.md`` -- success rates per speed and controller beside the paper's outcome;
+  criterion (no vertex touched the ground during the recovery window), by ours (recovered:
+  hovering again at the end, speed < 0.3 m/s and tilt < 10 deg, clear of the obstacle),
+  median peak tilt, median lowest vertex, median recovery time, the velocity estimate after
+  the impact (median error 20 ms after it and over the 100 ms after it, median time to
+  re-converge, the share that did), and ``rate_<class>`` for every outcome class
+  (:data:`~tactile_recovery.experiments.metrics.OUTCOMES`);
+* ``table2.md`` -- per speed and controller both criteria and the other classes, the
+  estimate's error and re-convergence, and the highest speeds beside the paper's outcome;
 * ``summary.json`` -- ``{"success_rate": {controller: {speed: rate}}, "hover_rate": {...},
-  "max_speed_all_recovered": {controller: speed}, "trials_per_cell": n, "seed": s0,
-  "wall_s": s}`` (``seed``: the campaign seed).
-  (speeds as strings like "0.5"; ``max_speed_all_recovered`` is the highest speed up to
-  which every cell recovered all its trials by the paper's criterion, ``null`` if none).
+  "max_speed_all_recovered": {controller: speed}, "max_speed_all_hovering": {...},
+  "outcome_rates": {controller: {speed: {class: rate}}}, "estimate_error": {controller:
+  {speed: {"median_velocity_error_after_20ms": m/s, "median_velocity_error_window": m/s,
+  "median_converged_time": s, "converged_rate": r}}}, "trials_per_cell": n, "seed": s0, "wall_s": s}`` (``seed``: the campaign seed;
+  speeds as strings like "0.5"; ``max_speed_all_recovered`` is the highest speed up to
+  which every cell recovered all its trials by the paper's criterion, ``null`` if none;
+  ``median_converged_time`` is ``null`` when more than half the trials never re-converged).
 
 :func:`tactile_recovery.reproduce.reproduce_table2` adds ``table2.png``
 (:mod:`~tactile_recovery.viz.success`).
@@ -31,6 +38,8 @@ import numpy as np
 
 from .bundled import CAMPAIGN_DIR
 from .campaign import Progress, execute, load_campaign
+from .metrics import (ESTIMATE_CONVERGED, ESTIMATE_ERROR_WINDOW, OUTCOME_LABELS, OUTCOMES,
+                      json_safe)
 
 CONTROLLERS = ("agnostic", "accelerometer", "tactile")
 #: The paper's Table 2: each controller recovered every trial up to this speed (m/s).
@@ -38,8 +47,11 @@ PAPER_MAX_SPEED = {"agnostic": 0.5, "accelerometer": 3.0, "tactile": 8.0}
 DEFAULT_CAMPAIGN = CAMPAIGN_DIR / "table2.toml"
 
 
-def _median(values) -> float:
-    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], dtype=float)
+def _median(values, censored: bool = False) -> float:
+    """Median of the finite values; with ``censored``, infinite ones (never happened) count
+    too, so more than half of them make the median infinite."""
+    keep = (lambda x: not math.isnan(x)) if censored else math.isfinite
+    v = np.asarray([x for x in values if x is not None and keep(x)], dtype=float)
     return float(np.median(v)) if v.size else math.nan
 
 
@@ -66,8 +78,33 @@ def tabulate(table) -> list[dict]:
             "median_min_vertex_height": _median(pick("min_vertex_height")),
             "median_recovery_time": _median(pick("recovery_time")),
             "median_velocity_error_after_impact": _median(pick("velocity_error_after_impact")),
+            "median_velocity_error_window": _median(pick("velocity_error_window")),
+            "median_estimate_converged_time": _median(pick("estimate_converged_time"),
+                                                      censored=True),
+            "estimate_converged_rate": _converged_rate(pick("estimate_converged_time")),
+            **{f"rate_{o}": float(np.mean([x == o for x in pick("outcome")]))
+               for o in OUTCOMES},
         })
     return rows
+
+
+def _converged_rate(times) -> float:
+    """The share of the impacts (a time, not NaN) after which the estimate re-converged."""
+    t = np.asarray([x for x in times if x is not None and not math.isnan(x)], dtype=float)
+    return float(np.isfinite(t).mean()) if t.size else math.nan
+
+
+def outcome_rates(row: dict) -> dict:
+    """``{class: rate}`` of a :func:`tabulate` row, every class of :data:`OUTCOMES`."""
+    return {o: row[f"rate_{o}"] for o in OUTCOMES}
+
+
+def outcome_text(row: dict) -> str:
+    """The classes a cell's trials fell into besides "recovered", most frequent first
+    (``"pinned 97 %, slid_down 3 %"``); empty when every trial recovered."""
+    rates = sorted(((r, o) for o, r in outcome_rates(row).items()
+                    if o != "recovered" and r > 0), reverse=True)
+    return ", ".join(f"{o} {100 * r:.0f} %" for r, o in rates)
 
 
 def controllers(rows) -> list[str]:
@@ -113,17 +150,28 @@ def write_outputs(rows, out: Path, trials_per_cell: int, wall_s: float, stem: st
         "max_speed_all_recovered": {c: max_speed_all_recovered(rows, c) for c in ctrls},
         "max_speed_all_hovering": {c: max_speed_all_recovered(rows, c, "hover_rate")
                                    for c in ctrls},
+        "outcome_rates": {c: {_speed_key(s): outcome_rates(by[c, s]) for s in speeds
+                              if (c, s) in by} for c in ctrls},
+        "estimate_error": {c: {_speed_key(s): {
+            "median_velocity_error_after_20ms": by[c, s]["median_velocity_error_after_impact"],
+            "median_velocity_error_window": by[c, s]["median_velocity_error_window"],
+            "median_converged_time": by[c, s]["median_estimate_converged_time"],
+            "converged_rate": by[c, s]["estimate_converged_rate"]}
+            for s in speeds if (c, s) in by} for c in ctrls},
         "trials_per_cell": trials_per_cell,
         "seed": seed,
         "wall_s": round(wall_s, 2),
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    summary = json_safe(summary)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
     lines = [
         f"# {title}",
         "",
         f"{trials_per_cell} trials per cell. Success by the paper's criterion (no vertex "
-        "touches the ground during the recovery window) / by ours (hovering again at the "
-        "end: speed < 0.3 m/s, tilt < 10 deg).",
+        "touches the ground during the recovery window) / by ours (recovered: hovering again "
+        "at the end, speed < 0.3 m/s and tilt < 10 deg, clear of the obstacle), then what "
+        "became of the other trials (docs/metrics.md): "
+        + "; ".join(f"{o} = {OUTCOME_LABELS[o]}" for o in OUTCOMES if o != "recovered") + ".",
         "",
         "| speed [m/s] | " + " | ".join(ctrls) + " |",
         "|---|" + "---|" * len(ctrls),
@@ -132,8 +180,23 @@ def write_outputs(rows, out: Path, trials_per_cell: int, wall_s: float, stem: st
         cells = []
         for c in ctrls:
             r = by.get((c, s))
-            cells.append("" if r is None else
-                         f"{100 * r['success_rate']:.0f} % / {100 * r['hover_rate']:.0f} %")
+            cells.append("" if r is None else cell_text(r))
+        lines.append(f"| {s:.1f} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "The velocity estimate after the impact: median error over the "
+        f"{1000 * ESTIMATE_ERROR_WINDOW:.0f} ms after it / median time until it stays within "
+        f"{ESTIMATE_CONVERGED} m/s of the truth (\"never\": more than half the trials had "
+        "not re-converged when they ended).",
+        "",
+        "| speed [m/s] | " + " | ".join(ctrls) + " |",
+        "|---|" + "---|" * len(ctrls),
+    ]
+    for s in speeds:
+        cells = []
+        for c in ctrls:
+            r = by.get((c, s))
+            cells.append("" if r is None else estimate_text(r))
         lines.append(f"| {s:.1f} | " + " | ".join(cells) + " |")
     lines += [
         "",
@@ -149,6 +212,22 @@ def write_outputs(rows, out: Path, trials_per_cell: int, wall_s: float, stem: st
     lines += ["", f"Wall time {wall_s:.1f} s."]
     (out / f"{stem}.md").write_text("\n".join(lines) + "\n")
     return summary
+
+
+def cell_text(row: dict) -> str:
+    """A Table 2 cell: both criteria, then the other classes (``"97 % / 0 % · pinned 97 %,
+    slid_down 3 %"``)."""
+    text = f"{100 * row['success_rate']:.0f} % / {100 * row['hover_rate']:.0f} %"
+    other = outcome_text(row)
+    return f"{text} · {other}" if other else text
+
+
+def estimate_text(row: dict) -> str:
+    """A cell of the estimate table: ``"0.45 m/s / 60 ms"``."""
+    err, t = row["median_velocity_error_window"], row["median_estimate_converged_time"]
+    e = "n/a" if not math.isfinite(err) else f"{err:.2f} m/s"
+    c = "n/a" if math.isnan(t) else "never" if math.isinf(t) else f"{1000 * t:.0f} ms"
+    return f"{e} / {c}"
 
 
 def _paper_text(v) -> str:
