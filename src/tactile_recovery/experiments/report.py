@@ -41,14 +41,15 @@ WHY_TABLE2 = {
         "rejected, the filter keeps flying on the pre-impact velocity -- the paper's "
         "description -- and the baseline recovers every trial up to 3.0 m/s, the paper's "
         "figure (measured 2026-12-12 with the printed reflex and again 2026-12-16 with the "
-        "recovery controller, 100 trials per cell); the sensitivity figure below shows the "
-        "same for every gate from 3 to 25 sigma. We leave the gate off: the gates deployed "
+        "recovery controller, 100 trials per cell); the sensitivity figure below puts it at "
+        "2.5-3.0 m/s for every gate from 3 to 25 sigma (30 trials per cell, 2026-12-16). We leave the gate off: the gates deployed "
         "filters ship (5 sigma) also break our tactile filter, which the paper's did not do; "
         "README \"What we measured\" and docs/estimator.md give the study."),
     "agnostic": (
         "The agnostic controller never triggers a reflex; by the paper's criterion (no ground "
-        "contact) it sometimes \"recovers\" by bouncing off and pressing on, but it never "
-        "hovers again (our second criterion)."),
+        "contact) it \"recovers\" at most speeds from 4 m/s on, but those trials end pinned "
+        "against the wall, pushing into it along their line reference (the outcome classes "
+        "below); none hovers clear."),
     "tactile": (
         "Off-axis impacts leave the vehicle spinning fast in yaw; our rate loop feeds forward "
         "the spin's effect on the tilt-rate command (control/cascade.py), without which the "
