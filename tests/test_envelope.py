@@ -296,6 +296,14 @@ def test_reproduce_envelope_writes_its_tables_heat_maps_and_summary(tmp_path):
     for v in (s["recovered_of_recoverable"], s["recoverable_rate"]):
         assert v is None or 0.0 <= v <= 1.0
     assert "not flyable" in (out / "envelope.md").read_text()  # 1 m/s at 45 deg: too tight
+    # the outcome classes of every impact campaign: a fall is a fall in both vocabularies
+    cls = t.column("outcome_class").to_pylist()
+    fell = {"fell_upright", "slid_down", "flipped"}
+    assert all((c in fell) == (o not in ("recovered", "no impact"))
+               for c, o in zip(cls, outcome) if o != "no impact" and c != "out_of_bounds")
+    for rec in s["recovery"].values():
+        rates = [r for r in rec["outcome_rates"].values() if r is not None]
+        assert not rates or abs(sum(rates) - 1.0) < 1e-9
 
 
 def test_an_envelope_campaign_without_its_grid_columns_is_one_clear_error(tmp_path, capsys):

@@ -27,8 +27,13 @@ def test_reproduce_all_writes_every_promised_file(report_dir):
     out = report_dir
     expected = ["REPORT.md", "report.html", "summary.json",
                 "table2/trials.parquet", "table2/table2.csv", "table2/table2.md",
-                "table2/table2.png", "table2/summary.json",
+                "table2/table2.png", "table2/table2_outcomes.png", "table2/table2_estimate.png",
+                "table2/summary.json",
+                "sensitivity/sensitivity.csv", "sensitivity/sensitivity.md",
+                "sensitivity/sensitivity.png", "sensitivity/summary.json",
+                *(f"sensitivity/{s}/trials.parquet" for s in ("latency", "rate", "gate")),
                 "fig7/trials.parquet", "fig7/fig7.csv", "fig7/fig7.md", "fig7/fig7.png",
+                "fig7/fig7_outcomes.png", "fig7/fig7_estimate.png",
                 "fig7/summary.json", "fig7/fig7_flights.png", "fig7/recovery.gif",
                 "fig6/trials.parquet", "fig6/fig6.md", "fig6/summary.json",
                 "envelope/trials.parquet", "envelope/envelope.csv", "envelope/envelope.md",
@@ -45,7 +50,14 @@ def test_reproduce_all_writes_every_promised_file(report_dir):
 
 def test_summary_holds_every_experiment_and_the_metadata(report_dir):
     s = json.loads((report_dir / "summary.json").read_text())
-    assert set(s["experiments"]) == {"table2", "fig7", "fig6", "envelope"}
+    assert set(s["experiments"]) == {"table2", "sensitivity", "fig7", "fig6", "envelope"}
+    assert s["experiments"]["sensitivity"]["trials_per_cell"] == TRIALS
+    assert set(s["experiments"]["sensitivity"]["sweeps"]) == {"latency", "rate", "gate"}
+    rates = s["experiments"]["table2"]["outcome_rates"]
+    assert set(rates) == {"agnostic", "accelerometer", "tactile"}
+    for per in rates.values():
+        for cell in per.values():  # every trial in exactly one class
+            assert abs(sum(cell.values()) - 1.0) < 1e-9
     assert s["experiments"]["envelope"]["trials"] == TRIALS * 320
     assert s["experiments"]["table2"]["trials_per_cell"] == TRIALS
     assert s["experiments"]["fig7"]["trials_per_cell"] == TRIALS
@@ -68,9 +80,9 @@ def test_report_links_every_figure_and_sets_ours_beside_the_paper(report_dir):
     figures = {str(p.relative_to(report_dir)) for ext in ("png", "gif")
                for p in report_dir.rglob(f"*.{ext}")}
     assert set(links) == figures  # every figure written is in the report, and only those
-    # table2 1, fig7 3, fig6 3 per scenario (flights, field, clearance) + fig8's passes,
-    # the envelope's heat maps
-    assert len(links) == len(set(links)) == 15
+    # table2 3 (success, outcome classes, estimate), the sensitivity figure, fig7 5, fig6 3
+    # per scenario (flights, field, clearance) + fig8's passes, the envelope's heat maps
+    assert len(links) == len(set(links)) == 20
     assert "fig7/recovery.gif" in links
     for heading in ("Table 2", "Figure 7", "Figure 6", "Figure 8", "This run"):
         assert f"## {heading}" in md

@@ -23,7 +23,8 @@ speed = {{ paths = ["initial.speed", "reference.speed"], values = [1.0, 4.0] }}
 ''')
     out = tmp_path / "t2"
     summary = reproduce_table2(out, campaign=camp, workers=1)
-    for name in ("trials.parquet", "table2.csv", "table2.md", "table2.png", "summary.json"):
+    for name in ("trials.parquet", "table2.csv", "table2.md", "table2.png", "table2_outcomes.png",
+                 "table2_estimate.png", "summary.json"):
         assert (out / name).stat().st_size > 0, name
     assert json.loads((out / "summary.json").read_text()) == summary
     assert set(summary) >= {"success_rate", "hover_rate", "max_speed_all_recovered",
@@ -35,6 +36,20 @@ speed = {{ paths = ["initial.speed", "reference.speed"], values = [1.0, 4.0] }}
     assert summary["hover_rate"]["tactile"]["4.0"] > summary["hover_rate"]["agnostic"]["4.0"]
     md = (out / "table2.md").read_text()
     assert "| 4.0 |" in md and "paper" in md
+    # the classes: every trial in one; a "success" by the paper's criterion that did not
+    # hover clear is named for what it was
+    rates = summary["outcome_rates"]
+    for c in ("agnostic", "accelerometer", "tactile"):
+        for speed in ("1.0", "4.0"):
+            assert abs(sum(rates[c][speed].values()) - 1.0) < 1e-9
+            assert rates[c][speed]["recovered"] == summary["hover_rate"][c][speed]
+    assert rates["agnostic"]["4.0"]["pinned"] > 0.5  # it flies on into the wall
+    est = summary["estimate_error"]
+    assert est["tactile"]["4.0"]["median_converged_time"] < \
+        est["accelerometer"]["4.0"]["median_converged_time"]
+    assert est["tactile"]["4.0"]["median_velocity_error_after_20ms"] < \
+        est["accelerometer"]["4.0"]["median_velocity_error_after_20ms"]
+    assert "pinned" in md and "re-converge" in md
 
 
 def test_reproduce_rejects_unknown_experiments(tmp_path, capsys):

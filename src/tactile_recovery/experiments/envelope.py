@@ -16,6 +16,11 @@ obstacle, with each recovery controller (``reflex.recovery``). Per trial,
   this vehicle's motors could (the rest lie between the bound and the policies found);
 * ``no impact`` -- the trial never met the obstacle (left out of every rate).
 
+Every trial also carries the outcome class of every impact campaign (``outcome_class``:
+recovered and hovering clear, unsettled, pinned, fell upright / slid down / flipped, ...;
+:func:`~tactile_recovery.experiments.metrics.outcome_class`), counted per cell
+(``n_<class>``) and as rates of the impacts per controller (``outcome_rates``).
+
 :func:`run_envelope` runs the campaign and writes ``trials.parquet``, ``envelope.csv`` (one
 row per cell), ``envelope.md`` and ``summary.json`` (:func:`summarize`).
 """
@@ -36,6 +41,7 @@ from ..vehicle.dynamics import MOTORS, OMEGA, POS, QUAT, VEL
 from ..vehicle.limits import demonstrated_recovery, impact_limits
 from .bundled import CAMPAIGN_DIR
 from .campaign import Progress, execute, load_campaign
+from .metrics import OUTCOMES as OUTCOME_CLASSES
 from .metrics import alive_rows, flat_record, trial_summaries
 from .scenario import scenario_from_dict, turn_rate
 
@@ -227,6 +233,8 @@ def tabulate(table, shell_radius: float) -> list[dict]:
             "median_peak_rate": med("peak_rate"),
             "median_saturation_time": med("saturation_time"),
             "median_settle_time": med("settle_time"),
+            **{f"n_{c}": sum(1 for i in idx if cols["outcome"][i] != "no impact"
+                             and cols["outcome_class"][i] == c) for c in OUTCOME_CLASSES},
         })
     return rows
 
@@ -244,6 +252,8 @@ def summarize(rows: list[dict], n_trials: int, wall_s: float, seed: int) -> dict
                     key=lambda r: r["recovered_of_recoverable"], default=None)
         return {
             "trials": sum(r["trials"] for r in rs), "impacts": imp,
+            "outcome_rates": {c: _rate(sum(r[f"n_{c}"] for r in rs), imp)
+                              for c in OUTCOME_CLASSES},
             "recovered_of_recoverable": _rate(ok, ok + fail),
             "recoverable_rate": _rate(ok + fail, imp),
             "recovered_rate": _rate(ok, imp),
@@ -299,6 +309,13 @@ def markdown(rows: list[dict], summary: dict) -> str:
                      f"{t['controller_failures']} | {t['unrecoverable']} "
                      f"({t['proved_unrecoverable']}) | "
                      f"{t['cells_at_995']} / {t['cells']} | {t['bound_violations']} |")
+    lines += ["", "What the impacts became at the end of the window (outcome classes, "
+              "docs/metrics.md; flyable cells, % of impacts):", "",
+              "| recovery | " + " | ".join(OUTCOME_CLASSES) + " |",
+              "|---|" + "---|" * len(OUTCOME_CLASSES)]
+    for rec, t in summary["recovery"].items():
+        lines.append(f"| {rec} | " + " | ".join(f"{_pct(t['outcome_rates'][c])}"
+                                                 for c in OUTCOME_CLASSES) + " |")
     banks = sorted({r["bank_deg"] for r in rows})
     for rec in RECOVERIES:
         for ob in sorted({r["obstacle"] for r in rows if r["recovery"] == rec}):

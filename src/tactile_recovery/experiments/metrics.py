@@ -162,12 +162,12 @@ def trial_summaries(log, vertices: np.ndarray) -> list[dict]:
         # the paper's criterion: no vertex touched the ground (and the trial ran to its end)
         rec["success_paper"] = bool(rec["status"] == "completed"
                                     and not (log.contact_flags[alive, b] == 2).any())
-        rec["outcome"] = outcome_class(log.time, rec["t_end"], rec["status"],
+        rec["outcome_class"] = outcome_class(log.time, rec["t_end"], rec["status"],
                                        (log.contact_flags[:, b] == 1).any(axis=1),
                                        (log.contact_flags[:, b] == 2).any(axis=1), tilt[:, b],
                                        rec["final_speed"], rec["final_tilt_deg"])
         # ours: recovered -- hovering again at the end, clear of the obstacle
-        rec["success_hover"] = bool(rec["success_paper"] and rec["outcome"] == "recovered")
+        rec["success_hover"] = bool(rec["success_paper"] and rec["outcome_class"] == "recovered")
         n_ev = int(log.n_reflex_events[b])
         ev = log.reflex_events[b, 0]
         rec["n_reflex"] = n_ev

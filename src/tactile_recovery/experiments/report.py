@@ -411,6 +411,13 @@ def build_report(results: dict, meta: dict, out: Path) -> list:
                                   "hovered again (table above); the paper reports all five of "
                                   "its flights recovered.")),
                 ("img", "fig7/fig7.png", "Success rate against impact speed.")]
+        for name, caption in (("outcomes", "What became of every trial, stacked per speed "
+                               "(the outcome classes of Table 2)."),
+                              ("estimate", "The velocity estimate after the impact: its error "
+                               "20 ms after it and over the 100 ms after it, and the time until "
+                               "it stays within 0.5 m/s of the truth.")):
+            if (out / f"fig7/fig7_{name}.png").is_file():
+                doc.append(("img", f"fig7/fig7_{name}.png", caption))
         if ex:
             ok = ", ".join(f"{v:.1f} m/s {'recovered' if r else 'failed'}"
                            for v, r in zip(ex["speeds"], ex["recovered"]))

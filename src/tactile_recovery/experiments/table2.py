@@ -82,7 +82,7 @@ def tabulate(table) -> list[dict]:
             "median_estimate_converged_time": _median(pick("estimate_converged_time"),
                                                       censored=True),
             "estimate_converged_rate": _converged_rate(pick("estimate_converged_time")),
-            **{f"rate_{o}": float(np.mean([x == o for x in pick("outcome")]))
+            **{f"rate_{o}": float(np.mean([x == o for x in pick("outcome_class")]))
                for o in OUTCOMES},
         })
     return rows

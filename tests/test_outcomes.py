@@ -1,0 +1,186 @@
+"""Outcome classes of impact trials and the estimate's recovery after the impact: the rules on
+small fabricated logs, each class on real trials, and the sensitivity study's bookkeeping."""
+
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tactile_recovery.errors import ConfigError
+from tactile_recovery.experiments import sensitivity
+from tactile_recovery.experiments.metrics import (ESTIMATE_CONVERGED, OUTCOMES, estimate_recovery,
+                                                  outcome_class, trial_summaries)
+from tactile_recovery.experiments.scenario import scenario_from_dict
+from tactile_recovery.math3d import rotmat, tilt_angle
+
+ROOT = Path(__file__).resolve().parents[1]
+DT = 0.01
+T = np.arange(0.0, 3.5 + 1e-9, DT)
+
+
+def _log(obstacle=(), ground_at=None, tilt=None, t_end=3.5, status="completed"):
+    """Fabricated rows: obstacle contact in the spans ``obstacle`` [(t0, t1)], ground contact
+    from ``ground_at``, the tilt ``tilt(t)`` (default level)."""
+    ob = np.zeros(T.size, bool)
+    for t0, t1 in obstacle:
+        ob |= (T >= t0 - 1e-9) & (T <= t1 + 1e-9)
+    gr = np.zeros(T.size, bool) if ground_at is None else T >= ground_at - 1e-9
+    if ground_at is not None:
+        t_end, status = ground_at, "ground_contact"
+    tl = np.zeros(T.size) if tilt is None else np.array([tilt(t) for t in T])
+    return dict(time=T, t_end=t_end, status=status, obstacle=ob, ground=gr, tilt_deg=tl)
+
+
+def test_each_class_on_fabricated_logs():
+    # hovering clear after a bounce off the wall
+    assert outcome_class(**_log([(0.5, 0.52)]), final_speed=0.05,
+                         final_tilt_deg=2.0) == "recovered"
+    # the same, but still drifting at the end
+    assert outcome_class(**_log([(0.5, 0.52)]), final_speed=0.8,
+                         final_tilt_deg=2.0) == "unsettled"
+    # pressed against the wall to the end (at rest: it is not hovering clear of it)
+    assert outcome_class(**_log([(0.5, 3.49)]), final_speed=0.0,
+                         final_tilt_deg=3.0) == "pinned"
+    # chattering against the wall: touches within the last PINNED_WINDOW count
+    assert outcome_class(**_log([(0.5, 0.6), (3.2, 3.21)]), final_speed=0.1,
+                         final_tilt_deg=3.0) == "pinned"
+    # tumbled past 90 deg and hit the ground
+    assert outcome_class(**_log([(0.5, 0.55)], ground_at=1.2,
+                                tilt=lambda t: min(170.0, 300 * max(0.0, t - 0.5))),
+                         final_speed=4.0, final_tilt_deg=170.0) == "flipped"
+    # slid down the wall: in contact until just before the ground, never tipped over
+    assert outcome_class(**_log([(0.5, 1.15)], ground_at=1.2, tilt=lambda t: 30.0),
+                         final_speed=1.0, final_tilt_deg=30.0) == "slid_down"
+    # lost the height upright, clear of the wall
+    assert outcome_class(**_log([(0.5, 0.55)], ground_at=1.6, tilt=lambda t: 20.0),
+                         final_speed=2.0, final_tilt_deg=20.0) == "fell_upright"
+    assert outcome_class(**_log([(0.5, 0.55)], status="out_of_bounds", t_end=2.0),
+                         final_speed=9.0, final_tilt_deg=5.0) == "out_of_bounds"
+    assert outcome_class(**_log(status="non_finite", t_end=0.3), final_speed=math.nan,
+                         final_tilt_deg=math.nan) == "non_finite"
+
+
+def test_ground_contact_counts_even_when_the_trial_ran_on():
+    # end_on_ground_contact = false: the status says completed, the rows say it touched
+    log = _log([(0.5, 0.55)])
+    log["ground"] = (T > 1.0) & (T < 1.1)
+    assert outcome_class(**log, final_speed=0.0, final_tilt_deg=1.0) == "fell_upright"
+    # a tilt beyond 90 deg after the ground contact does not make it a flip
+    log["tilt_deg"] = np.where(T > 2.0, 120.0, 10.0)
+    assert outcome_class(**log, final_speed=0.0, final_tilt_deg=120.0) == "fell_upright"
+
+
+def test_estimate_recovery_on_fabricated_errors():
+    t = np.arange(0, 1.0, 0.004)
+    alive = np.ones(t.size, bool)
+    err = np.where(t < 0.2, 0.05, 0.05 + 6.0 * np.exp(-(t - 0.2) / 0.01))
+    err[t < 0.2] = 0.05
+    median, conv = estimate_recovery(t, err, 0.2, alive)
+    # the error falls below 0.5 m/s when 6 exp(-s/0.01) < 0.45: s = 0.01 ln(6/0.45)
+    expect = 0.01 * math.log(6.0 / (ESTIMATE_CONVERGED - 0.05))
+    assert abs(conv - expect) <= 0.004 + 1e-9
+    window = (t >= 0.2) & (t <= 0.3 + 1e-12)
+    assert median == pytest.approx(float(np.median(err[window])))
+    # never above the threshold: converged at once; still above at the end: never
+    assert estimate_recovery(t, np.full(t.size, 0.1), 0.2, alive)[1] == 0.0
+    assert math.isinf(estimate_recovery(t, np.where(t > 0.5, 2.0, 0.1), 0.2, alive)[1])
+    # a second excursion counts: converged only after the last one
+    err2 = err.copy()
+    err2[(t > 0.6) & (t < 0.64)] = 1.0
+    assert estimate_recovery(t, err2, 0.2, alive)[1] == pytest.approx(0.64 - 0.2, abs=0.0041)
+    # no rows after the impact: undefined
+    assert math.isnan(estimate_recovery(t, err, 2.0, alive)[0])
+
+
+def _run(preset: str, speed: float, trials: int = 6, seed: int = 3):
+    doc = tomllib.loads((ROOT / "scenarios" / "table2-wall.toml").read_text())
+    doc.update(preset=preset, trials=trials, seed=seed)
+    doc["initial"]["speed"] = doc["reference"]["speed"] = speed
+    sc = scenario_from_dict(doc)
+    log = sc.run()
+    return sc, log, trial_summaries(log, sc.vehicle.vertices)
+
+
+def test_real_trials_hovering_and_pinned():
+    sc, log, recs = _run("tactile", 4.0)
+    r_shell = sc.vehicle.shell_radius
+    for b, r in enumerate(recs):
+        assert r["outcome_class"] == "recovered"
+        # independent of the rule: at rest and farther from the wall (x = 0) than the shell
+        assert r["final_speed"] < 0.3 and -r["final_position"][0] > r_shell
+        assert r["success_hover"]
+    sc, log, recs = _run("agnostic", 5.0)
+    for b, r in enumerate(recs):
+        assert r["outcome_class"] == "pinned"
+        assert r["success_paper"] and not r["success_hover"]  # the paper's criterion: success
+        # the centre is nearer the wall than the shell reaches and the wall pushes back
+        assert -r["final_position"][0] < r_shell
+        assert log.contact_force[-1, b, 0] < -1.0
+
+
+def test_real_trials_flipped_and_slid_down():
+    sc, log, recs = _run("agnostic", 3.0)
+    R = rotmat(log.quaternion)
+    for b, r in enumerate(recs):
+        assert r["outcome_class"] == "flipped"
+        assert (R[:, b, 2, 2] < 0).any()  # its thrust axis pointed down before the ground
+    sc, log, recs = _run("agnostic", 1.0, trials=10)
+    slid = [b for b, r in enumerate(recs) if r["outcome_class"] == "slid_down"]
+    assert slid
+    tilt = np.degrees(tilt_angle(log.quaternion))
+    for b in slid:
+        k = int(np.flatnonzero((log.contact_flags[:, b] == 2).any(axis=1))[0])
+        before = slice(max(0, k - 20), k)
+        # pressed on the wall while coming down, upright, until the ground
+        assert (log.contact_flags[before, b] == 1).any()
+        assert (tilt[: k + 1, b] < 90).all()
+        assert log.velocity[k - 1, b, 2] < 0
+    assert {r["outcome_class"] for r in recs} <= set(OUTCOMES)
+
+
+def test_estimate_after_the_impact_tactile_against_agnostic():
+    _, _, tac = _run("tactile", 6.0)
+    _, _, acc = _run("accelerometer", 6.0)
+    t = [r["estimate_converged_time"] for r in tac]
+    a = [r["estimate_converged_time"] for r in acc]
+    # the collision jump: the tactile estimate is back within 0.5 m/s sooner in every trial
+    assert max(t) < min(a)
+    assert np.median([r["velocity_error_window"] for r in tac]) < \
+        np.median([r["velocity_error_window"] for r in acc])
+
+
+def test_sensitivity_value_text_and_bad_sweeps(tmp_path):
+    assert sensitivity.value_text("latency", 0.02) == "20 ms"
+    assert sensitivity.value_text("rate", 50.0) == "50 Hz"
+    assert sensitivity.value_text("gate", 25.0) == "5 sigma"
+    assert sensitivity.value_text("gate", 0.0) == "off"
+    with pytest.raises(ConfigError, match="not among"):
+        sensitivity.run_sensitivity(tmp_path, trials=1, sweeps=["nope"])
+
+
+def test_sensitivity_one_small_sweep(tmp_path):
+    rows, summary = sensitivity.run_sensitivity(tmp_path, trials=1, workers=1, sweeps=["rate"])
+    s = summary["sweeps"]["rate"]
+    assert s["path"] == "sensors.mocap_rate" and s["values"] == [50.0, 100.0, 150.0, 200.0]
+    assert set(s["max_speed_all_recovered"]) == {"agnostic", "accelerometer", "tactile"}
+    for c, speeds in s["max_speed_all_recovered"].items():
+        hover = s["max_speed_all_hovering"][c]
+        for v, h in zip(speeds, hover):  # hovering clear is the stricter criterion
+            assert (h or 0.0) <= (v or 0.0)
+    # the speed reported is the campaign's own: recomputed from its trials
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(tmp_path / "rate" / "trials.parquet")
+    cols = {n: table.column(n).to_pylist() for n in ("preset", "speed", "rate", "success_paper")}
+    for i, value in enumerate(s["values"]):
+        fails = sorted(sp for p, sp, r, ok in zip(*cols.values())
+                       if p == "tactile" and r == value and not ok)
+        first_fail = fails[0] if fails else math.inf
+        speeds = sorted({sp for sp in cols["speed"] if sp < first_fail})
+        expect = speeds[-1] if speeds else None
+        assert s["max_speed_all_recovered"]["tactile"][i] == expect
+    md = (tmp_path / "sensitivity.md").read_text()
+    assert "200 Hz (Table 2)" in md
+    assert (tmp_path / "sensitivity.csv").read_text().count("\n") == 1 + 4 * 3
