@@ -2,16 +2,21 @@
 small fabricated logs, each class on real trials, and the sensitivity study's bookkeeping."""
 
 import math
-import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
+import tomllib
 
 from tactile_recovery.errors import ConfigError
 from tactile_recovery.experiments import sensitivity
-from tactile_recovery.experiments.metrics import (ESTIMATE_CONVERGED, OUTCOMES, estimate_recovery,
-                                                  outcome_class, trial_summaries)
+from tactile_recovery.experiments.metrics import (
+    ESTIMATE_CONVERGED,
+    OUTCOMES,
+    estimate_recovery,
+    outcome_class,
+    trial_summaries,
+)
 from tactile_recovery.experiments.scenario import scenario_from_dict
 from tactile_recovery.math3d import rotmat, tilt_angle
 

@@ -45,11 +45,9 @@ from .experiments.metrics import json_safe
 from .experiments.report import build_report, render_html, render_markdown
 from .viz.animate import animate
 from .viz.envelope import plot_envelope
-from .viz.paths import (most_known_trial, plot_clearance, plot_field_models,
-                        plot_flights_models, plot_passes)
+from .viz.paths import most_known_trial, plot_clearance, plot_field_models, plot_flights_models, plot_passes
 from .viz.recovery import plot_recoveries
-from .viz.success import (plot_estimate_error, plot_outcomes, plot_sensitivity,
-                          plot_success_rates)
+from .viz.success import plot_estimate_error, plot_outcomes, plot_sensitivity, plot_success_rates
 
 
 # --- the run ------------------------------------------------------------------------------

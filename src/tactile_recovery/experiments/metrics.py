@@ -273,7 +273,6 @@ def path_progress(log, b: int) -> tuple[np.ndarray, np.ndarray]:
     """Per row of trial ``b``: its true position's progress along the path -- laps
     (closed, unwrapped, counted from the start) or tau (open) -- and distance to the path."""
     from ..planning.field import TRACK_WINDOW, track_taus
-
     from ..planning.paths import packed_length
 
     # the nearest point tracked from row to row, so a path that crosses itself does not

@@ -38,8 +38,7 @@ import numpy as np
 
 from .bundled import CAMPAIGN_DIR
 from .campaign import Progress, execute, load_campaign
-from .metrics import (ESTIMATE_CONVERGED, ESTIMATE_ERROR_WINDOW, OUTCOME_LABELS, OUTCOMES,
-                      json_safe)
+from .metrics import ESTIMATE_CONVERGED, ESTIMATE_ERROR_WINDOW, OUTCOME_LABELS, OUTCOMES, json_safe
 
 CONTROLLERS = ("agnostic", "accelerometer", "tactile")
 #: The paper's Table 2: each controller recovered every trial up to this speed (m/s).
