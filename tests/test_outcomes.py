@@ -126,12 +126,16 @@ def test_real_trials_hovering_and_pinned():
 
 
 def test_real_trials_flipped_and_slid_down():
-    sc, log, recs = _run("agnostic", 3.0)
+    _, log, recs = _run("agnostic", 3.0)
     R = rotmat(log.quaternion)
     for b, r in enumerate(recs):
         assert r["outcome_class"] == "flipped"
-        assert (R[:, b, 2, 2] < 0).any()  # its thrust axis pointed down before the ground
-    sc, log, recs = _run("agnostic", 1.0, trials=10)
+        # before the ground contact its thrust axis pointed down and it fell thrust-less:
+        # the world-z component of the rotor thrust was negative in some row
+        k = int(np.flatnonzero((log.contact_flags[:, b] == 2).any(axis=1))[0])
+        lift = R[:k, b, 2, 2] * log.motor_thrust[:k, b].sum(axis=1)
+        assert (lift < 0).any()
+    _, log, recs = _run("agnostic", 1.0, trials=10)
     slid = [b for b, r in enumerate(recs) if r["outcome_class"] == "slid_down"]
     assert slid
     tilt = np.degrees(tilt_angle(log.quaternion))
@@ -166,7 +170,7 @@ def test_sensitivity_value_text_and_bad_sweeps(tmp_path):
 
 
 def test_sensitivity_one_small_sweep(tmp_path):
-    rows, summary = sensitivity.run_sensitivity(tmp_path, trials=1, workers=1, sweeps=["rate"])
+    _, summary = sensitivity.run_sensitivity(tmp_path, trials=1, workers=1, sweeps=["rate"])
     s = summary["sweeps"]["rate"]
     assert s["path"] == "sensors.mocap_rate" and s["values"] == [50.0, 100.0, 150.0, 200.0]
     assert set(s["max_speed_all_recovered"]) == {"agnostic", "accelerometer", "tactile"}
@@ -187,5 +191,51 @@ def test_sensitivity_one_small_sweep(tmp_path):
         expect = speeds[-1] if speeds else None
         assert s["max_speed_all_recovered"]["tactile"][i] == expect
     md = (tmp_path / "sensitivity.md").read_text()
-    assert "200 Hz (Table 2)" in md
+    assert "200 Hz (Table 2's setting)" in md
     assert (tmp_path / "sensitivity.csv").read_text().count("\n") == 1 + 4 * 3
+
+
+def test_estimate_medians_count_never_and_report_readings_survive_partial_summaries():
+    from tactile_recovery.experiments.report import _estimate_reading, _outcome_reading, _sensitivity_reading
+    from tactile_recovery.experiments.table2 import _median
+
+    # half the trials never re-converged: the cell's median is "never"
+    assert math.isinf(_median([0.03, math.inf], censored=True))
+    assert _median([0.03, 0.05, math.inf], censored=True) == 0.05
+    assert _median([0.03, math.inf, None, math.nan]) == 0.03  # uncensored: finite only
+    # a summary with one controller and one speed, the estimate never back, no pinned trial
+    s = {"success_rate": {"accelerometer": {"8.0": 0.0}},
+         "outcome_rates": {"accelerometer": {"8.0": {c: (1.0 if c == "flipped" else 0.0)
+                                                     for c in OUTCOMES}}},
+         "estimate_error": {"accelerometer": {"8.0": {
+             "median_velocity_error_after_20ms": 11.0, "median_velocity_error_window": 0.6,
+             "median_converged_time": None, "converged_rate": 0.25}}}}
+    assert "none of the accelerometer controller's trials stayed off the ground" in \
+        _outcome_reading(s)
+    text = _estimate_reading(s)
+    assert "only 25 %" in text and "pinned" not in text
+    # a sweep where even 0.5 m/s failed somewhere: "none", never a match with 0.5 m/s
+    sens = {"paper": {"agnostic": 0.5, "accelerometer": 3.0},
+            "sweeps": {"gate": {"values": [0.0, 25.0],
+                                "max_speed_all_recovered": {"agnostic": [None, None],
+                                                            "accelerometer": [8.0, 2.5]}}}}
+    text = _sensitivity_reading(sens)
+    assert "agnostic (paper 0.5 m/s): gate none m/s; within 0.5 m/s of the paper's with no " \
+           "setting" in text
+    assert "accelerometer (paper 3.0 m/s): gate 2.5-8.0 m/s; within 0.5 m/s of the paper's " \
+           "with gate 5 sigma" in text
+
+
+def test_a_folder_written_without_the_classes_is_refused(tmp_path):
+    import pyarrow as pa
+
+    from tactile_recovery.experiments.metrics import require_current_columns
+
+    old = pa.table({"preset": ["tactile"], "speed": [1.0], "success_paper": [True]})
+    with pytest.raises(ConfigError, match="older version.*outcome_class.*new folder"):
+        require_current_columns(old, tmp_path)
+    mixed = pa.table({"outcome_class": ["recovered", None], "velocity_error_window": [0.1, 0.2],
+                      "estimate_converged_time": [0.0, 0.1]})
+    with pytest.raises(ConfigError, match="outcome_class"):
+        require_current_columns(mixed, tmp_path)
+    require_current_columns(mixed.slice(0, 1), tmp_path)  # current: no error

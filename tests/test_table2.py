@@ -43,10 +43,15 @@ speed = {{ paths = ["initial.speed", "reference.speed"], values = [1.0, 4.0] }}
         for speed in ("1.0", "4.0"):
             assert abs(sum(rates[c][speed].values()) - 1.0) < 1e-9
             assert rates[c][speed]["recovered"] == summary["hover_rate"][c][speed]
+            # the paper's successes are the airborne classes, never a fall
+            airborne = sum(rates[c][speed][k] for k in ("recovered", "unsettled", "pinned"))
+            assert abs(airborne - summary["success_rate"][c][speed]) < 1e-9
     assert rates["agnostic"]["4.0"]["pinned"] > 0.5  # it flies on into the wall
     est = summary["estimate_error"]
-    assert est["tactile"]["4.0"]["median_converged_time"] < \
-        est["accelerometer"]["4.0"]["median_converged_time"]
+    # the tactile estimate re-converged (a time), the accelerometer's later or not at all
+    t_acc = est["accelerometer"]["4.0"]["median_converged_time"]
+    assert est["tactile"]["4.0"]["converged_rate"] == 1.0
+    assert t_acc is None or est["tactile"]["4.0"]["median_converged_time"] < t_acc
     assert est["tactile"]["4.0"]["median_velocity_error_after_20ms"] < \
         est["accelerometer"]["4.0"]["median_velocity_error_after_20ms"]
     assert "pinned" in md and "re-converge" in md

@@ -304,7 +304,7 @@ def cmd_identify(args) -> int:
 
 def cmd_run(args) -> int:
     from .experiments.bundled import scenario_path
-    from .experiments.metrics import batch_summary, path_batch_summary
+    from .experiments.metrics import batch_summary, json_safe, path_batch_summary
     from .experiments.scenario import load_scenario
 
     sc = load_scenario(scenario_path(args.scenario))
@@ -327,7 +327,9 @@ def cmd_run(args) -> int:
                "duration_s": sc.sim.duration, **summary}
     if sc.reference.get("type") == "path":  # scored like Figure 6 (NaN -> null)
         summary["path"] = path_batch_summary(log, sc)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    # strict JSON: a non-finite metric (an estimate that never re-converged) becomes null
+    (out / "summary.json").write_text(json.dumps(json_safe(summary), indent=2,
+                                                 allow_nan=False) + "\n")
     counts = ", ".join(f"{k} {v}" for k, v in summary["status_counts"].items() if v)
     print(f"{sc.name}: {sc.trials} trial(s) in {wall:.2f} s: {counts}")
     if "path" in summary:

@@ -101,6 +101,8 @@ def reproduce_all(out_dir, trials: int | None = None, workers: int | None = None
 
     # the seeds the experiments ran with, as their summaries report them
     meta["seeds"] = {"table2 campaign": results["table2"]["seed"],
+                     **{f"sensitivity {name} campaign": s["seed"]
+                        for name, s in results["sensitivity"]["sweeps"].items()},
                      "fig7 campaign": results["fig7"]["seed"],
                      "envelope campaign": results["envelope"]["seed"],
                      **{n: s["seed"] for n, s in results["fig6"]["scenarios"].items()}}

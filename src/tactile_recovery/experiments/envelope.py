@@ -42,7 +42,7 @@ from ..vehicle.limits import demonstrated_recovery, impact_limits
 from .bundled import CAMPAIGN_DIR
 from .campaign import Progress, execute, load_campaign
 from .metrics import OUTCOMES as OUTCOME_CLASSES
-from .metrics import alive_rows, flat_record, trial_summaries
+from .metrics import alive_rows, flat_record, require_current_columns, trial_summaries
 from .scenario import scenario_from_dict, turn_rate
 
 DEFAULT_CAMPAIGN = CAMPAIGN_DIR / "impact-envelope.toml"
@@ -350,6 +350,7 @@ def run_envelope(out_dir, trials: int | None = None, workers: int | None = None,
         raise ConfigError(f"{camp.path}: grid: the impact envelope needs the columns "
                           f"{list(GRID_COLUMNS)}; missing {missing}")
     result = execute(camp, out, trials=trials, workers=workers, progress=progress)
+    require_current_columns(result.table, out)
     shell = scenario_from_dict(dict(camp.scenario_doc)).vehicle.shell_radius
     rows = tabulate(result.table, shell)
     n = trials if trials is not None else camp.trials

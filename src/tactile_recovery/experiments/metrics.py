@@ -44,7 +44,7 @@ ESTIMATE_CONVERGED = 0.5
 #:
 #: * ``non_finite`` -- the state left the floats (a simulator failure, never expected);
 #: * ``flipped``, ``slid_down``, ``fell_upright`` -- a vertex touched the ground: tilted past
-#:   :data:`FLIP_TILT_DEG` before it did (the thrust no longer held it up); else still
+#:   :data:`FLIP_TILT_DEG` at any time before it did (the thrust no longer held it up); else still
 #:   touching the obstacle within :data:`SLIDE_WINDOW` of the ground contact (it came down
 #:   along the obstacle); else it lost the height upright (too little thrust or too late);
 #: * ``out_of_bounds`` -- it left the scenario's bounds;
@@ -81,7 +81,7 @@ def outcome_class(time, t_end: float, status: str, obstacle, ground, tilt_deg,
         return "non_finite"
     alive = time < t_end - 1e-12
     alive[0] = True
-    # the ground contact that ended the trial is logged in the row at t_end, if at all
+    # the rows the trial lived, and a row starting exactly at its end (the final state)
     reached = alive | (time <= t_end + 1e-12)
     touched = ground & reached
     if status == "ground_contact" or touched.any():
@@ -107,7 +107,7 @@ def estimate_recovery(time, error, t_impact: float, alive) -> tuple[float, float
     over the :data:`ESTIMATE_ERROR_WINDOW` that follows (rows of ``alive``), and the time
     from the impact until it stays below :data:`ESTIMATE_CONVERGED` for the rest of the
     trial (0 if it never exceeded it; infinite if it still did in the trial's last row: not
-    re-converged while the trial lasted)."""
+    re-converged while the trial lasted; a NaN error counts as not converged)."""
     time, error = np.asarray(time, dtype=float), np.asarray(error, dtype=float)
     after = np.asarray(alive, dtype=bool) & (time >= t_impact - 1e-12)
     if not after.any():
@@ -115,7 +115,7 @@ def estimate_recovery(time, error, t_impact: float, alive) -> tuple[float, float
     window = after & (time <= t_impact + ESTIMATE_ERROR_WINDOW + 1e-12)
     median = float(np.median(error[window]))
     rows = np.flatnonzero(after)
-    over = rows[error[rows] > ESTIMATE_CONVERGED]
+    over = rows[~(error[rows] <= ESTIMATE_CONVERGED)]  # a NaN error is not converged
     if not over.size:
         return median, 0.0
     if over[-1] == rows[-1]:
@@ -192,6 +192,23 @@ def batch_summary(log, vertices: np.ndarray) -> dict:
     for t in trials:
         counts[t["status"]] = counts.get(t["status"], 0) + 1
     return {"n_trials": log.n_trials, "status_counts": counts, "trials": trials}
+
+
+#: Columns of a campaign's trials that older versions did not write.
+NEWER_COLUMNS = ("outcome_class", "velocity_error_window", "estimate_converged_time")
+
+
+def require_current_columns(table, folder) -> None:
+    """Refuse a trials table (of the campaign folder ``folder``) whose parts were written by
+    a version without :data:`NEWER_COLUMNS` (a resumed folder mixes them): one
+    :class:`~tactile_recovery.errors.ConfigError` naming the folder."""
+    from ..errors import ConfigError
+
+    old = [c for c in NEWER_COLUMNS if c not in table.column_names
+           or (c == "outcome_class" and table.column(c).null_count)]
+    if old:
+        raise ConfigError(f"{folder}: its trials were written by an older version (no "
+                          f"{', '.join(old)}); run into a new folder")
 
 
 def campaign_records(log, scenario) -> list[dict]:

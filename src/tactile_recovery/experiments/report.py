@@ -17,7 +17,7 @@ import numpy as np
 
 from .fig6 import PAPER as FIG6_PAPER
 from .fig6 import PAPER_PATTERN as FIG8_PATTERN
-from .table2 import CONTROLLERS, PAPER_MAX_SPEED
+from .table2 import CONTROLLERS, PAPER_MAX_SPEED, outcome_text
 
 
 # --- the report as data: blocks rendered to Markdown and to HTML --------------------------
@@ -46,10 +46,10 @@ WHY_TABLE2 = {
         "filters ship (5 sigma) also break our tactile filter, which the paper's did not do; "
         "README \"What we measured\" and docs/estimator.md give the study."),
     "agnostic": (
-        "The agnostic controller never triggers a reflex; by the paper's criterion (no ground "
-        "contact) it \"recovers\" at most speeds from 4 m/s on, but those trials end pinned "
-        "against the wall, pushing into it along their line reference (the outcome classes "
-        "below); none hovers clear."),
+        "The agnostic controller never triggers a reflex and its line reference runs on "
+        "through the wall; where the paper's criterion (no ground contact) scores it as "
+        "recovered, the outcome classes below show what those trials did -- mostly end "
+        "pinned against the wall -- and our criterion (hovering clear) what none did."),
     "tactile": (
         "Off-axis impacts leave the vehicle spinning fast in yaw; our rate loop feeds forward "
         "the spin's effect on the tilt-rate command (control/cascade.py), without which the "
@@ -71,14 +71,6 @@ WHY_FIG6 = (
     "nor its obstacles', and we did not tune gains toward its outcome.")
 
 
-def _classes_text(rates: dict | None) -> str:
-    """The outcome classes besides "recovered", most frequent first: ``"pinned 97 %, ..."``."""
-    if not rates:
-        return ""
-    other = sorted(((r, o) for o, r in rates.items() if o != "recovered" and r), reverse=True)
-    return ", ".join(f"{o} {_pct(r)}" for r, o in other)
-
-
 def _table2_rows(s: dict) -> tuple[list, list]:
     """Cells: the paper's criterion / ours, then the other outcome classes (summaries
     written before the classes existed have none)."""
@@ -92,7 +84,7 @@ def _table2_rows(s: dict) -> tuple[list, list]:
         cells = []
         for c in ctrls:
             text = f"{_pct(s['success_rate'][c].get(key))} / {_pct(s['hover_rate'][c].get(key))}"
-            other = _classes_text(classes.get(c, {}).get(key))
+            other = outcome_text(classes.get(c, {}).get(key))
             cells.append(f"{text} · {other}" if other else text)
         rows.append([key] + cells)
     return header, rows
@@ -102,15 +94,17 @@ def _outcome_reading(s: dict) -> str:
     """One sentence on the classes: what the trials that touched no ground really did."""
     parts = []
     for c, per in s["outcome_rates"].items():
-        ok = sum(s["success_rate"][c].values())
+        ok = sum(v for v in s["success_rate"].get(c, {}).values() if v is not None)
         if ok <= 0:
-            parts.append(f"the {c} controller's trials all touched the ground")
+            parts.append(f"none of the {c} controller's trials stayed off the ground")
             continue
-        rec = sum(r["recovered"] for r in per.values())
-        pinned = sum(r["pinned"] for r in per.values())
-        moving = sum(r["unsettled"] for r in per.values())
-        parts.append(f"the {c} controller's {_pct(rec / ok)} hovered clear, {_pct(pinned / ok)} "
-                     f"ended pinned to the wall and {_pct(moving / ok)} were still moving")
+
+        def share(cls, per=per, ok=ok):
+            return _pct(sum(r.get(cls) or 0.0 for r in per.values()) / ok)
+
+        parts.append(f"the {c} controller's {share('recovered')} hovered clear, "
+                     f"{share('pinned')} ended pinned to the wall and {share('unsettled')} "
+                     "were still moving")
     return ("Reading: a trial that touched no ground (the paper's success) is not always a "
             "recovered one -- of those, " + "; ".join(parts) + ".")
 
@@ -124,21 +118,33 @@ def _estimate_reading(s: dict) -> str:
         e = per.get(key)
         if not e:
             continue
-        t, rate = e["median_converged_time"], e.get("converged_rate")
-        when = (f"re-converged after a median {1000 * t:.0f} ms" if t is not None else
-                f"had re-converged in only {_pct(rate)} of the trials by their end")
-        parts.append(f"{c} {e['median_velocity_error_after_20ms']:.1f} m/s off 20 ms after "
-                     f"the impact, {when}" if e.get("median_velocity_error_after_20ms")
-                     is not None else f"{c} {when}")
-    return (f"Reading, at {key} m/s: " + "; ".join(parts) + ". Without the contact jump the "
+        t, rate = e.get("median_converged_time"), e.get("converged_rate")
+        if t is not None:
+            when = f"back within 0.5 m/s after a median {1000 * t:.0f} ms"
+        elif rate is not None:
+            when = f"back within 0.5 m/s by the trial's end in only {_pct(rate)} of the trials"
+        else:
+            when = "no impact to measure"
+        err = e.get("median_velocity_error_after_20ms")
+        parts.append(f"{c} {err:.1f} m/s off 20 ms after the impact, {when}" if err is not None
+                     else f"{c}: {when}")
+    text = (f"Reading, at {key} m/s: " + "; ".join(parts) + ". Without the contact jump the "
             "estimate flies on in its pre-impact direction until the motion capture pulls it "
-            "back; pinned to the wall, the agnostic filter's model keeps predicting the "
-            "commanded push, so its estimate carries a standing velocity error.")
+            "back.")
+    # the agnostic filter pinned to the wall: its model keeps predicting the commanded push
+    agn = s["estimate_error"].get("agnostic", {}).get(key)
+    pinned = (s.get("outcome_rates", {}).get("agnostic", {}).get(key) or {}).get("pinned") or 0
+    if agn and agn.get("median_converged_time") is None and pinned >= 0.5:
+        text += (" The agnostic filter, pinned to the wall, never settles: its model keeps "
+                 "predicting the commanded push, so its estimate carries a standing velocity "
+                 "error.")
+    return text
 
 
 def _sensitivity_reading(s: dict) -> str:
     """One sentence per baseline: the range of its all-recovered speed per sweep and the
-    settings that land within 0.5 m/s of the paper's figure."""
+    settings that land within 0.5 m/s of the paper's figure ("none": not even the slowest
+    speed recovered every trial)."""
     from .sensitivity import SWEEPS, value_text
 
     parts = []
@@ -150,16 +156,20 @@ def _sensitivity_reading(s: dict) -> str:
             sw = s["sweeps"].get(name)
             if not sw or c not in sw["max_speed_all_recovered"]:
                 continue
-            v = [x or 0.0 for x in sw["max_speed_all_recovered"][c]]
-            ranges.append(f"{name} {min(v):.1f}-{max(v):.1f} m/s" if min(v) != max(v)
-                          else f"{name} {v[0]:.1f} m/s")
+            v = sw["max_speed_all_recovered"][c]
+            got = [x for x in v if x is not None]
+            span = ("none" if not got else f"{min(got):.1f}" if min(got) == max(got) else
+                    f"{min(got):.1f}-{max(got):.1f}")
+            ranges.append(f"{name} {span} m/s" + (" or none" if got and len(got) < len(v)
+                                                    else ""))
             hits = [value_text(name, val) for val, x in zip(sw["values"], v)
-                    if abs(x - paper) <= 0.5 + 1e-9]
+                    if x is not None and abs(x - paper) <= 0.5 + 1e-9]
             if hits:
                 near.append(f"every {name}" if len(hits) == len(v) else
                             f"{name} {', '.join(hits)}")
-        parts.append(f"{c} (paper {paper:.1f} m/s): {', '.join(ranges)}; within 0.5 m/s of "
-                     f"the paper's with {'; '.join(near) if near else 'no setting'}")
+        if ranges:
+            parts.append(f"{c} (paper {paper:.1f} m/s): {', '.join(ranges)}; within 0.5 m/s "
+                         f"of the paper's with {'; '.join(near) if near else 'no setting'}")
     return "Reading, by the paper's criterion -- " + "; ".join(parts) + "."
 
 
@@ -460,7 +470,8 @@ def build_report(results: dict, meta: dict, out: Path) -> list:
                 ["software", f"Python {mach['python']}, numpy {mach['numpy']}, scipy "
                              f"{mach['scipy']}, numba {mach['numba']}"],
             ]),
-            ("p", "Files: `table2/`, `fig7/`, `fig6/`, `envelope/` hold each experiment's trial tables "
+            ("p", "Files: `table2/`, `sensitivity/`, `fig7/`, `fig6/`, `envelope/` hold each "
+                  "experiment's trial tables "
                   "(Parquet), logs (`log.npz`, `SimLog.load`), tables and figures; "
                   "`summary.json` holds every summary and this metadata.")]
     return doc

@@ -16,8 +16,10 @@ machine) and writes into ``out_dir``:
 * ``sensitivity.md`` -- the same as tables, the paper's speeds beside them;
 * ``summary.json`` -- ``{"sweeps": {sweep: {"path": p, "unit": u, "values": [...],
   "max_speed_all_recovered": {controller: [speed or null per value]},
-  "max_speed_all_hovering": {...}}}, "paper": {controller: speed}, "trials_per_cell": n,
-  "wall_s": s}``.
+  "max_speed_all_hovering": {...}, "seed": the campaign seed}}, "paper": {controller:
+  speed}, "trials_per_cell": n, "wall_s": s}``. The row at Table 2's own setting is
+  Table 2's experiment with other trials (30 per cell, the sweep's seed), so it may differ
+  from Table 2's table by a trial's chance.
 
 :func:`tactile_recovery.reproduce.reproduce_sensitivity` adds ``sensitivity.png``
 (:func:`tactile_recovery.viz.success.plot_sensitivity`).
@@ -36,11 +38,11 @@ import pyarrow as pa
 from ..errors import ConfigError
 from .bundled import CAMPAIGN_DIR
 from .campaign import Progress, execute, load_campaign
-from .metrics import json_safe
+from .metrics import json_safe, require_current_columns
 from .table2 import PAPER_MAX_SPEED, controllers, max_speed_all_recovered, tabulate
 
-#: The sweeps: (name, campaign file, the grid column it varies, unit of its values, how
-#: a reader names it).
+#: The sweeps: (name -- also the grid column it varies --, campaign file, unit of its
+#: values, how a reader names it).
 SWEEPS = (
     ("latency", CAMPAIGN_DIR / "table2-latency.toml", "s", "motion-capture latency"),
     ("rate", CAMPAIGN_DIR / "table2-rate.toml", "Hz", "motion-capture rate"),
@@ -78,7 +80,8 @@ def sweep_rows(table, sweep: str) -> list[dict]:
     return rows
 
 
-def summarize(rows: list[dict], trials: int, wall_s: float) -> dict:
+def summarize(rows: list[dict], trials: int, wall_s: float, seeds: dict) -> dict:
+    """``summary.json`` of the sweeps (``seeds``: each sweep's campaign seed)."""
     sweeps: dict = {}
     for name, path, unit, _ in SWEEPS:
         mine = [r for r in rows if r["sweep"] == name]
@@ -89,6 +92,7 @@ def summarize(rows: list[dict], trials: int, wall_s: float) -> dict:
         ctrls = controllers(mine)
         sweeps[name] = {
             "path": _varied_path(path, name), "unit": unit, "values": values,
+            "seed": seeds.get(name),
             **{key: {c: [by[c, v][key] if (c, v) in by else None for v in values]
                      for c in ctrls}
                for key in ("max_speed_all_recovered", "max_speed_all_hovering")},
@@ -117,7 +121,7 @@ def markdown(summary: dict) -> str:
         lines += [f"## {what} (`{s['path']}`)", "",
                   f"| {what} | " + " | ".join(ctrls) + " |", "|---|" + "---|" * len(ctrls)]
         for i, v in enumerate(s["values"]):
-            mark = " (Table 2)" if v == TABLE2_SETTING[name] else ""
+            mark = " (Table 2's setting)" if v == TABLE2_SETTING[name] else ""
             lines.append(f"| {value_text(name, v)}{mark} | " + " | ".join(
                 f"{_speed(s['max_speed_all_recovered'][c][i])} / "
                 f"{_speed(s['max_speed_all_hovering'][c][i])}" for c in ctrls) + " |")
@@ -140,6 +144,7 @@ def run_sensitivity(out_dir, trials: int | None = None, workers: int | None = No
         raise ConfigError(f"sweeps: {bad or chosen} not among {known}")
     rows: list[dict] = []
     n = None
+    seeds: dict = {}
     for name, path, _, _ in SWEEPS:
         if name not in chosen:
             continue
@@ -147,9 +152,11 @@ def run_sensitivity(out_dir, trials: int | None = None, workers: int | None = No
         if name not in {g.name for g in camp.grid}:
             raise ConfigError(f"{path}: grid: the {name} sweep needs a column {name!r}")
         r = execute(camp, out / name, trials=trials, workers=workers, progress=progress)
-        n = trials if trials is not None else camp.trials
+        require_current_columns(r.table, out / name)
+        n = r.trials
+        seeds[name] = camp.seed
         rows += sweep_rows(r.table, name)
-    summary = summarize(rows, n, time.perf_counter() - t0)
+    summary = summarize(rows, n, time.perf_counter() - t0, seeds)
     out.mkdir(parents=True, exist_ok=True)
     with (out / "sensitivity.csv").open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))

@@ -20,7 +20,9 @@ through :mod:`~tactile_recovery.experiments.campaign` and writes next to its
   "median_converged_time": s, "converged_rate": r}}}, "trials_per_cell": n, "seed": s0, "wall_s": s}`` (``seed``: the campaign seed;
   speeds as strings like "0.5"; ``max_speed_all_recovered`` is the highest speed up to
   which every cell recovered all its trials by the paper's criterion, ``null`` if none;
-  ``median_converged_time`` is ``null`` when more than half the trials never re-converged).
+  ``median_converged_time`` is ``null`` when half the trials or more never re-converged --
+  ``converged_rate`` then says how many did -- or when there was no impact, with
+  ``converged_rate`` ``null`` too).
 
 :func:`tactile_recovery.reproduce.reproduce_table2` adds ``table2.png``
 (:mod:`~tactile_recovery.viz.success`).
@@ -38,7 +40,14 @@ import numpy as np
 
 from .bundled import CAMPAIGN_DIR
 from .campaign import Progress, execute, load_campaign
-from .metrics import ESTIMATE_CONVERGED, ESTIMATE_ERROR_WINDOW, OUTCOME_LABELS, OUTCOMES, json_safe
+from .metrics import (
+    ESTIMATE_CONVERGED,
+    ESTIMATE_ERROR_WINDOW,
+    OUTCOME_LABELS,
+    OUTCOMES,
+    json_safe,
+    require_current_columns,
+)
 
 CONTROLLERS = ("agnostic", "accelerometer", "tactile")
 #: The paper's Table 2: each controller recovered every trial up to this speed (m/s).
@@ -48,7 +57,7 @@ DEFAULT_CAMPAIGN = CAMPAIGN_DIR / "table2.toml"
 
 def _median(values, censored: bool = False) -> float:
     """Median of the finite values; with ``censored``, infinite ones (never happened) count
-    too, so more than half of them make the median infinite."""
+    too, so half of them or more make the median infinite."""
     keep = (lambda x: not math.isnan(x)) if censored else math.isfinite
     v = np.asarray([x for x in values if x is not None and keep(x)], dtype=float)
     return float(np.median(v)) if v.size else math.nan
@@ -98,12 +107,13 @@ def outcome_rates(row: dict) -> dict:
     return {o: row[f"rate_{o}"] for o in OUTCOMES}
 
 
-def outcome_text(row: dict) -> str:
-    """The classes a cell's trials fell into besides "recovered", most frequent first
-    (``"pinned 97 %, slid_down 3 %"``); empty when every trial recovered."""
-    rates = sorted(((r, o) for o, r in outcome_rates(row).items()
-                    if o != "recovered" and r > 0), reverse=True)
-    return ", ".join(f"{o} {100 * r:.0f} %" for r, o in rates)
+def outcome_text(rates: dict | None) -> str:
+    """The classes of ``rates`` (``{class: rate}``, :func:`outcome_rates`) besides
+    "recovered", most frequent first (``"pinned 97 %, slid_down 3 %"``); empty when every
+    trial recovered (or there are no rates)."""
+    other = sorted(((r, o) for o, r in (rates or {}).items()
+                    if o != "recovered" and r), reverse=True)
+    return ", ".join(f"{o} {100 * r:.0f} %" for r, o in other)
 
 
 def controllers(rows) -> list[str]:
@@ -185,7 +195,7 @@ def write_outputs(rows, out: Path, trials_per_cell: int, wall_s: float, stem: st
         "",
         "The velocity estimate after the impact: median error over the "
         f"{1000 * ESTIMATE_ERROR_WINDOW:.0f} ms after it / median time until it stays within "
-        f"{ESTIMATE_CONVERGED} m/s of the truth (\"never\": more than half the trials had "
+        f"{ESTIMATE_CONVERGED} m/s of the truth (\"never\": half the trials or more had "
         "not re-converged when they ended).",
         "",
         "| speed [m/s] | " + " | ".join(ctrls) + " |",
@@ -217,7 +227,7 @@ def cell_text(row: dict) -> str:
     """A Table 2 cell: both criteria, then the other classes (``"97 % / 0 % · pinned 97 %,
     slid_down 3 %"``)."""
     text = f"{100 * row['success_rate']:.0f} % / {100 * row['hover_rate']:.0f} %"
-    other = outcome_text(row)
+    other = outcome_text(outcome_rates(row))
     return f"{text} · {other}" if other else text
 
 
@@ -244,6 +254,7 @@ def run_table2(out_dir, trials: int | None = None, workers: int | None = None, c
     t0 = time.perf_counter()
     camp = load_campaign(campaign or DEFAULT_CAMPAIGN)
     r = execute(camp, out_dir, trials=trials, workers=workers, progress=progress)
+    require_current_columns(r.table, out_dir)
     rows = tabulate(r.table)
     return rows, write_outputs(rows, Path(out_dir), r.trials, time.perf_counter() - t0,
                                stem=stem, title=title, paper=paper, seed=camp.seed)

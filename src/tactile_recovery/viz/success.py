@@ -1,8 +1,11 @@
-"""Success rate against impact speed per controller, by both criteria: the figure of Table 2
-(``table2.png``) and of Figure 7's campaign (``fig7.png``)."""
+"""The figures of Table 2 and Figure 7's campaign, per controller against impact speed:
+success by both criteria (``table2.png``, ``fig7.png``), the outcome classes stacked
+(``*_outcomes.png``), the velocity estimate after the impact (``*_estimate.png``); and the
+sensitivity study's all-recovered speeds (``sensitivity.png``)."""
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 from ..experiments.table2 import controllers
@@ -59,7 +62,7 @@ def plot_outcomes(rows, path) -> None:
     for ax, c in zip(axes[0], ctrls):
         rs = sorted((r for r in rows if r["controller"] == c), key=lambda r: r["speed"])
         x = [r["speed"] for r in rs]
-        width = 0.8 * (min(b - a for a, b in zip(x, x[1:])) if len(x) > 1 else 0.5)
+        width = 0.8 * (min(b - a for a, b in itertools.pairwise(x)) if len(x) > 1 else 0.5)
         bottom = [0.0] * len(rs)
         for o in OUTCOMES:
             h = [100 * r[f"rate_{o}"] for r in rs]
@@ -87,7 +90,7 @@ def plot_estimate_error(rows, path) -> None:
     """The estimate after the impact, per controller against the impact speed: the median
     velocity-estimate error 20 ms after it (left) and over the 100 ms after it (centre), and
     the median time until it stays within 0.5 m/s of the truth (right; drawn at the top when
-    more than half never re-converged)."""
+    half or more never re-converged)."""
     import math
 
     import matplotlib
@@ -95,8 +98,7 @@ def plot_estimate_error(rows, path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..experiments.metrics import (ESTIMATE_CONVERGED, ESTIMATE_ERROR_DELAY,
-                                       ESTIMATE_ERROR_WINDOW)
+    from ..experiments.metrics import ESTIMATE_CONVERGED, ESTIMATE_ERROR_DELAY, ESTIMATE_ERROR_WINDOW
 
     fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
     finite = [r["median_estimate_converged_time"] for r in rows
