@@ -182,15 +182,16 @@ def write_outputs(rows, out: Path, trials_per_cell: int, wall_s: float, stem: st
         "became of the other trials (docs/metrics.md): "
         + "; ".join(f"{o} = {OUTCOME_LABELS[o]}" for o in OUTCOMES if o != "recovered") + ".",
         "",
-        "| speed [m/s] | " + " | ".join(ctrls) + " |",
-        "|---|" + "---|" * len(ctrls),
     ]
-    for s in speeds:
-        cells = []
-        for c in ctrls:
-            r = by.get((c, s))
-            cells.append("" if r is None else cell_text(r))
-        lines.append(f"| {s:.1f} | " + " | ".join(cells) + " |")
+
+    def speed_table(text):  # one row per speed, one column per controller
+        rows = ["| speed [m/s] | " + " | ".join(ctrls) + " |", "|---|" + "---|" * len(ctrls)]
+        for v in speeds:
+            rows.append(f"| {v:.1f} | " + " | ".join(
+                "" if (c, v) not in by else text(by[c, v]) for c in ctrls) + " |")
+        return rows
+
+    lines += speed_table(cell_text)
     lines += [
         "",
         "The velocity estimate after the impact: median error over the "
@@ -198,15 +199,8 @@ def write_outputs(rows, out: Path, trials_per_cell: int, wall_s: float, stem: st
         f"{ESTIMATE_CONVERGED} m/s of the truth (\"never\": half the trials or more had "
         "not re-converged when they ended).",
         "",
-        "| speed [m/s] | " + " | ".join(ctrls) + " |",
-        "|---|" + "---|" * len(ctrls),
     ]
-    for s in speeds:
-        cells = []
-        for c in ctrls:
-            r = by.get((c, s))
-            cells.append("" if r is None else estimate_text(r))
-        lines.append(f"| {s:.1f} | " + " | ".join(cells) + " |")
+    lines += speed_table(estimate_text)
     lines += [
         "",
         "| controller | all trials recovered up to (ours, paper's criterion) | hovering "
