@@ -7,7 +7,7 @@ The format, every key optional unless marked (README "Scenario format" lists the
     trials = 1                  # trials in the batch, [1, 1000000]
     seed = 0                    # per-trial randomness derives from (seed, trial index)
 
-    [sim] [vehicle] [contact] [controller] [sensors] [estimator] [reflex] [field]
+    [sim] [vehicle] [contact] [controller] [sensors] [estimator] [reflex] [field] [faults]
                  the parameter blocks: every key is its block's declaration
                  (tactile_recovery.parameters; README "Keys of the parameter tables"),
                  plus sim.actuated, vehicle.preset and estimator.enabled
@@ -49,6 +49,7 @@ from ..planning.field import FieldParams
 from ..planning.paths import PATH_TYPES
 from ..sensing.sensors import SensorParams
 from ..math3d import GRAVITY, quat_from_euler, rotmat
+from ..simulation.faults import FaultParams
 from ..simulation.simulator import Batch, SimLog, SimOptions, hover_state, simulate
 from ..vehicle.dynamics import OMEGA, POS, QUAT, VEL
 from ..vehicle.params import VehicleParams, vehicle_preset
@@ -61,7 +62,7 @@ else:  # pragma: no cover
 
 TOP_KEYS = ("name", "description", "trials", "seed", "preset", "sim", "vehicle", "contact",
             "controller", "sensors", "estimator", "reflex", "initial", "reference", "path",
-            "field", "world", "obstacles")
+            "field", "faults", "world", "obstacles")
 MAX_TRIALS = 1_000_000
 
 
@@ -69,7 +70,7 @@ MAX_TRIALS = 1_000_000
 #: scenario table -> its parameter block
 BLOCKS = {"sim": SimOptions, "vehicle": VehicleParams, "contact": ContactParams,
           "controller": ControllerParams, "sensors": SensorParams, "estimator": EstimatorParams,
-          "reflex": ReflexParams, "field": FieldParams}
+          "reflex": ReflexParams, "field": FieldParams, "faults": FaultParams}
 #: keys of a block's table that are not fields of its block
 EXTRA_KEYS = {"sim": ("actuated",), "vehicle": ("preset",), "estimator": ("enabled",)}
 
@@ -278,6 +279,8 @@ class Scenario:
     ground: bool = True
     ground_height: float = 0.0
     obstacles: list = field(default_factory=list)  # (obstacle, jitter) pairs
+    #: Sensor and motor faults to inject (``[faults]``; simulation.faults).
+    faults: FaultParams = field(default_factory=FaultParams)
 
     def trial_rng(self, index: int) -> np.random.Generator:
         """The random stream of trial ``index``: a function of (seed, index) only."""
@@ -343,7 +346,7 @@ class Scenario:
                     actuated=self.actuated, sensors=self.sensors, estimator=self.estimator,
                     seed=self.seed, first_trial=first, reflex=self.reflex, path=self.path,
                     field_params=self.field_params,
-                    max_known=self.reference.get("max_known", 32))
+                    max_known=self.reference.get("max_known", 32), faults=self.faults)
 
     def run(self, trials: int | None = None, first: int = 0) -> SimLog:
         """Fly trials ``first .. first + trials - 1`` (all of them by default)."""
@@ -388,8 +391,9 @@ def scenario_from_dict(d: dict, where: str = "scenario") -> Scenario:
     contact, _ = _read_block(d, "contact", p)
     controller, _ = _read_block(d, "controller", p)
     sensors, _ = _read_block(d, "sensors", p)
+    faults, _ = _read_block(d, "faults", p)
     try:
-        sensors.instrumented(vehicle.n_vertices)
+        faults.masks(sensors.instrumented(vehicle.n_vertices))
     except ConfigError as exc:
         raise ConfigError(f"{p}{exc}") from None
     preset = d.get("preset")
@@ -478,7 +482,7 @@ def scenario_from_dict(d: dict, where: str = "scenario") -> Scenario:
                     contact=contact, controller=controller, sim=sim, sensors=sensors,
                     estimator=estimator, reflex=reflex, actuated=actuated,
                     initial=initial, reference=reference, path=path, field_params=fieldp, ground=ground,
-                    ground_height=ground_height, obstacles=obstacles)
+                    ground_height=ground_height, obstacles=obstacles, faults=faults)
 
 
 def _read_path(t: dict, p: str):

@@ -69,6 +69,8 @@ from ..math3d import quat_to_rotmat
 from ..planning.clearance import learn_point
 from ..planning.field import reference_step
 from ..sensing.sensors import imu_read, mocap_read, tactile_read
+from .faults import (faults_start, imu_faults, mocap_available, mocap_faults, motor_faults,
+                     tactile_faults)
 from ..sensing.sensors import rand_normal as _normal
 from ..vehicle.dynamics import STATE_SIZE, heun_step, make_workspace
 
@@ -93,23 +95,30 @@ LOOP_STATE = np.dtype([("step", np.int64)] + JUMP_STATE.descr + REFLEX_STATE.des
     ("tact_seen", np.bool_),  # any instrumented vertex on, as the estimator last saw it
     ("steps_in_row", np.int64), ("events_in_row", np.int64),  # the log row's aggregates
     ("force_sum", np.float64, 3),
+    # injected faults (simulation.faults): the false touch under way and the next one's
+    # time, and which one-off faults have been logged
+    ("ft_next", np.float64), ("ft_end", np.float64), ("ft_vertex", np.int64),
+    ("stuck_logged", np.bool_), ("outage_logged", np.bool_), ("outlier_done", np.bool_),
+    ("sat_logged", np.bool_),
 ])
 
 #: The kernel's view of the vehicle: its scalar record and its arrays. (Records sit in
 #: one-element arrays here: numba passes a record inside a tuple by value, and its calls
 #: then fail to lower.)
 VehicleKernel = namedtuple("VehicleKernel", "rec inertia inertia_inv alloc alloc_inv thrust_min "
-                           "thrust_max vertices rod_dirs instrumented")
+                           "thrust_max vertices rod_dirs instrumented stuck dead")
 #: The packed obstacles of every trial (world.obstacles.PackedWorld).
 WorldKernel = namedtuple("WorldKernel", "kinds groups prims n_groups ground_group bounds")
 #: Each parameter block's kernel record.
-ParamsKernel = namedtuple("ParamsKernel", "sim contact controller sensors estimator reflex field")
+ParamsKernel = namedtuple("ParamsKernel", "sim contact controller sensors estimator reflex field "
+                          "faults")
 #: What each trial flies: a line (``ref`` rows) or its path as a vector field.
 RouteKernel = namedtuple("RouteKernel", "on_path ref paths")
 #: Everything a trial owns and carries from step to step (leading batch axis).
 TrialArrays = namedtuple("TrialArrays", "x xe P rng loop status t_end gyro accel command "
                          "tact_now tact_ring active mocap_ring mocap_due vforce_sum flags_max "
-                         "events n_events known known_meta n_known")
+                         "events n_events known known_meta n_known fault_events "
+                         "n_fault_events")
 #: The log, one row per log interval (``SimLog`` names them for the user).
 LOG_FIELDS = ("state", "acc", "rate", "thrust", "fcmd", "flags", "vforce", "force", "status",
               "est", "pdiag", "tact", "gyro", "accel", "events", "jump", "pfull", "reflex", "ref")
@@ -146,7 +155,7 @@ def _finite(x):
 
 #: Per-trial scratch, allocated once per call of :func:`run_steps` by :func:`make_scratch`.
 Scratch = namedtuple("Scratch", "ws x_prev Rm Re p_ref v_ref T12 S6 K6 dx12 w_world dw_world "
-                     "fstep vfstep flstep no_vertex g1 g2 gm")
+                     "fstep vfstep flstep no_vertex g1 g2 gm f_act")
 
 
 @njit(cache=True, error_model="numpy")
@@ -156,7 +165,8 @@ def make_scratch(n_vertices, n_prims, n_groups):
                    np.empty((N_ERR, N_ERR)), np.empty((6, 6)), np.empty((N_ERR, 6)),
                    np.empty(N_ERR), np.empty(3), np.zeros(3), np.zeros(3),
                    np.zeros((n_vertices, 3)), np.zeros(n_vertices, dtype=np.int8),
-                   np.zeros(n_vertices, dtype=np.bool_), np.zeros(3), np.zeros(3), np.zeros(3))
+                   np.zeros(n_vertices, dtype=np.bool_), np.zeros(3), np.zeros(3), np.zeros(3),
+                   np.zeros(4))
 
 
 @njit(cache=True, error_model="numpy")
@@ -171,6 +181,11 @@ def init_trial(b, pr, veh, route, tr):
     quat_to_rotmat(x[6:10], R)
     imu_read(x, R, veh.rec[0].mass, np.zeros(3), pr.sensors[0], tr.rng[b], tr.gyro[b],
              tr.accel[b])  # no contact force yet
+    fr = pr.faults[0]
+    if fr.on:
+        faults_start(fr, veh.instrumented, veh.stuck, veh.dead, tr.rng[b], st, tr.fault_events[b],
+                     tr.n_fault_events, b)
+        imu_faults(0.0, fr, st, tr.gyro[b], tr.accel[b], tr.fault_events[b], tr.n_fault_events, b)
     src = tr.xe[b] if pr.sim[0].use_estimator else x
     for i in range(3):
         st.p_des[i] = src[i]
@@ -190,7 +205,9 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
     tuple and viewed once per trial.
     """
     sim, cpr, ctl, sp, ep = pr.sim[0], pr.contact[0], pr.controller[0], pr.sensors[0], pr.estimator[0]
-    rp, fp, vrec = pr.reflex[0], pr.field[0], veh.rec[0]
+    rp, fp, vrec, fr = pr.reflex[0], pr.field[0], veh.rec[0], pr.faults[0]
+    faults_on, stuck, dead = fr.on, veh.stuck, veh.dead
+    f_events, n_f_events = tr.fault_events[b], tr.n_fault_events
     mass, shell_radius = vrec.mass, vrec.shell_radius
     inertia, inertia_inv, alloc, alloc_inv = veh.inertia, veh.inertia_inv, veh.alloc, veh.alloc_inv
     thrust_min, thrust_max, vertices, rod_dirs = veh.thrust_min, veh.thrust_max, veh.vertices, veh.rod_dirs
@@ -213,7 +230,8 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
     L_jump, L_pfull, L_reflex, L_ref = logs.jump, logs.pfull, logs.reflex, logs.ref
     log_full_p = L_pfull.shape[0] == L_state.shape[0]
     (ws, x_prev, Rm, Re, p_ref, v_ref, T12, S6, K6, dx12, w_world, dw_world, fstep, vfstep,
-     flstep, no_vertex, g1, g2, gm) = make_scratch(vertices.shape[0], kinds.shape[0], n_groups)
+     flstep, no_vertex, g1, g2, gm, f_act) = make_scratch(vertices.shape[0], kinds.shape[0],
+                                                          n_groups)
     dt, n_steps, log_every, use_est = sim.dt, sim.n_steps, sim.log_every, sim.use_estimator
     actuated, h = sim.actuated, sim.dt / sim.substeps
     V = vertices.shape[0]
@@ -258,8 +276,11 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
         st.tact_seen = any_on
         mslot = s % (mocap_delay + 1)
         mocap_due[mslot] = False
-        if np.floor(s * sp.mocap_per_step) != np.floor((s - 1) * sp.mocap_per_step):
+        if np.floor(s * sp.mocap_per_step) != np.floor((s - 1) * sp.mocap_per_step) and (
+                not faults_on or mocap_available(t, fr, st, f_events, n_f_events, b)):
             mocap_read(x, sp, rng, mocap_ring[mslot])  # a sample at mocap_rate
+            if faults_on:
+                mocap_faults(t, fr, rng, st, mocap_ring[mslot], f_events, n_f_events, b)
             mocap_due[mslot] = True
         mdel = (s - mocap_delay) % (mocap_delay + 1)
         have_mocap = s >= mocap_delay and mocap_due[mdel]
@@ -414,8 +435,12 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
         fstep[:] = 0.0
         vfstep[:, :] = 0.0
         flstep[:] = 0
+        if faults_on:  # what the motors can give of the command
+            motor_faults(t, fr, thrust_min, thrust_max, st.f_cmd, f_act)
+        else:
+            f_act[:] = st.f_cmd
         for _ in range(sim.substeps):
-            if heun_step(x, h, st.f_cmd, vrec, inertia, inertia_inv, alloc, vertices, kinds,
+            if heun_step(x, h, f_act, vrec, inertia, inertia_inv, alloc, vertices, kinds,
                          groups, prims, n_groups, cpr, ground_group, ws, fstep, vfstep, flstep):
                 ground = True
         st.steps_in_row += 1
@@ -430,6 +455,10 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
         tactile_read(vfstep, sp, instrumented, rng, tact_now)
         quat_to_rotmat(x_q, Rm)
         imu_read(x, Rm, mass, fstep, sp, rng, gyro, accel)
+        if faults_on:  # what the faulty sensors deliver of the step that just ended
+            tactile_faults(t + dt, fr, instrumented, stuck, dead, rng, st, tact_now, f_events,
+                           n_f_events, b)
+            imu_faults(t + dt, fr, st, gyro, accel, f_events, n_f_events, b)
         for i in range(V):
             if tact_now[i]:
                 L_tact[k, b, i] = 1

@@ -23,6 +23,7 @@ from ..sensing.sensors import SensorParams, trial_seeds
 from ..vehicle.dynamics import MOTORS, OMEGA, POS, QUAT, STATE_SIZE, VEL, VehicleArrays
 from ..vehicle.params import VehicleParams
 from ..world.obstacles import PackedWorld, World, pack
+from .faults import FAULT_EVENT, FaultParams, empty_fault_events
 from .loop import (LOOP_STATE, RUNNING, STATUS_NAMES, LogArrays, ParamsKernel, RouteKernel,
                    TrialArrays, VehicleKernel, WorldKernel, init_kernel, simulate_kernel,
                    step_kernel)
@@ -157,6 +158,10 @@ class SimLog:
     vertices: np.ndarray | None = None  # (V, 3) shell vertices, body frame, m
     rods: np.ndarray | None = None  # (R, 2) int: the rods as vertex pairs
     rotor_positions: np.ndarray | None = None  # (4, 3) rotor centres, body frame, m
+    #: (B, F) simulation.faults.FAULT_EVENT: every injected fault (t, kind, index, value);
+    #: ``n_fault_events`` (B,) counts them (the first 64 are kept)
+    fault_events: np.ndarray | None = None
+    n_fault_events: np.ndarray | None = None
 
     ARRAYS = ("time", "position", "velocity", "quaternion", "omega", "motor_thrust", "acc_cmd",
               "rate_cmd", "thrust_cmd", "motor_cmd", "contact_flags", "vertex_force",
@@ -165,16 +170,18 @@ class SimLog:
               "accel", "contact_events", "jump", "reflex_active", "reflex_events",
               "n_reflex_events", "ref_position", "ref_velocity", "ref_yaw", "ref_tau", "path",
               "known_points", "n_known", "world_kinds", "world_groups", "world_prims",
-              "vertices", "rods", "rotor_positions", "ground")
+              "vertices", "rods", "rotor_positions", "ground", "fault_events", "n_fault_events")
     #: per-trial arrays without a time axis
     PER_TRIAL = ("status", "t_end", "final_state", "reflex_events", "n_reflex_events", "path",
-                 "known_points", "n_known", "world_kinds", "world_groups", "world_prims")
+                 "known_points", "n_known", "world_kinds", "world_groups", "world_prims",
+                 "fault_events", "n_fault_events")
     #: arrays shared by every trial (no trial axis)
     SHARED = ("time", "vertices", "rods", "rotor_positions")
     #: saved from and loaded into ``meta``
     META = ("ground",)
     #: added after the first logs were written: a saved log may lack them
-    OPTIONAL = ("vertices", "rods", "rotor_positions", "ground")
+    OPTIONAL = ("vertices", "rods", "rotor_positions", "ground", "fault_events",
+                "n_fault_events")
 
     def __post_init__(self) -> None:
         if self.vertices is None or self.rods is None or self.rotor_positions is None:
@@ -188,6 +195,10 @@ class SimLog:
         self.vertices = np.asarray(self.vertices, dtype=float).reshape(-1, 3)
         self.rods = np.asarray(self.rods, dtype=np.int64).reshape(-1, 2)
         self.rotor_positions = np.asarray(self.rotor_positions, dtype=float).reshape(-1, 3)
+        if self.fault_events is None:  # a log saved before faults existed: none injected
+            self.fault_events = empty_fault_events(self.n_trials)
+            self.n_fault_events = np.zeros(self.n_trials, dtype=np.int64)
+        self.fault_events = np.asarray(self.fault_events).astype(FAULT_EVENT, copy=False)
         ev = np.asarray(self.reflex_events)
         if ev.dtype != REFLEX_EVENT:  # a log saved before the fields had names: (B, E, 13)
             self.reflex_events = np.ascontiguousarray(ev, dtype=np.float64).view(REFLEX_EVENT)[..., 0]
@@ -264,7 +275,7 @@ def hover_state(vehicle: VehicleParams, position, yaw: float = 0.0, velocity=(0.
 
 
 def kernel_params(options, vehicle, controller, contact, sensors, estimator, reflex, field,
-                  actuated: bool, use_estimator: bool) -> ParamsKernel:
+                  actuated: bool, use_estimator: bool, faults=None) -> ParamsKernel:
     """Every parameter block's kernel record, at the control step ``options.dt`` (each in a
     one-element array)."""
     return ParamsKernel(
@@ -274,15 +285,20 @@ def kernel_params(options, vehicle, controller, contact, sensors, estimator, ref
         sensors=as_array(sensors.record(options.dt)),
         estimator=as_array(estimator.record(options.dt, sensors)),
         reflex=as_array(reflex.record(options.dt)), field=as_array(field.record(vehicle,
-                                                                                  controller)))
+                                                                                  controller)),
+        faults=as_array((faults or FaultParams()).record(options.dt, options.duration)))
 
 
-def vehicle_kernel(vehicle: VehicleParams, sensors: SensorParams) -> VehicleKernel:
-    """The vehicle as the kernels read it, with the sensors' instrumented vertices."""
+def vehicle_kernel(vehicle: VehicleParams, sensors: SensorParams,
+                   faults: FaultParams | None = None) -> VehicleKernel:
+    """The vehicle as the kernels read it, with the sensors' instrumented vertices and the
+    faults' stuck and dead domes."""
     va = VehicleArrays(vehicle)
+    instrumented = sensors.instrumented(vehicle.n_vertices)
+    stuck, dead = (faults or FaultParams()).masks(instrumented)
     return VehicleKernel(as_array(va.record()), va.inertia, va.inertia_inv, va.alloc, va.alloc_inv,
                          va.thrust_min, va.thrust_max, va.vertices, va.rod_dirs,
-                         sensors.instrumented(vehicle.n_vertices))
+                         instrumented, stuck, dead)
 
 
 def trial_arrays(x, xe, P, rng, pr: ParamsKernel, n_vertices: int, known, known_meta,
@@ -304,7 +320,8 @@ def trial_arrays(x, xe, P, rng, pr: ParamsKernel, n_vertices: int, known, known_
         mocap_due=np.zeros((B, md), dtype=np.bool_), vforce_sum=np.zeros((B, V, 3)),
         flags_max=np.zeros((B, V), dtype=np.int8),
         events=empty_events(B), n_events=np.zeros(B, dtype=np.int64),
-        known=known, known_meta=known_meta, n_known=n_known)
+        known=known, known_meta=known_meta, n_known=n_known,
+        fault_events=empty_fault_events(B), n_fault_events=np.zeros(B, dtype=np.int64))
 
 
 def log_arrays(T: int, B: int, V: int, covariance: bool = False) -> LogArrays:
@@ -329,7 +346,7 @@ Setup = namedtuple("Setup", "options vehicle params vehicle_kernel world route t
 
 def _setup(initial_state, reference, vehicle, world, controller, contact, options, actuated,
            sensors, estimator, seed, first_trial, initial_estimate, reflex, path, field_params,
-           known_points, max_known, log_rows=None) -> Setup:
+           known_points, max_known, log_rows=None, faults=None) -> Setup:
     """Check :func:`simulate`'s arguments and build the kernels' data (``log_rows``: the log's
     rows, default the whole run's)."""
     vehicle = vehicle or VehicleParams()
@@ -382,7 +399,7 @@ def _setup(initial_state, reference, vehicle, world, controller, contact, option
             n_known[b] = a.shape[0]
     pr = kernel_params(options, vehicle, controller, contact, sensors,
                        estimator or EstimatorParams(), reflex, field_params or FieldParams(),
-                       actuated, estimator is not None)
+                       actuated, estimator is not None, faults)
     known_meta = empty_meta(B, max_known)
     if on_path:  # points known before the flight are learnt in their order
         for b in range(B):
@@ -407,7 +424,9 @@ def _setup(initial_state, reference, vehicle, world, controller, contact, option
             f"sim.log_rate: the log of {B} trials x {T} rows would take {log_bytes / 2**30:.1f} "
             f"GiB (limit {MAX_LOG_BYTES / 2**30:.0f}); lower sim.log_rate or the trial count"
         )
-    veh = vehicle_kernel(vehicle, sensors)
+    if faults is not None and not isinstance(faults, FaultParams):
+        raise ValueError(f"faults: a FaultParams, got {type(faults).__name__}")
+    veh = vehicle_kernel(vehicle, sensors, faults)
     wk = WorldKernel(kinds, groups, prims, packed.n_groups, packed.ground_group,
                      options.bounds.copy())
     route = RouteKernel(on_path, ref, paths)
@@ -436,6 +455,7 @@ def simulate(
     field_params: FieldParams | None = None,
     known_points=None,
     max_known: int = 32,
+    faults: FaultParams | None = None,
 ) -> SimLog:
     """Run a batch of closed-loop trials.
 
@@ -464,10 +484,13 @@ def simulate(
     ``known_points``: contact points known before the flight, ``(K, 3)`` for all trials or a
     list of ``(K_b, 3)``; after each reflex that succeeded its contact location joins its
     trial's points, up to ``max_known``.
+
+    ``faults``: sensor and motor faults to inject (:class:`~.faults.FaultParams`; default
+    none); every injected one is in ``SimLog.fault_events``.
     """
     su = _setup(initial_state, reference, vehicle, world, controller, contact, options,
                 actuated, sensors, estimator, seed, first_trial, initial_estimate, reflex, path,
-                field_params, known_points, max_known)
+                field_params, known_points, max_known, faults=faults)
     options, vehicle = su.options, su.vehicle
     tr, T, log_every, use_est = su.trials, su.rows, options.log_every, su.use_estimator
     B = tr.x.shape[0]
@@ -510,6 +533,8 @@ def simulate(
         reflex_active=L["reflex"],
         reflex_events=events,
         n_reflex_events=n_events,
+        fault_events=tr.fault_events,
+        n_fault_events=tr.n_fault_events,
         ref_position=L["ref"][..., 0:3],
         ref_velocity=L["ref"][..., 3:6],
         ref_yaw=L["ref"][..., 6],
@@ -550,11 +575,11 @@ class Batch:
                  contact=None, options=None, actuated: bool = True, sensors=None,
                  estimator=None, seed: int = 0, first_trial: int = 0, initial_estimate=None,
                  reflex=None, path=None, field_params=None, known_points=None,
-                 max_known: int = 32):
+                 max_known: int = 32, faults=None):
         self._su = _setup(initial_state, reference, vehicle, world, controller, contact,
                           options, actuated, sensors, estimator, seed, first_trial,
                           initial_estimate, reflex, path, field_params, known_points, max_known,
-                          log_rows=1)
+                          log_rows=1, faults=faults)
         su = self._su
         self._logs = log_arrays(1, su.trials.x.shape[0], su.vehicle.n_vertices, False)
         init_kernel(su.params, su.vehicle_kernel, su.route, su.trials)
