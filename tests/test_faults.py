@@ -1,0 +1,183 @@
+"""Injected faults (simulation.faults): each happens when and as configured, is logged, and
+bad [faults] input is one clear error naming the key."""
+
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tactile_recovery.errors import ConfigError
+from tactile_recovery.experiments.scenario import scenario_from_dict
+from tactile_recovery.simulation.faults import FAULT_KINDS, FaultParams
+
+ROOT = Path(__file__).resolve().parents[1]
+KIND = {k: i for i, k in enumerate(FAULT_KINDS)}
+
+
+def _scenario(name="table2-wall", trials=4, seed=5, faults=None, **sections):
+    doc = tomllib.loads((ROOT / "scenarios" / f"{name}.toml").read_text())
+    doc.update(trials=trials, seed=seed)
+    for key, table in sections.items():
+        if isinstance(table, dict):
+            doc.setdefault(key, {}).update(table)
+        else:
+            doc[key] = table
+    if faults is not None:
+        doc["faults"] = faults
+    return scenario_from_dict(doc)
+
+
+def _events(log, b, kind):
+    ev = log.fault_events[b, : min(int(log.n_fault_events[b]), log.fault_events.shape[1])]
+    return ev[ev["kind"] == KIND[kind]]
+
+
+def _hover(faults, duration=2.0, trials=3, **sections):
+    return _scenario("hover", trials=trials, faults=faults,
+                     sim={"duration": duration, "log_rate": 500}, **sections)
+
+
+def test_no_faults_no_events_and_the_same_flight():
+    sc = _scenario()
+    log = sc.run()
+    assert not log.n_fault_events.any()
+    # an explicit all-default [faults] table is the same flight, number for number
+    log2 = _scenario(faults={}).run()
+    np.testing.assert_array_equal(log.position, log2.position)
+
+
+def test_stuck_dome_reads_touch_from_its_time_on():
+    log = _hover({"tactile_stuck_on": [3], "tactile_stuck_from": 0.5}).run()
+    t = log.time
+    assert not log.tactile[t < 0.49, :, 3].any()
+    assert log.tactile[t > 0.51, :, 3].all()
+    for b in range(log.n_trials):
+        ev = _events(log, b, "tactile_stuck_on")
+        assert len(ev) == 1 and ev[0]["index"] == 3 and abs(ev[0]["t"] - 0.5) <= 0.002 + 1e-12
+
+
+def test_dead_domes_stay_silent_through_an_impact():
+    sc = _scenario(preset="agnostic", faults={"tactile_dead": [1, 3]})
+    log = sc.run()
+    touched = (log.contact_flags == 1)
+    assert touched[..., [1, 3]].any()  # the front vertices did hit the wall
+    assert not log.tactile[..., [1, 3]].any()
+    ok = _scenario(preset="agnostic").run()
+    assert ok.tactile[..., [1, 3]].any()  # without the fault they fire
+    assert {int(e["index"]) for e in _events(log, 0, "tactile_dead")} == {1, 3}
+
+
+def test_false_touches_are_poisson_on_instrumented_domes_with_their_durations():
+    rate, lo, hi = 4.0, 0.004, 0.02
+    sc = _hover({"false_touch_rate": rate, "false_touch_duration": [lo, hi]}, duration=5.0,
+                trials=8, sensors={"tactile_vertices": [0, 2, 5]})
+    log = sc.run()
+    counts = log.n_fault_events
+    # 8 trials x 5 s x 4/s = 160 expected; Poisson: within 4 sigma
+    assert abs(counts.sum() - 160) < 4 * math.sqrt(160)
+    for b in range(log.n_trials):
+        ev = _events(log, b, "false_touch")
+        assert set(ev["index"].tolist()) <= {0, 2, 5}
+        assert np.all((ev["value"] >= lo - 1e-12) & (ev["value"] <= hi + 1e-12))
+        assert np.all(np.diff(ev["t"]) > 0)
+        for e in ev:  # the dome reads touch for the touch's duration (2 ms log rows)
+            rows = (log.time >= e["t"] + 1e-9) & (log.time < e["t"] + e["value"] - 0.002)
+            assert log.tactile[rows, b, e["index"]].all()
+    # no false touch without a contact force in the rows between them: the sensors are ideal
+    assert not log.tactile[..., [1, 3, 4]].any()
+
+
+def test_chatter_flickers_a_real_contact():
+    # pinned against the wall (agnostic): a long contact; at 50 Hz its signal is off half
+    # the time, on the 10 ms half-periods of the square wave
+    sc = _scenario(preset="agnostic", faults={"chatter_rate": 50.0},
+                   initial={"speed": 5.0}, reference={"speed": 5.0}, sim={"log_rate": 500})
+    log = sc.run()
+    on = (log.contact_flags == 1).any(axis=2)
+    sig = log.tactile.any(axis=2)
+    odd = (np.floor(2 * 50.0 * (log.time + 0.002)) % 2 == 1)
+    late = log.time > 2.0  # pinned by then
+    assert on[late].mean() > 0.5  # mostly pressed against the wall by then
+    assert not sig[late & odd[:, None].repeat(log.n_trials, 1)].any()
+    assert sig[late & ~odd[:, None].repeat(log.n_trials, 1) & on].mean() > 0.9
+
+
+def test_mocap_outage_grows_the_covariance_and_outlier_moves_the_estimate():
+    sc = _hover({"mocap_outage": [0.5, 0.3]}, duration=1.2)
+    log = sc.run()
+    var = log.est_cov_diag[:, :, 0]  # position x variance
+    t = log.time
+    during = (t > 0.52) & (t < 0.79)
+    assert np.all(np.diff(var[during], axis=0) > 0)  # no pose: it only grows
+    assert var[(t > 0.9)].max() < 0.1 * var[during].max()  # back after the outage
+    ev = _events(log, 0, "mocap_outage")
+    assert len(ev) == 1 and abs(ev[0]["value"] - 0.3) < 1e-12
+    # a 1 m outlier, accepted (no gate): the estimate jumps towards it
+    log = _hover({"mocap_outlier": [0.5, 1.0]}, duration=1.0).run()
+    ev = _events(log, 0, "mocap_outlier")
+    assert len(ev) == 1 and ev[0]["t"] >= 0.5 and ev[0]["value"] == 1.0
+    k = np.searchsorted(log.time, ev[0]["t"]) + 1
+    jump = np.linalg.norm(log.est_position[k] - log.position[k], axis=1)
+    before = np.linalg.norm(log.est_position[k - 3] - log.position[k - 3], axis=1)
+    assert np.all(jump > 10 * before)
+
+
+def test_gyro_bias_and_accelerometer_saturation():
+    bias = [0.02, -0.01, 0.005]
+    log = _hover({"gyro_bias": bias}, duration=1.0, estimator={"enabled": False}).run()
+    err = log.gyro - log.omega
+    np.testing.assert_allclose(err.mean(axis=(0, 1)), bias, atol=2e-3)
+    sat = 30.0
+    log = _scenario(preset="tactile", faults={"accel_saturation": sat}).run()
+    assert np.abs(log.accel).max() <= sat + 1e-12
+    assert (np.abs(log.accel) == sat).any()  # the impact saturates it
+    assert len(_events(log, 0, "accel_saturation")) == 1
+
+
+def test_weak_motor_and_battery_sag_limit_the_thrust():
+    from tactile_recovery.vehicle.params import VehicleParams
+
+    top = np.asarray(VehicleParams().thrust_max)
+    log = _hover({"motor_scale": [0.7, 1.0, 1.0, 1.0]}, duration=2.0).run()
+    assert log.motor_thrust[..., 0].max() <= 0.7 * top[0] + 1e-9
+    assert {int(e["index"]) for e in _events(log, 0, "motor_scale")} == {0}
+    sag = 0.3
+    sc = _scenario(preset="tactile", faults={"battery_sag": sag}, initial={"speed": 6.0},
+                   reference={"speed": 6.0})
+    log = sc.run()
+    limit = top[None, None, :] * (1 - sag * log.time[:, None, None] / sc.sim.duration)
+    # the motors lag their command: they never exceed the limit of a moment earlier
+    lagged = top[None, None, :] * (1 - sag * np.maximum(log.time - 0.02, 0)[:, None, None]
+                                   / sc.sim.duration)
+    assert np.all(log.motor_thrust <= lagged + 1e-9)
+    assert (log.motor_cmd > limit + 1e-6).any()  # the controller asked for more than it got
+
+
+@pytest.mark.parametrize("table, match", [
+    ({"tactile_stuck_on": [99]}, r"faults.tactile_stuck_on: \[99\] carry no tactile sensor"),
+    ({"tactile_dead": [2]}, r"faults.tactile_dead: \[2\] carry no tactile sensor"),
+    ({"false_touch_rate": -1}, r"faults.false_touch_rate"),
+    ({"false_touch_duration": [0.02, 0.01]}, r"faults.false_touch_duration: \[shortest"),
+    ({"motor_scale": [0.0, 1, 1, 1]}, r"faults.motor_scale"),
+    ({"motor_scale": [1, 1, 1]}, r"faults.motor_scale"),
+    ({"battery_sag": 1.0}, r"faults.battery_sag"),
+    ({"mocap_outage": "soon"}, r"faults.mocap_outage"),
+    ({"gyro_bias": [math.nan, 0, 0]}, r"faults.gyro_bias"),
+    ({"stuck": [1]}, r"faults.*stuck"),
+    ({"tactile_stuck_on": [1], "tactile_dead": [1]}, r"both"),
+])
+def test_bad_faults_are_one_clear_error(table, match):
+    with pytest.raises(ConfigError, match=match):
+        _scenario(faults=table, sensors={"tactile_vertices": [0, 1, 3]})
+
+
+def test_faults_from_python_and_their_record():
+    f = FaultParams(false_touch_rate=1.0)
+    assert f.any and not FaultParams().any
+    with pytest.raises(ConfigError, match="faults.battery_sag"):
+        FaultParams(battery_sag=2.0)
+    rec = FaultParams(mocap_outage=(1.0, 0.5)).record(0.002, 3.0)
+    assert rec.outage_start == 1.0 and rec.outage_end == 1.5
+    assert FaultParams().record(0.002, 3.0).outage_end < 0  # no outage
