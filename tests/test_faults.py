@@ -97,11 +97,13 @@ def test_chatter_flickers_a_real_contact():
     log = sc.run()
     on = (log.contact_flags == 1).any(axis=2)
     sig = log.tactile.any(axis=2)
-    odd = (np.floor(2 * 50.0 * (log.time + 0.002)) % 2 == 1)
-    late = log.time > 2.0  # pinned by then
+    # the signal of row k is what the domes read at the end of its step, t_k + dt
+    shape = sig.shape
+    odd = np.broadcast_to((np.floor(2 * 50.0 * (log.time + 0.002)) % 2 == 1)[:, None], shape)
+    late = np.broadcast_to((log.time > 2.0)[:, None], shape)
     assert on[late].mean() > 0.5  # mostly pressed against the wall by then
-    assert not sig[late & odd[:, None].repeat(log.n_trials, 1)].any()
-    assert sig[late & ~odd[:, None].repeat(log.n_trials, 1) & on].mean() > 0.9
+    assert not sig[late & odd].any()
+    assert sig[late & ~odd & on].mean() > 0.9
 
 
 def test_mocap_outage_grows_the_covariance_and_outlier_moves_the_estimate():
