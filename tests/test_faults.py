@@ -74,9 +74,9 @@ def test_false_touches_are_poisson_on_instrumented_domes_with_their_durations():
     sc = _hover({"false_touch_rate": rate, "false_touch_duration": [lo, hi]}, duration=5.0,
                 trials=8, sensors={"tactile_vertices": [0, 2, 5]})
     log = sc.run()
-    counts = log.n_fault_events
+    n = sum(len(_events(log, b, "false_touch")) for b in range(log.n_trials))
     # 8 trials x 5 s x 4/s = 160 expected; Poisson: within 4 sigma
-    assert abs(counts.sum() - 160) < 4 * math.sqrt(160)
+    assert abs(n - 160) < 4 * math.sqrt(160)
     for b in range(log.n_trials):
         ev = _events(log, b, "false_touch")
         assert set(ev["index"].tolist()) <= {0, 2, 5}
@@ -183,3 +183,76 @@ def test_faults_from_python_and_their_record():
     rec = FaultParams(mocap_outage=(1.0, 0.5)).record(0.002, 3.0)
     assert rec.outage_start == 1.0 and rec.outage_end == 1.5
     assert FaultParams().record(0.002, 3.0).outage_end < 0  # no outage
+
+
+# --- what the method does about them (sensing.touch, the gate's timeout) -----------------
+def test_drop_stuck_rule():
+    from tactile_recovery.sensing.touch import drop_stuck
+
+    active = np.array([True, True, False])
+    on, dropped = np.zeros(3, dtype=np.int64), np.zeros(3, dtype=np.bool_)
+    for step in range(5):
+        a = active.copy()
+        first = drop_stuck(a, on, dropped, 3)
+        # on for more than 3 steps: dropped from the signal on the 4th
+        assert first == (0 if step == 3 else -1)
+        assert a[0] == a[1] == (step < 3)
+    a = np.array([False, True, False])  # dome 0 reads off: it is back
+    drop_stuck(a, on, dropped, 3)
+    assert not dropped[0] and dropped[1] and not a[1]
+
+
+def test_touch_confirmed_rule():
+    from tactile_recovery.sensing.touch import specific_force_excess, touch_confirmed
+
+    g = 9.81
+    assert specific_force_excess(np.array([0.0, 0.0, g]), g) == 0.0
+    assert not touch_confirmed(np.array([3.0, 0.0, g + 2.0]), g, 15.0)  # a manoeuvre
+    assert touch_confirmed(np.array([-40.0, 0.0, g]), g, 15.0)  # a wall's push
+
+
+def test_a_stuck_dome_is_detected_dropped_and_the_others_still_work():
+    # dome 0 stuck from the start, then a 4 m/s wall impact: the stuck dome is reported and
+    # the impact is still felt by the front domes -- the reflex fires and the trial recovers
+    sc = _scenario(preset="tactile", faults={"tactile_stuck_on": [0]}, trials=6)
+    log = sc.run()
+    for b in range(log.n_trials):
+        det = _events(log, b, "stuck_detected")
+        assert len(det) == 1 and det[0]["index"] == 0
+        assert abs(det[0]["t"] - sc.estimator.stuck_time) < 0.01
+        assert log.n_reflex_events[b] >= 1
+        ev = log.reflex_events[b, 0]
+        assert int(ev["vertices"]) & 1 == 0  # the stuck dome is not among the touched
+        assert ev["t"] > sc.estimator.stuck_time
+    plain = _scenario(preset="tactile", faults={"tactile_stuck_on": [0]}, trials=6,
+                      estimator={"stuck_time": 0.0, "touch_confirm": 0.0}).run()
+    # as printed, the stuck dome holds the signal on: the impact is never an event
+    assert not (plain.contact_events[plain.time > 0.1] > 0).any()
+
+
+def test_false_touches_in_free_flight_do_not_move_the_estimate():
+    sc = _scenario("hover", trials=6, faults={"false_touch_rate": 5.0},
+                   sim={"duration": 3.0, "log_rate": 500}, preset="tactile")
+    log = sc.run()
+    assert sum(len(_events(log, b, "false_touch")) for b in range(log.n_trials)) > 30
+    assert _events(log, 0, "touch_rejected")["t"].size > 0
+    assert log.n_reflex_events.sum() == 0  # no reflex in free air
+    err = np.linalg.norm(log.est_velocity - log.velocity, axis=2)
+    assert err[log.time > 0.5].max() < 0.5
+    plain = _scenario("hover", trials=6, faults={"false_touch_rate": 5.0},
+                      sim={"duration": 3.0, "log_rate": 500}, preset="tactile",
+                      estimator={"touch_confirm": 0.0}).run()
+    assert plain.n_reflex_events.sum() > 0  # as printed: every false touch is an impact
+
+
+def test_an_outlier_pose_is_rejected_and_the_gate_times_out():
+    est = {"enabled": True, "mocap_gate": 25.0, "mocap_gate_timeout": 0.05}
+    log = _hover({"mocap_outlier": [0.5, 1.0]}, duration=1.0, estimator=est).run()
+    for b in range(log.n_trials):
+        assert len(_events(log, b, "pose_rejected")) >= 1
+    err = np.linalg.norm(log.est_position - log.position, axis=2)
+    assert err[(log.time > 0.5) & (log.time < 0.6)].max() < 0.01  # moved less than 1 cm
+    # an outage far past the timeout: the first pose after it is accepted even if gated
+    log = _hover({"mocap_outage": [0.3, 0.4]}, duration=1.0, estimator=est).run()
+    err = np.linalg.norm(log.est_position - log.position, axis=2)
+    assert err[log.time > 0.8].max() < 0.01

@@ -33,6 +33,7 @@ import numpy as np
 from numba import njit
 
 from ..parameters import block, param, record
+from ..sensing.touch import specific_force_excess
 
 TRIGGERS = ("none", "tactile", "accelerometer")
 #: What flies the reflex: the recovery controller with a level retreat (docs/envelope.md),
@@ -139,9 +140,9 @@ def accel_excess_direction(Re, accel, thrust_accel, threshold, n_c):
     """Accelerometer trigger: the measured specific force ``accel`` (body) departs from the
     commanded one (``thrust_accel`` along body z) by more than ``threshold``? Then ``n_c``
     (unnormalised, world) is opposite the excess. Returns whether it fired."""
-    e0, e1, e2 = accel[0], accel[1], accel[2] - thrust_accel
-    if e0 * e0 + e1 * e1 + e2 * e2 <= threshold * threshold:
+    if specific_force_excess(accel, thrust_accel) <= threshold * threshold:
         return False
+    e0, e1, e2 = accel[0], accel[1], accel[2] - thrust_accel
     for i in range(3):
         n_c[i] = -(Re[i, 0] * e0 + Re[i, 1] * e1 + Re[i, 2] * e2)
     return True

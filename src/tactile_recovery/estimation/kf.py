@@ -72,6 +72,19 @@ class EstimatorParams:
                                kind="floats", size=4, lo=0, hi=100, lo_open=True)
     mocap_gate: float = param(0.0, "", "reject a motion-capture pose whose position NIS (3 "
                               "dof) exceeds this; 0 = accept every pose", lo=0, hi=1e12)
+    mocap_gate_timeout: float = param(0.0, "s", "after this long without an accepted pose the "
+                                      "next one is accepted whatever its NIS (0: never)",
+                                      lo=0, hi=1e6)
+    touch_confirm: float = param(0.006, "s", "a touch counts only if the accelerometer "
+                                 "confirms it within this long (specific force off the "
+                                 "thrust's by touch_confirm_accel; a 0.5 m/s impact does in "
+                                 "~2 steps); 0 = every touch, as the paper", lo=0, hi=1)
+    touch_confirm_accel: float = param(15.0, "m/s^2", "... the excess specific force that "
+                                       "confirms a touch (the accelerometer trigger's)",
+                                       lo=0, hi=1e4, lo_open=True)
+    stuck_time: float = param(0.1, "s", "a dome on for longer than this (~5 of the shell's "
+                              "contacts) is taken for stuck and left out until it reads off; "
+                              "0 = never, as the paper", lo=0, hi=1e6)
 
     def record(self, dt: float, sensors) -> np.record:
         """What the filter's kernels read at control step ``dt``: discrete process noise,
@@ -86,7 +99,11 @@ class EstimatorParams:
             r_p=max(sensors.mocap_position_std, 1e-6) ** 2,
             r_theta=max(math.radians(sensors.mocap_attitude_std_deg), 1e-6) ** 2,
             jump_steps=max(1, int(round(self.jump_duration / dt))),
-            mocap_gate=self.mocap_gate)
+            mocap_gate=self.mocap_gate,
+            gate_timeout_steps=int(math.ceil(self.mocap_gate_timeout / dt - 1e-9)),
+            confirm_steps=int(math.ceil(self.touch_confirm / dt - 1e-9)),
+            confirm_accel=self.touch_confirm_accel,
+            stuck_steps=int(math.ceil(self.stuck_time / dt - 1e-9)))
 
     def initial_covariance(self) -> np.ndarray:
         s = np.repeat(np.asarray(self.initial_std), 3)
@@ -195,9 +212,11 @@ def kf_predict(xe, P, a_cmd, w_cmd, kappa, dv, dw_body, ep, dt, T):
 
 
 @njit(cache=True, error_model="numpy")
-def kf_update_pose(xe, P, z, ep, S, K, dx):
+def kf_update_pose(xe, P, z, ep, S, K, dx, gate=-1.0):
     """Motion-capture update on ``z = [p (3), q (4)]`` then the reset. Returns the NIS,
     negated when the motion-capture gate rejected the pose (nothing is then changed).
+    ``gate``: the NIS gate to apply (default ``ep.mocap_gate``; 0 accepts the pose whatever
+    its NIS: the reset after ``mocap_gate_timeout``).
 
     ``S`` (6, 6), ``K`` (12, 6) and ``dx`` (12) are scratch.
     """
@@ -260,7 +279,9 @@ def kf_update_pose(xe, P, z, ep, S, K, dx):
         nis += u[i] * u[i]
         if i == 2:
             nis_p = nis  # the position block comes first in the Cholesky order
-    if ep.mocap_gate > 0.0 and nis_p > ep.mocap_gate:
+    if gate < 0.0:
+        gate = ep.mocap_gate
+    if gate > 0.0 and nis_p > gate:
         return -nis  # a position outlier: rejected (the pose is not used)
     for i in range(N_ERR):
         s = 0.0

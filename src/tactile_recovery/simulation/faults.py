@@ -39,11 +39,15 @@ from ..errors import ConfigError
 from ..parameters import block, param, record
 from ..sensing.sensors import rand_normal, rand_uniform
 
-#: The kinds of ``SimLog.fault_events`` (``kind`` is the index into this tuple).
+#: The kinds of ``SimLog.fault_events`` (``kind`` is the index into this tuple): the faults
+#: injected, then what the method did about them (sensing.touch, the filter's gate):
+#: a dome dropped as stuck (index: the vertex), a touch the accelerometer did not confirm,
+#: a pose the gate rejected (value: its NIS) and one accepted after the gate's timeout.
 FAULT_KINDS = ("tactile_stuck_on", "tactile_dead", "false_touch", "mocap_outage",
-               "mocap_outlier", "gyro_bias", "accel_saturation", "motor_scale", "battery_sag")
+               "mocap_outlier", "gyro_bias", "accel_saturation", "motor_scale", "battery_sag",
+               "stuck_detected", "touch_rejected", "pose_rejected", "pose_reset")
 (STUCK_ON, DEAD, FALSE_TOUCH, OUTAGE, OUTLIER, GYRO_BIAS, ACCEL_SATURATION, MOTOR_SCALE,
- BATTERY_SAG) = range(len(FAULT_KINDS))
+ BATTERY_SAG, STUCK_DETECTED, TOUCH_REJECTED, POSE_REJECTED, POSE_RESET) = range(len(FAULT_KINDS))
 #: One injected fault: when, which kind, on what (a vertex, a motor, an axis; -1: none) and
 #: its size (a false touch's duration, an outlier's offset, a motor's factor, ...).
 FAULT_EVENT = np.dtype([("t", np.float64), ("kind", np.int64), ("index", np.int64),

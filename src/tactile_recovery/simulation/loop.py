@@ -69,7 +69,9 @@ from ..math3d import quat_to_rotmat
 from ..planning.clearance import learn_point
 from ..planning.field import reference_step
 from ..sensing.sensors import imu_read, mocap_read, tactile_read
-from .faults import (faults_start, imu_faults, mocap_available, mocap_faults, motor_faults,
+from ..sensing.touch import drop_stuck, touch_confirmed
+from .faults import (POSE_REJECTED, POSE_RESET, STUCK_DETECTED, TOUCH_REJECTED, faults_start,
+                     imu_faults, log_fault, mocap_available, mocap_faults, motor_faults,
                      tactile_faults)
 from ..sensing.sensors import rand_normal as _normal
 from ..vehicle.dynamics import STATE_SIZE, heun_step, make_workspace
@@ -100,6 +102,9 @@ LOOP_STATE = np.dtype([("step", np.int64)] + JUMP_STATE.descr + REFLEX_STATE.des
     ("ft_next", np.float64), ("ft_end", np.float64), ("ft_vertex", np.int64),
     ("stuck_logged", np.bool_), ("outage_logged", np.bool_), ("outlier_done", np.bool_),
     ("sat_logged", np.bool_),
+    # touch conditioning (sensing.touch) and the gate's timeout
+    ("touch_pending", np.int64),  # steps left for the accelerometer to confirm a touch
+    ("last_fix_step", np.int64),  # the step of the last accepted motion-capture pose
 ])
 
 #: The kernel's view of the vehicle: its scalar record and its arrays. (Records sit in
@@ -118,7 +123,7 @@ RouteKernel = namedtuple("RouteKernel", "on_path ref paths")
 TrialArrays = namedtuple("TrialArrays", "x xe P rng loop status t_end gyro accel command "
                          "tact_now tact_ring active mocap_ring mocap_due vforce_sum flags_max "
                          "events n_events known known_meta n_known fault_events "
-                         "n_fault_events")
+                         "n_fault_events tact_on_steps tact_dropped touch_set")
 #: The log, one row per log interval (``SimLog`` names them for the user).
 LOG_FIELDS = ("state", "acc", "rate", "thrust", "fcmd", "flags", "vforce", "force", "status",
               "est", "pdiag", "tact", "gyro", "accel", "events", "jump", "pfull", "reflex", "ref")
@@ -208,6 +213,7 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
     rp, fp, vrec, fr = pr.reflex[0], pr.field[0], veh.rec[0], pr.faults[0]
     faults_on, stuck, dead = fr.on, veh.stuck, veh.dead
     f_events, n_f_events = tr.fault_events[b], tr.n_fault_events
+    tact_on_steps, tact_dropped, touch_set = tr.tact_on_steps[b], tr.tact_dropped[b], tr.touch_set[b]
     mass, shell_radius = vrec.mass, vrec.shell_radius
     inertia, inertia_inv, alloc, alloc_inv = veh.inertia, veh.inertia_inv, veh.alloc, veh.alloc_inv
     thrust_min, thrust_max, vertices, rod_dirs = veh.thrust_min, veh.thrust_max, veh.vertices, veh.rod_dirs
@@ -272,8 +278,37 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
             for i in range(V):
                 active[i] = tact_ring[delivered, i]
                 any_on = any_on or active[i]
+        # touch conditioning (sensing.touch): stuck domes dropped; a touch confirmed by the
+        # accelerometer (``touched``: the domes of the touch being confirmed)
+        touched = active
+        if ep.stuck_steps > 0 and s >= tact_delay:
+            first = drop_stuck(active, tact_on_steps, tact_dropped, ep.stuck_steps)
+            if first >= 0:
+                for i in range(V):
+                    if tact_dropped[i] and tact_on_steps[i] == ep.stuck_steps + 1:
+                        log_fault(f_events, n_f_events, b, t, STUCK_DETECTED, i, 0.0)
+            any_on = False
+            for i in range(V):
+                any_on = any_on or active[i]
         event = any_on and not st.tact_seen
         st.tact_seen = any_on
+        if ep.confirm_steps > 0:
+            touched = touch_set
+            if event:
+                st.touch_pending = ep.confirm_steps
+                for i in range(V):
+                    touch_set[i] = False
+            event = False
+            if st.touch_pending > 0:
+                for i in range(V):
+                    touch_set[i] = touch_set[i] or active[i]
+                if touch_confirmed(accel, st.thrust_cmd / mass, ep.confirm_accel):
+                    event = True
+                    st.touch_pending = 0
+                else:
+                    st.touch_pending -= 1
+                    if st.touch_pending == 0:
+                        log_fault(f_events, n_f_events, b, t, TOUCH_REJECTED, -1, 0.0)
         mslot = s % (mocap_delay + 1)
         mocap_due[mslot] = False
         if np.floor(s * sp.mocap_per_step) != np.floor((s - 1) * sp.mocap_per_step) and (
@@ -294,7 +329,7 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
         # (Eqs. 6-10) with its share, the motion-capture update
         if use_est:
             if event and ep.collision_jump:
-                jump_start(st, xe, active, vertices, rod_dirs, mass, inertia_inv, ep, tact_delay,
+                jump_start(st, xe, touched, vertices, rod_dirs, mass, inertia_inv, ep, tact_delay,
                            Re, w_world, dw_world)
                 for i in range(3):
                     L_jump[k, b, i] += st.dv[i]
@@ -302,7 +337,16 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
             if s > 0:
                 filter_predict(xe, P, st, st.acc, st.rate, ep, dt, T12)
             if have_mocap:
-                kf_update_pose(xe, P, mocap_ring[mdel], ep, S6, K6, dx12)
+                gate = ep.mocap_gate
+                if ep.gate_timeout_steps > 0 and s - st.last_fix_step > ep.gate_timeout_steps:
+                    gate = 0.0  # nothing accepted for too long: take this one whatever it says
+                nis = kf_update_pose(xe, P, mocap_ring[mdel], ep, S6, K6, dx12, gate)
+                if nis >= 0.0:
+                    if gate == 0.0 and ep.mocap_gate > 0.0:
+                        log_fault(f_events, n_f_events, b, t, POSE_RESET, -1, nis)
+                    st.last_fix_step = s
+                else:
+                    log_fault(f_events, n_f_events, b, t, POSE_REJECTED, -1, -nis)
         if event:
             st.events_in_row += 1
         if new_row:  # the estimate at the row's time, after this step's update
@@ -324,7 +368,7 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
         # 3. reflex (Eq. 11): trigger, hold until settled; a settled one's contact location
         # joins the field (section 4.2.2) and on a path the reference restarts here, at rest
         if rp.trigger != 0 and actuated and reflex_trigger(
-                st, rp, rp.trigger, event, active, Re, rod_dirs, accel, st.thrust_cmd / mass,
+                st, rp, rp.trigger, event, touched, Re, rod_dirs, accel, st.thrust_cmd / mass,
                 pc, speed_before, floor):
             st.recovery_stage = 0
             st.yaw_hold = ref[6] + ref[7] * t  # a turn's yaw stops turning while held
@@ -334,14 +378,14 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
                 ev.t = t
                 bits = 0
                 for j in range(V):
-                    if active[j] and rp.trigger == 1:
+                    if touched[j] and rp.trigger == 1:
                         bits += 1 << j
                 ev.vertices = bits
                 for i in range(3):
                     ev.n_c[i] = st.n_c[i]
                     ev.p_rec[i] = st.p_rec[i]
                 # the touched vertices locate the contact (the accelerometer knows none)
-                contact_location(pc, Re, vertices, active if rp.trigger == 1 else no_vertex,
+                contact_location(pc, Re, vertices, touched if rp.trigger == 1 else no_vertex,
                                  shell_radius, st.n_c, ev.location)
                 ev.t_end = np.nan
                 ev.outcome = 0.0

@@ -321,7 +321,10 @@ def trial_arrays(x, xe, P, rng, pr: ParamsKernel, n_vertices: int, known, known_
         flags_max=np.zeros((B, V), dtype=np.int8),
         events=empty_events(B), n_events=np.zeros(B, dtype=np.int64),
         known=known, known_meta=known_meta, n_known=n_known,
-        fault_events=empty_fault_events(B), n_fault_events=np.zeros(B, dtype=np.int64))
+        fault_events=empty_fault_events(B), n_fault_events=np.zeros(B, dtype=np.int64),
+        tact_on_steps=np.zeros((B, V), dtype=np.int64),
+        tact_dropped=np.zeros((B, V), dtype=np.bool_),
+        touch_set=np.zeros((B, V), dtype=np.bool_))
 
 
 def log_arrays(T: int, B: int, V: int, covariance: bool = False) -> LogArrays:
