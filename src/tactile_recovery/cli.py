@@ -119,14 +119,14 @@ def build_parser() -> argparse.ArgumentParser:
     rep = sub.add_parser(
         "reproduce",
         help="reproduce the paper's experiments (all, table2, sensitivity, fig7, fig6, "
-             "envelope)",
+             "envelope, faults)",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description="""\
 Run experiments of the paper; write their tables, figures and summary.json beside the
 paper's outcome.
 
-  all     every experiment below into DIR/table2, DIR/sensitivity, DIR/fig7, DIR/fig6 and
-          DIR/envelope, then DIR/REPORT.md, a self-contained DIR/report.html (figures and
+  all     every experiment below into DIR/table2, DIR/sensitivity, DIR/fig7, DIR/fig6,
+          DIR/envelope and DIR/faults, then DIR/REPORT.md, a self-contained DIR/report.html (figures and
           the animation embedded) and DIR/summary.json (every summary and the run's
           metadata: version, git commit, seeds, trials, wall times, machine); a few minutes
           on 2 cores
@@ -148,11 +148,14 @@ paper's outcome.
   envelope  campaigns/impact-envelope.toml (impacts out of a turn at 1-8 m/s, 0-60 deg of
           bank, into a wall and poles; both recovery controllers) -> DIR/trials.parquet,
           envelope.csv, envelope.md, envelope.png (heat maps), summary.json
+  faults  campaigns/faults-wall.toml (Table 2's wall at 2/4/6 m/s) and faults-ellipse.toml
+          (fig6-ellipse): each fault alone at a few severities, tactile preset ->
+          DIR/wall/, DIR/ellipse/ (trials), faults.csv, faults.md, faults.png, summary.json
 
 Campaigns resume: rerun the same command after an interruption.""",
     )
     rep.add_argument("experiment", choices=("all", "table2", "sensitivity", "fig7", "fig6",
-                                            "envelope"),
+                                            "envelope", "faults"),
                      help="which experiment (all: every one, and the report)")
     rep.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     rep.add_argument("--trials", type=_int_at_least(1), metavar="N",
@@ -461,6 +464,10 @@ def cmd_reproduce(args) -> int:
         return _campaign_experiment(args, out, "sensitivity", (
             "sensitivity.csv", "sensitivity.md, sensitivity.png, summary.json and each sweep's "
             "trials in DIR/<sweep>/"))
+    if args.experiment == "faults":
+        return _campaign_experiment(args, out, "faults", (
+            "faults.csv", "faults.md, faults.png, summary.json and the trials in DIR/wall/ "
+            "and DIR/ellipse/"))
     if args.experiment == "envelope":
         return _campaign_experiment(args, out, "envelope", (
             "trials.parquet", "envelope.csv, envelope.md, envelope.png and summary.json"))

@@ -21,6 +21,8 @@ runs, into sub-folders of ``out_dir``:
 * ``envelope/`` -- the impact envelope beyond the paper (:func:`reproduce_envelope`):
   impacts out of a turn at 1-8 m/s and 0-60 deg of bank into a wall and three poles, each
   recovery controller against the physical-limit oracle;
+* ``faults/`` -- faults beyond the paper (:func:`reproduce_faults`): each fault alone at a
+  few severities on Table 2's wall at 2/4/6 m/s and on fig6-ellipse;
 
 then ``REPORT.md`` (figures linked), ``report.html`` (one self-contained file: figures and
 the animation embedded as data URIs, no scripts, no external resources) and
@@ -39,12 +41,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .experiments import envelope, fig6, fig7, sensitivity, table2
+from .experiments import envelope, faults, fig6, fig7, sensitivity, table2
 from .experiments.campaign import Progress
 from .experiments.metrics import json_safe
 from .experiments.report import build_report, render_html, render_markdown
 from .viz.animate import animate
 from .viz.envelope import plot_envelope
+from .viz.faults import plot_faults
 from .viz.paths import most_known_trial, plot_clearance, plot_field_models, plot_flights_models, plot_passes
 from .viz.recovery import plot_recoveries
 from .viz.success import plot_estimate_error, plot_outcomes, plot_sensitivity, plot_success_rates
@@ -99,12 +102,19 @@ def reproduce_all(out_dir, trials: int | None = None, workers: int | None = None
                                              progress=progress)
     walls["envelope"] = time.perf_counter() - t
 
+    progress.step("Faults (stuck and false touches, lost motion capture, weak motors, ...)")
+    t = time.perf_counter()
+    results["faults"] = reproduce_faults(out / "faults", trials=trials, workers=workers,
+                                         progress=progress)
+    walls["faults"] = time.perf_counter() - t
+
     # the seeds the experiments ran with, as their summaries report them
     meta["seeds"] = {"table2 campaign": results["table2"]["seed"],
                      **{f"sensitivity {name} campaign": s["seed"]
                         for name, s in results["sensitivity"]["sweeps"].items()},
                      "fig7 campaign": results["fig7"]["seed"],
                      "envelope campaign": results["envelope"]["seed"],
+                     **{f"faults {k} campaign": v for k, v in results["faults"]["seeds"].items()},
                      **{n: s["seed"] for n, s in results["fig6"]["scenarios"].items()}}
     meta["wall_s"] = {k: round(v, 1) for k, v in walls.items()}
     meta["wall_s"]["total"] = round(time.perf_counter() - t0, 1)
@@ -141,6 +151,16 @@ def reproduce_sensitivity(out_dir, trials: int | None = None, workers: int | Non
     _, summary = sensitivity.run_sensitivity(out_dir, trials=trials, workers=workers,
                                              progress=progress)
     plot_sensitivity(summary, Path(out_dir) / "sensitivity.png")
+    return summary
+
+
+def reproduce_faults(out_dir, trials: int | None = None, workers: int | None = None,
+                     progress: Progress | None = None) -> dict:
+    """The fault campaigns (:func:`~tactile_recovery.experiments.faults.run_faults`: each
+    fault alone at a few severities on Table 2's wall and fig6-ellipse) and their figure,
+    ``faults.png``; returns the summary."""
+    _, summary = faults.run_faults(out_dir, trials=trials, workers=workers, progress=progress)
+    plot_faults(summary, Path(out_dir) / "faults.png")
     return summary
 
 

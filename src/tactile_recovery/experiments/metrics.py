@@ -7,6 +7,7 @@ import math
 import numpy as np
 
 from ..math3d import rotmat, tilt_angle
+from ..simulation.faults import FAULT_KINDS
 from ..simulation.loop import STATUS_NAMES
 from ..vehicle.dynamics import POS, QUAT, VEL
 
@@ -180,6 +181,12 @@ def trial_summaries(log, vertices: np.ndarray) -> list[dict]:
         med, settle = ((math.nan, math.nan) if k is None else estimate_recovery(
             log.time, np.linalg.norm(log.est_velocity[:, b] - log.velocity[:, b], axis=1),
             log.time[k], alive))
+        # the faults injected and what the method did about them (simulation.faults)
+        n_f = min(int(log.n_fault_events[b]), log.fault_events.shape[1])
+        kinds = log.fault_events[b, :n_f]["kind"]
+        rec["n_faults_injected"] = int((kinds < FAULT_KINDS.index("stuck_detected")).sum())
+        for name in ("stuck_detected", "touch_rejected", "pose_rejected", "pose_reset"):
+            rec[f"n_{name}"] = int((kinds == FAULT_KINDS.index(name)).sum())
         rec["velocity_error_window"] = None if not np.isfinite(med) else med
         rec["estimate_converged_time"] = None if np.isnan(settle) else settle
         out.append(rec)

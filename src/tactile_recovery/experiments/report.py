@@ -343,6 +343,38 @@ def _envelope_blocks(se: dict, overview: list) -> list:
              "controller failures, U: unrecoverable; hatched: a turn too tight to fly.")]
 
 
+def _faults_blocks(sf: dict, overview: list) -> list:
+    """The fault campaigns (beyond the paper): success per fault and severity beside the
+    fault-free row, the figure, one sentence of reading."""
+    scen = list(sf["by_scenario"])
+    rows = [["none (fault-free)", "-"] + [_pct(sf["fault_free"].get(s)) for s in scen]]
+    for name in sorted(sf["faults"]):
+        for sev in sf["faults"][name]:
+            rows.append([name, sev] + [_pct(sf["by_scenario"][s].get(name, {}).get(sev))
+                                       for s in scen])
+    free = sf["fault_free"].get("all")
+    worst = sorted(((r, n, sev) for n, per in sf["faults"].items() for sev, r in per.items()
+                    if r is not None))[:3]
+    within = sum(1 for n, per in sf["faults"].items() for r in per.values()
+                 if r is not None and free is not None and r >= free - 0.02)
+    total = sum(len(per) for per in sf["faults"].values())
+    reading = (f"Reading: {within} of the {total} fault settings keep the mean success within "
+               f"2 points of the fault-free {_pct(free)}; the hardest are "
+               + ", ".join(f"{n} {sev} ({_pct(r)})" for r, n, sev in worst) + ".")
+    overview.append(["Faults (not in the paper)",
+                     f"{within} of {total} settings within 2 points of fault-free", ""])
+    return [("h2", "Faults (beyond the paper)"),
+            ("p", f"{sf['trials']} trials per cell, the tactile preset with the method's "
+                  "defaults: stuck domes dropped, touches confirmed by the accelerometer "
+                  "(docs/faults.md). Success: on the wall, recovered (hovering clear); on "
+                  "fig6-ellipse, Figure 6's."),
+            ("table", ["fault", "severity"] + scen, rows),
+            ("img", "faults/faults.png",
+             "Success against severity, one panel per fault, one line per scenario, the "
+             "fault-free success dashed."),
+            ("p", reading)]
+
+
 def build_report(results: dict, meta: dict, out: Path) -> list:
     """The report as a list of blocks (see :func:`render_markdown`)."""
     doc: list = [("h1", "tactile-recovery: the paper's experiments, reproduced"),
@@ -450,6 +482,9 @@ def build_report(results: dict, meta: dict, out: Path) -> list:
     se = results.get("envelope")
     if se:
         doc += _envelope_blocks(se, overview)
+    sf = results.get("faults")
+    if sf and (out / "faults/faults.png").is_file():
+        doc += _faults_blocks(sf, overview)
     doc[2:2] = [("h2", "Overview"), ("table", ["experiment", "ours", "vs the paper"], overview)]
     # metadata
     m = meta
@@ -470,7 +505,8 @@ def build_report(results: dict, meta: dict, out: Path) -> list:
                 ["software", f"Python {mach['python']}, numpy {mach['numpy']}, scipy "
                              f"{mach['scipy']}, numba {mach['numba']}"],
             ]),
-            ("p", "Files: `table2/`, `sensitivity/`, `fig7/`, `fig6/`, `envelope/` hold each "
+            ("p", "Files: `table2/`, `sensitivity/`, `fig7/`, `fig6/`, `envelope/`, `faults/` "
+                  "hold each "
                   "experiment's trial tables "
                   "(Parquet), logs (`log.npz`, `SimLog.load`), tables and figures; "
                   "`summary.json` holds every summary and this metadata.")]
