@@ -259,6 +259,39 @@ def test_dask_cluster_gives_the_same_table(files, reference, tmp_path, capsys):
                 pq.read_table(path.parent / "ref" / "trials.parquet"))
 
 
+def test_a_dask_worker_killed_mid_campaign_changes_nothing(files, tmp_path):
+    """A real LocalCluster; one worker process is killed (SIGKILL) once the first chunk is
+    in: the scheduler hands its chunks to the other (the nanny restarts it), the campaign
+    finishes and its table is the undisturbed run's, number for number."""
+    distributed = pytest.importorskip("dask.distributed",
+                                      reason="dask is not installed (pip install '.[dask]')")
+    from tactile_recovery.experiments.campaign import Progress, execute
+
+    d, write = files
+    path = write("slow-dask.toml", 'scenario = "scenarios/slow.toml"\ntrials = 30\nchunk = 5\n')
+    whole = run_campaign(path, tmp_path / "whole", workers=1)
+    killed = []
+
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        pids = sorted(client.run(os.getpid).values())
+
+        class KillOne(Progress):
+            def chunk(self, name, done, total, trials, trials_left, elapsed):
+                if not killed and done < total:
+                    os.kill(pids[0], signal.SIGKILL)  # mid-campaign: chunks still running
+                    killed.append(done)
+
+        result = execute(path, tmp_path / "dask", dask=client, progress=KillOne())
+        after = sorted(client.run(os.getpid).values())
+    assert killed and killed[0] < result.units
+    assert pids[0] not in after  # that process is gone (its nanny started a new one)
+    assert same(result.table, whole)
+    assert same(pq.read_table(tmp_path / "dask" / "trials.parquet"),
+                pq.read_table(tmp_path / "whole" / "trials.parquet"))
+
+
 def test_cli_sweep_prints_a_summary(files, reference, capsys):
     d, _ = files
     path, _ = reference

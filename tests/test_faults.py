@@ -256,3 +256,30 @@ def test_an_outlier_pose_is_rejected_and_the_gate_times_out():
     log = _hover({"mocap_outage": [0.3, 0.4]}, duration=1.0, estimator=est).run()
     err = np.linalg.norm(log.est_position - log.position, axis=2)
     assert err[log.time > 0.8].max() < 0.01
+
+
+def test_fault_campaign_labels_and_tables():
+    import pyarrow as pa
+
+    from tactile_recovery.experiments import faults as F
+
+    assert F.fault_label("{}") == ("none", "")
+    assert F.fault_label('{"mocap_outage": [0.1, 0.5]}') == ("mocap_outage", "0.5")
+    assert F.fault_label({"motor_scale": [1.0, 0.4, 1.0, 1.0]}) == ("motor_scale", "0.4")
+    assert F.fault_label({"tactile_stuck_on": [0, 1]}) == ("tactile_stuck_on", "[0, 1]")
+    with pytest.raises(ConfigError, match="one key"):
+        F.fault_label({"false_touch_rate": 1.0, "chatter_rate": 5.0})
+    # two cells of the wall at 4 m/s: fault-free (both recover) and stuck (one of two)
+    t = pa.table({"fault": ["{}", "{}", '{"tactile_stuck_on": [0]}', '{"tactile_stuck_on": [0]}'],
+                  "speed": [4.0] * 4, "success_hover": [True, True, True, False],
+                  "success_paper": [True] * 4, "n_stuck_detected": [0, 0, 1, 1],
+                  "n_touch_rejected": [0, 0, 2, 0], "n_pose_rejected": [0] * 4})
+    rows = F.tabulate(t, "wall", "success_hover")
+    by = {(r["fault"], r["severity"]): r for r in rows}
+    assert by["none", ""]["success_rate"] == 1.0
+    assert by["tactile_stuck_on", "[0]"]["success_rate"] == 0.5
+    assert by["tactile_stuck_on", "[0]"]["stuck_detected"] == 2
+    s = F.summarize(rows, 2, 1.0, {"wall": 1})
+    assert s["fault_free"] == {"wall 4 m/s": 1.0, "all": 1.0}
+    assert s["faults"] == {"tactile_stuck_on": {"[0]": 0.5}}
+    assert "| tactile_stuck_on | [0] | 50 % / 100 % |" in F.markdown(rows, s)

@@ -31,13 +31,15 @@ def test_reproduce_all_writes_every_promised_file(report_dir):
                 "table2/summary.json",
                 "sensitivity/sensitivity.csv", "sensitivity/sensitivity.md",
                 "sensitivity/sensitivity.png", "sensitivity/summary.json",
-                *(f"sensitivity/{s}/trials.parquet" for s in ("latency", "rate", "gate")),
+                *(f"sensitivity/{s}/trials.parquet" for s in ("latency", "rate", "gate", "timeout")),
                 "fig7/trials.parquet", "fig7/fig7.csv", "fig7/fig7.md", "fig7/fig7.png",
                 "fig7/fig7_outcomes.png", "fig7/fig7_estimate.png",
                 "fig7/summary.json", "fig7/fig7_flights.png", "fig7/recovery.gif",
                 "fig6/trials.parquet", "fig6/fig6.md", "fig6/summary.json",
                 "envelope/trials.parquet", "envelope/envelope.csv", "envelope/envelope.md",
-                "envelope/envelope.png", "envelope/summary.json"]
+                "envelope/envelope.png", "envelope/summary.json",
+                "faults/faults.csv", "faults/faults.md", "faults/faults.png", "faults/summary.json",
+                "faults/wall/trials.parquet", "faults/ellipse/trials.parquet"]
     for speed in ("2.3", "2.6", "3.0", "3.3", "3.7"):
         expected.append(f"fig7/example-{speed}/log.npz")
     for name in SCENARIOS:
@@ -50,9 +52,15 @@ def test_reproduce_all_writes_every_promised_file(report_dir):
 
 def test_summary_holds_every_experiment_and_the_metadata(report_dir):
     s = json.loads((report_dir / "summary.json").read_text())
-    assert set(s["experiments"]) == {"table2", "sensitivity", "fig7", "fig6", "envelope"}
+    assert set(s["experiments"]) == {"table2", "sensitivity", "fig7", "fig6", "envelope",
+                                     "faults"}
+    f = s["experiments"]["faults"]
+    assert f["trials"] == TRIALS and set(f["fault_free"]) == {"wall 2 m/s", "wall 4 m/s",
+                                                              "wall 6 m/s", "fig6-ellipse", "all"}
+    assert {"tactile_stuck_on", "false_touch_rate", "mocap_outage", "motor_scale"} <= set(f["faults"])
+    assert set(f["faults"]["mocap_outage"]) == {"0.2", "0.5"}  # the durations, both scenes
     assert s["experiments"]["sensitivity"]["trials_per_cell"] == TRIALS
-    assert set(s["experiments"]["sensitivity"]["sweeps"]) == {"latency", "rate", "gate"}
+    assert set(s["experiments"]["sensitivity"]["sweeps"]) == {"latency", "rate", "gate", "timeout"}
     rates = s["experiments"]["table2"]["outcome_rates"]
     assert set(rates) == {"agnostic", "accelerometer", "tactile"}
     for per in rates.values():
@@ -81,8 +89,9 @@ def test_report_links_every_figure_and_sets_ours_beside_the_paper(report_dir):
                for p in report_dir.rglob(f"*.{ext}")}
     assert set(links) == figures  # every figure written is in the report, and only those
     # table2 3 (success, outcome classes, estimate), the sensitivity figure, fig7 5, fig6 3
-    # per scenario (flights, field, clearance) + fig8's passes, the envelope's heat maps
-    assert len(links) == len(set(links)) == 20
+    # per scenario (flights, field, clearance) + fig8's passes, the envelope's heat maps, the
+    # faults' figure
+    assert len(links) == len(set(links)) == 21
     assert "fig7/recovery.gif" in links
     for heading in ("Table 2", "Figure 7", "Figure 6", "Figure 8", "This run"):
         assert f"## {heading}" in md

@@ -70,11 +70,12 @@ class EstimatorParams:
     initial_std: tuple = param((0.05, 0.2, 0.05, 0.5), "", "initial standard deviations: "
                                "position m, velocity m/s, attitude rad, rates rad/s",
                                kind="floats", size=4, lo=0, hi=100, lo_open=True)
-    mocap_gate: float = param(0.0, "", "reject a motion-capture pose whose position NIS (3 "
-                              "dof) exceeds this; 0 = accept every pose", lo=0, hi=1e12)
-    mocap_gate_timeout: float = param(0.0, "s", "after this long without an accepted pose the "
-                                      "next one is accepted whatever its NIS (0: never)",
-                                      lo=0, hi=1e6)
+    mocap_gate: float = param(25.0, "", "reject a motion-capture pose whose position NIS (3 "
+                              "dof) exceeds this (25: a 5-sigma gate, as PX4 and ArduPilot "
+                              "ship); 0 = accept every pose, as the paper", lo=0, hi=1e12)
+    mocap_gate_timeout: float = param(0.05, "s", "after this long without an accepted pose "
+                                      "the next one is accepted whatever its NIS (10 poses at "
+                                      "200 Hz); 0 = never", lo=0, hi=1e6)
     touch_confirm: float = param(0.006, "s", "a touch counts only if the accelerometer "
                                  "confirms it within this long (specific force off the "
                                  "thrust's by touch_confirm_accel; a 0.5 m/s impact does in "
