@@ -21,6 +21,8 @@ def flight(request):
     sc.sim.duration = 1.6
     sc.sensors.mocap_position_std = 0.0  # the pose the filter saw = the logged truth
     sc.sensors.mocap_attitude_std_deg = 0.0
+    # noiseless poses make every innovation an outlier to a gate (R at its 1e-6 floor)
+    sc.estimator.mocap_gate = 0.0
     log = sc.run(1)
     assert log.n_reflex_events[0] >= 1 and log.reflex_events[0, 0]["outcome"] == 1.0  # settled
     return sc, log
@@ -122,3 +124,23 @@ def test_filter_reports_a_gated_pose():
     assert f.last_nis > 50.0 and f.position[0] == 0.0
     assert f.update_pose([0.01, 0.0, 1.0], [1, 0, 0, 0])     # accepted: the estimate moves
     assert 0.0 < f.position[0] <= 0.01
+
+
+def test_filter_gate_rejects_at_most_max_rejected_in_a_row():
+    """estimator.mocap_gate with mocap_max_rejected: a wild pose is rejected, but after that
+    many in a row the next is taken whatever its NIS (the simulator's loop does the same)."""
+    f = CollisionAwareFilter(params=EstimatorParams(mocap_gate=25.0, mocap_max_rejected=2))
+    f.reset([0.0, 0.0, 1.0])
+    for _ in range(50):  # settle on the true pose
+        f.predict([0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+        assert f.update_pose([0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0])
+    wild = [1.0, 0.0, 1.0]
+    assert not f.update_pose(wild, [1.0, 0.0, 0.0, 0.0])
+    assert abs(f.position[0]) < 1e-3  # rejected: the estimate did not move
+    assert not f.update_pose(wild, [1.0, 0.0, 0.0, 0.0])
+    assert f.update_pose(wild, [1.0, 0.0, 0.0, 0.0])  # the third in a row is taken
+    assert f.position[0] > 0.1
+    for _ in range(30):  # a real change: the estimate follows it
+        f.predict([0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+        f.update_pose(wild, [1.0, 0.0, 0.0, 0.0])
+    assert f.position[0] > 0.9

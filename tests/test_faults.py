@@ -106,7 +106,7 @@ def test_chatter_flickers_a_real_contact():
     assert sig[late & ~odd & on].mean() > 0.9
 
 
-def test_mocap_outage_grows_the_covariance_and_outlier_moves_the_estimate():
+def test_mocap_outage_grows_the_covariance_and_an_ungated_outlier_moves_the_estimate():
     sc = _hover({"mocap_outage": [0.5, 0.3]}, duration=1.2)
     log = sc.run()
     var = log.est_cov_diag[:, :, 0]  # position x variance
@@ -116,8 +116,9 @@ def test_mocap_outage_grows_the_covariance_and_outlier_moves_the_estimate():
     assert var[(t > 0.9)].max() < 0.1 * var[during].max()  # back after the outage
     ev = _events(log, 0, "mocap_outage")
     assert len(ev) == 1 and abs(ev[0]["value"] - 0.3) < 1e-12
-    # a 1 m outlier, accepted (no gate): the estimate jumps towards it
-    log = _hover({"mocap_outlier": [0.5, 1.0]}, duration=1.0).run()
+    # a 1 m outlier with the gate off (the paper's filter): accepted, the estimate jumps
+    log = _hover({"mocap_outlier": [0.5, 1.0]}, duration=1.0,
+                 estimator={"mocap_gate": 0.0}).run()
     ev = _events(log, 0, "mocap_outlier")
     assert len(ev) == 1 and ev[0]["t"] >= 0.5 and ev[0]["value"] == 1.0
     k = np.searchsorted(log.time, ev[0]["t"]) + 1
@@ -245,14 +246,15 @@ def test_false_touches_in_free_flight_do_not_move_the_estimate():
     assert plain.n_reflex_events.sum() > 0  # as printed: every false touch is an impact
 
 
-def test_an_outlier_pose_is_rejected_and_the_gate_times_out():
-    est = {"enabled": True, "mocap_gate": 25.0, "mocap_gate_timeout": 0.05}
+def test_an_outlier_pose_is_rejected_and_the_gate_lets_a_real_change_back():
+    est = {"enabled": True}  # the defaults: a 5-sigma gate, at most 2 poses rejected in a row
     log = _hover({"mocap_outlier": [0.5, 1.0]}, duration=1.0, estimator=est).run()
     for b in range(log.n_trials):
         assert len(_events(log, b, "pose_rejected")) >= 1
     err = np.linalg.norm(log.est_position - log.position, axis=2)
     assert err[(log.time > 0.5) & (log.time < 0.6)].max() < 0.01  # moved less than 1 cm
-    # an outage far past the timeout: the first pose after it is accepted even if gated
+    # after an outage the estimate has drifted: the gate may reject a couple of poses, then
+    # takes the motion capture back
     log = _hover({"mocap_outage": [0.3, 0.4]}, duration=1.0, estimator=est).run()
     err = np.linalg.norm(log.est_position - log.position, axis=2)
     assert err[log.time > 0.8].max() < 0.01

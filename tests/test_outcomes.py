@@ -165,8 +165,8 @@ def test_sensitivity_value_text_and_bad_sweeps(tmp_path):
     assert sensitivity.value_text("rate", 50.0) == "50 Hz"
     assert sensitivity.value_text("gate", 25.0) == "5 sigma"
     assert sensitivity.value_text("gate", 0.0) == "off"
-    assert sensitivity.value_text("timeout", 0.05) == "50 ms"
-    assert sensitivity.value_text("timeout", 0.0) == "never"
+    assert sensitivity.value_text("rejects", 2) == "2"
+    assert sensitivity.value_text("rejects", 0) == "no limit"
     with pytest.raises(ConfigError, match="not among"):
         sensitivity.run_sensitivity(tmp_path, trials=1, sweeps=["nope"])
 

@@ -31,7 +31,7 @@ def test_reproduce_all_writes_every_promised_file(report_dir):
                 "table2/summary.json",
                 "sensitivity/sensitivity.csv", "sensitivity/sensitivity.md",
                 "sensitivity/sensitivity.png", "sensitivity/summary.json",
-                *(f"sensitivity/{s}/trials.parquet" for s in ("latency", "rate", "gate", "timeout")),
+                *(f"sensitivity/{s}/trials.parquet" for s in ("latency", "rate", "gate", "rejects")),
                 "fig7/trials.parquet", "fig7/fig7.csv", "fig7/fig7.md", "fig7/fig7.png",
                 "fig7/fig7_outcomes.png", "fig7/fig7_estimate.png",
                 "fig7/summary.json", "fig7/fig7_flights.png", "fig7/recovery.gif",
@@ -60,7 +60,7 @@ def test_summary_holds_every_experiment_and_the_metadata(report_dir):
     assert {"tactile_stuck_on", "false_touch_rate", "mocap_outage", "motor_scale"} <= set(f["faults"])
     assert set(f["faults"]["mocap_outage"]) == {"0.2", "0.5"}  # the durations, both scenes
     assert s["experiments"]["sensitivity"]["trials_per_cell"] == TRIALS
-    assert set(s["experiments"]["sensitivity"]["sweeps"]) == {"latency", "rate", "gate", "timeout"}
+    assert set(s["experiments"]["sensitivity"]["sweeps"]) == {"latency", "rate", "gate", "rejects"}
     rates = s["experiments"]["table2"]["outcome_rates"]
     assert set(rates) == {"agnostic", "accelerometer", "tactile"}
     for per in rates.values():

@@ -59,7 +59,7 @@ class CollisionAwareFilter:
         self._w, self._dw_world = np.empty(3), np.empty(3)
         self._jump = np.zeros(1, dtype=JUMP_STATE).view(np.recarray)
         self.last_nis = float("nan")
-        self._steps_since_fix = 0  # for the gate's timeout (params.mocap_gate_timeout)
+        self._rejected = 0  # poses the gate rejected in a row (params.mocap_max_rejected)
 
     # the estimate (views of the state vector)
     position = property(lambda self: self.x[POS].copy())
@@ -77,27 +77,25 @@ class CollisionAwareFilter:
         self.x[OMEGA] = _vec(omega, 3, "omega")
         self.P[:] = self.params.initial_covariance()
         self._jump.ramp_left[0] = 0
-        self._steps_since_fix = 0
+        self._rejected = 0
 
     def predict(self, acc_cmd, rate_cmd) -> None:
         """One step of ``dt`` (Eqs. 6-10) on the previous step's commands: the world-frame
         acceleration and the body-rate command; a pending contact jump applies its share."""
         filter_predict(self.x, self.P, self._jump[0], _vec(acc_cmd, 3, "acc_cmd"),
                        _vec(rate_cmd, 3, "rate_cmd"), self._ep, self.dt, self._T)
-        self._steps_since_fix += 1
 
     def update_pose(self, position, quaternion) -> bool:
         """Motion-capture update on a pose. Returns False when ``params.mocap_gate`` rejected
         it as an outlier (``last_nis`` holds its normalised innovation squared); after
-        ``params.mocap_gate_timeout`` without an accepted pose (counted in predictions) the
-        next is accepted whatever its NIS, as in the simulator's loop."""
+        ``params.mocap_max_rejected`` rejected in a row the next is accepted whatever its
+        NIS, as in the simulator's loop."""
         z = np.concatenate([_vec(position, 3, "position"), _vec(quaternion, 4, "quaternion")])
-        timeout = self._ep.gate_timeout_steps
-        gate = 0.0 if timeout > 0 and self._steps_since_fix > timeout else -1.0
+        most = self._ep.max_rejected
+        gate = 0.0 if most > 0 and self._rejected >= most else -1.0
         nis = float(kf_update_pose(self.x, self.P, z, self._ep, self._S, self._K, self._dx, gate))
         self.last_nis = abs(nis)
-        if nis >= 0.0:
-            self._steps_since_fix = 0
+        self._rejected = 0 if nis >= 0.0 else self._rejected + 1
         return nis >= 0.0
 
     def contact(self, touched, latency_steps: int = 0):

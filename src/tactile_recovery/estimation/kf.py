@@ -73,9 +73,10 @@ class EstimatorParams:
     mocap_gate: float = param(25.0, "", "reject a motion-capture pose whose position NIS (3 "
                               "dof) exceeds this (25: a 5-sigma gate, as PX4 and ArduPilot "
                               "ship); 0 = accept every pose, as the paper", lo=0, hi=1e12)
-    mocap_gate_timeout: float = param(0.05, "s", "after this long without an accepted pose "
-                                      "the next one is accepted whatever its NIS (10 poses at "
-                                      "200 Hz); 0 = never", lo=0, hi=1e6)
+    mocap_max_rejected: int = param(2, "", "at most this many poses in a row are rejected by "
+                                    "the gate, the next is accepted whatever its NIS (an "
+                                    "outlier is one pose; a real change of the state is taken "
+                                    "back within 3); 0 = no limit", kind="int", lo=0, hi=10**9)
     touch_confirm: float = param(0.006, "s", "a touch counts only if the accelerometer "
                                  "confirms it within this long (specific force off the "
                                  "thrust's by touch_confirm_accel; a 0.5 m/s impact does in "
@@ -101,7 +102,7 @@ class EstimatorParams:
             r_theta=max(math.radians(sensors.mocap_attitude_std_deg), 1e-6) ** 2,
             jump_steps=max(1, int(round(self.jump_duration / dt))),
             mocap_gate=self.mocap_gate,
-            gate_timeout_steps=int(math.ceil(self.mocap_gate_timeout / dt - 1e-9)),
+            max_rejected=self.mocap_max_rejected,
             confirm_steps=int(math.ceil(self.touch_confirm / dt - 1e-9)),
             confirm_accel=self.touch_confirm_accel,
             stuck_steps=int(math.ceil(self.stuck_time / dt - 1e-9)))
@@ -217,7 +218,7 @@ def kf_update_pose(xe, P, z, ep, S, K, dx, gate=-1.0):
     """Motion-capture update on ``z = [p (3), q (4)]`` then the reset. Returns the NIS,
     negated when the motion-capture gate rejected the pose (nothing is then changed).
     ``gate``: the NIS gate to apply (default ``ep.mocap_gate``; 0 accepts the pose whatever
-    its NIS: the reset after ``mocap_gate_timeout``).
+    its NIS: after ``mocap_max_rejected`` rejected in a row).
 
     ``S`` (6, 6), ``K`` (12, 6) and ``dx`` (12) are scratch.
     """

@@ -33,17 +33,17 @@ def _speed(x) -> str:
 
 WHY_TABLE2 = {
     "accelerometer": (
-        "Our accelerometer baseline survives faster impacts than the paper's because our filter "
-        "accepts every motion-capture pose, so the collision-agnostic estimate re-converges "
-        "some 30-60 ms after the impact (the estimate figure below). With a motion-capture "
-        "outlier gate "
-        "(`estimator.mocap_gate = 600`, off by default) the first fixes after a fast impact are "
-        "rejected, the filter keeps flying on the pre-impact velocity -- the paper's "
-        "description -- and the baseline recovers every trial up to 3.0 m/s, the paper's "
-        "figure (measured 2026-12-12 with the printed reflex and again 2026-12-16 with the "
-        "recovery controller, 100 trials per cell); the sensitivity figure below puts it at "
-        "2.5-3.0 m/s for every gate from 3 to 25 sigma (30 trials per cell, 2026-12-16). We leave the gate off: the gates deployed "
-        "filters ship (5 sigma) also break our tactile filter, which the paper's did not do; "
+        "Our accelerometer baseline survives faster impacts than the paper's because our "
+        "filter takes the motion capture back soon after the impact: its 5-sigma gate "
+        "rejects the first fixes, but after 50 ms without an accepted pose "
+        "(`estimator.mocap_gate_timeout`) it accepts the next, and the collision-agnostic "
+        "estimate re-converges (the estimate figure below). A gate that never takes a "
+        "rejected fix back within the recovery window keeps the filter flying on the "
+        "pre-impact velocity -- the paper's description -- and puts the baseline at "
+        "2.5-3.0 m/s, the paper's figure, for every gate from 3 to 25 sigma; the sensitivity "
+        "figure below shows both, and the timeout at which the figure moves (30 trials per "
+        "cell). We keep the timeout: without one a 5-sigma gate also loses our tactile "
+        "filter the motion capture for good in some trials, which the paper's did not do; "
         "README \"What we measured\" and docs/estimator.md give the study."),
     "agnostic": (
         "The agnostic controller never triggers a reflex and its line reference runs on "

@@ -46,12 +46,13 @@ from .table2 import PAPER_MAX_SPEED, controllers, max_speed_all_recovered, tabul
 SWEEPS = (
     ("latency", CAMPAIGN_DIR / "table2-latency.toml", "s", "motion-capture latency"),
     ("rate", CAMPAIGN_DIR / "table2-rate.toml", "Hz", "motion-capture rate"),
-    ("gate", CAMPAIGN_DIR / "table2-gate.toml", "NIS", "position gate without a timeout"),
-    ("timeout", CAMPAIGN_DIR / "table2-timeout.toml", "s", "the 5-sigma gate's timeout"),
+    ("gate", CAMPAIGN_DIR / "table2-gate.toml", "NIS", "position gate, no limit on rejections"),
+    ("rejects", CAMPAIGN_DIR / "table2-rejects.toml", "poses",
+     "poses the 5-sigma gate may reject in a row"),
 )
 #: What Table 2 itself runs with, per sweep (README, docs/estimator.md); None: no value of
-#: the sweep is (the gate sweep has no timeout, Table 2's 5-sigma gate has one).
-TABLE2_SETTING = {"latency": 0.0, "rate": 200.0, "gate": None, "timeout": 0.05}
+#: the sweep is (the gate sweep has no limit on rejections, Table 2's 5-sigma gate has one).
+TABLE2_SETTING = {"latency": 0.0, "rate": 200.0, "gate": None, "rejects": 2}
 
 
 def _speed(v) -> str:
@@ -64,8 +65,8 @@ def value_text(sweep: str, value: float) -> str:
         return f"{1000 * value:.0f} ms"
     if sweep == "rate":
         return f"{value:.0f} Hz"
-    if sweep == "timeout":
-        return "never" if value == 0 else f"{1000 * value:.0f} ms"
+    if sweep == "rejects":
+        return "no limit" if value == 0 else f"{value:g}"
     return "off" if value == 0 else f"{math.sqrt(value):.3g} sigma"
 
 

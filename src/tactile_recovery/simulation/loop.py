@@ -104,7 +104,7 @@ LOOP_STATE = np.dtype([("step", np.int64)] + JUMP_STATE.descr + REFLEX_STATE.des
     ("sat_logged", np.bool_),
     # touch conditioning (sensing.touch) and the gate's timeout
     ("touch_pending", np.int64),  # steps left for the accelerometer to confirm a touch
-    ("last_fix_step", np.int64),  # the step of the last accepted motion-capture pose
+    ("rejected", np.int64),  # motion-capture poses the gate rejected in a row
 ])
 
 #: The kernel's view of the vehicle: its scalar record and its arrays. (Records sit in
@@ -338,15 +338,17 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
                 filter_predict(xe, P, st, st.acc, st.rate, ep, dt, T12)
             if have_mocap:
                 gate = ep.mocap_gate
-                if ep.gate_timeout_steps > 0 and s - st.last_fix_step > ep.gate_timeout_steps:
-                    gate = 0.0  # nothing accepted for too long: take this one whatever it says
+                if ep.max_rejected > 0 and st.rejected >= ep.max_rejected:
+                    gate = 0.0  # rejected too many in a row: take this one whatever it says
                 nis = kf_update_pose(xe, P, mocap_ring[mdel], ep, S6, K6, dx12, gate)
                 if nis >= 0.0:
                     if gate == 0.0 and ep.mocap_gate > 0.0:
                         log_fault(f_events, n_f_events, b, t, POSE_RESET, -1, nis)
-                    st.last_fix_step = s
+                    st.rejected = 0
                 else:
-                    log_fault(f_events, n_f_events, b, t, POSE_REJECTED, -1, -nis)
+                    if st.rejected == 0:  # a run of rejections begins (its first NIS)
+                        log_fault(f_events, n_f_events, b, t, POSE_REJECTED, -1, -nis)
+                    st.rejected += 1
         if event:
             st.events_in_row += 1
         if new_row:  # the estimate at the row's time, after this step's update

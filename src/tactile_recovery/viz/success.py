@@ -158,13 +158,13 @@ def plot_sensitivity(summary: dict, path) -> None:
             x, label = [1000 * v for v in values], "motion-capture latency [ms]"
         elif name == "rate":
             x, label = list(values), "motion-capture rate [Hz]"
-        elif name == "timeout":  # never drawn to the right of the longest
-            ms = [1000 * v for v in values if v > 0]
-            never = 1.25 * max(ms) if ms else 1.0
-            x = [1000 * v if v > 0 else never for v in values]
-            label = "5-sigma gate's timeout [ms]"
+        elif name == "rejects":  # no limit drawn to the right of the largest
+            n = [v for v in values if v > 0]
+            never = 1.5 * max(n) if n else 1.0
+            x = [v if v > 0 else never for v in values]
+            label = "poses rejected in a row, at most"
             ax.set_xticks(sorted(set(x)))
-            ax.set_xticklabels([f"{v:.0f}" if v != never else "never" for v in sorted(set(x))])
+            ax.set_xticklabels([f"{v:g}" if v != never else "no limit" for v in sorted(set(x))])
         else:  # gate: k sigma, off drawn to the right of the widest gate
             ks = [math.sqrt(v) for v in values if v > 0]
             off = 1.2 * max(ks) if ks else 1.0
