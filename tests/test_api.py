@@ -21,8 +21,6 @@ def flight(request):
     sc.sim.duration = 1.6
     sc.sensors.mocap_position_std = 0.0  # the pose the filter saw = the logged truth
     sc.sensors.mocap_attitude_std_deg = 0.0
-    # noiseless poses make every innovation an outlier to a gate (R at its 1e-6 floor)
-    sc.estimator.mocap_gate = 0.0
     log = sc.run(1)
     assert log.n_reflex_events[0] >= 1 and log.reflex_events[0, 0]["outcome"] == 1.0  # settled
     return sc, log

@@ -247,7 +247,7 @@ def test_false_touches_in_free_flight_do_not_move_the_estimate():
 
 
 def test_an_outlier_pose_is_rejected_and_the_gate_lets_a_real_change_back():
-    est = {"enabled": True}  # the defaults: a 5-sigma gate, at most 2 poses rejected in a row
+    est = {"enabled": True, "mocap_gate": 25.0}  # 5 sigma; at most 1 pose rejected in a row
     log = _hover({"mocap_outlier": [0.5, 1.0]}, duration=1.0, estimator=est).run()
     for b in range(log.n_trials):
         assert len(_events(log, b, "pose_rejected")) >= 1

@@ -133,9 +133,9 @@ paper's outcome.
   table2  campaigns/table2.toml -> DIR/trials.parquet, table2.csv, table2.md,
           table2.png (both criteria), table2_outcomes.png (outcome classes per speed),
           table2_estimate.png (the velocity estimate after the impact), summary.json
-  sensitivity  campaigns/table2-latency.toml, table2-rate.toml and table2-gate.toml
-          (Table 2 with the motion-capture latency, rate or position gate varied; 30
-          trials per cell) -> DIR/<sweep>/trials.parquet, sensitivity.csv,
+  sensitivity  campaigns/table2-latency.toml, table2-rate.toml, table2-gate.toml and
+          table2-rejects.toml (Table 2 with the motion-capture latency, rate, position
+          gate or the gate's limit on rejections varied; 30 trials per cell) -> DIR/<sweep>/trials.parquet, sensitivity.csv,
           sensitivity.md, sensitivity.png, summary.json
   fig7    campaigns/prototype-fig7.toml (two front sensors, 4 ms latency, 2.3-3.7 m/s)
           -> the same files named fig7.*, example-<speed>/log.npz (one flight per

@@ -88,11 +88,13 @@ class CollisionAwareFilter:
     def update_pose(self, position, quaternion) -> bool:
         """Motion-capture update on a pose. Returns False when ``params.mocap_gate`` rejected
         it as an outlier (``last_nis`` holds its normalised innovation squared); after
-        ``params.mocap_max_rejected`` rejected in a row the next is accepted whatever its
-        NIS, as in the simulator's loop."""
+        ``params.mocap_max_rejected`` rejected in a row, or while a contact's predicted jump
+        is under way, a pose is accepted whatever its NIS, as in the simulator's loop."""
         z = np.concatenate([_vec(position, 3, "position"), _vec(quaternion, 4, "quaternion")])
         most = self._ep.max_rejected
         gate = 0.0 if most > 0 and self._rejected >= most else -1.0
+        if self._jump.ramp_left[0] > 0:
+            gate = 0.0  # a predicted jump under way: the state is known to change
         nis = float(kf_update_pose(self.x, self.P, z, self._ep, self._S, self._K, self._dx, gate))
         self.last_nis = abs(nis)
         self._rejected = 0 if nis >= 0.0 else self._rejected + 1

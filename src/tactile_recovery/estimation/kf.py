@@ -70,13 +70,14 @@ class EstimatorParams:
     initial_std: tuple = param((0.05, 0.2, 0.05, 0.5), "", "initial standard deviations: "
                                "position m, velocity m/s, attitude rad, rates rad/s",
                                kind="floats", size=4, lo=0, hi=100, lo_open=True)
-    mocap_gate: float = param(25.0, "", "reject a motion-capture pose whose position NIS (3 "
+    mocap_gate: float = param(0.0, "", "reject a motion-capture pose whose position NIS (3 "
                               "dof) exceeds this (25: a 5-sigma gate, as PX4 and ArduPilot "
                               "ship); 0 = accept every pose, as the paper", lo=0, hi=1e12)
-    mocap_max_rejected: int = param(2, "", "at most this many poses in a row are rejected by "
+    mocap_max_rejected: int = param(1, "", "at most this many poses in a row are rejected by "
                                     "the gate, the next is accepted whatever its NIS (an "
                                     "outlier is one pose; a real change of the state is taken "
-                                    "back within 3); 0 = no limit", kind="int", lo=0, hi=10**9)
+                                    "back with the next); 0 = no limit", kind="int", lo=0,
+                                    hi=10**9)
     touch_confirm: float = param(0.006, "s", "a touch counts only if the accelerometer "
                                  "confirms it within this long (specific force off the "
                                  "thrust's by touch_confirm_accel; a 0.5 m/s impact does in "
@@ -218,7 +219,8 @@ def kf_update_pose(xe, P, z, ep, S, K, dx, gate=-1.0):
     """Motion-capture update on ``z = [p (3), q (4)]`` then the reset. Returns the NIS,
     negated when the motion-capture gate rejected the pose (nothing is then changed).
     ``gate``: the NIS gate to apply (default ``ep.mocap_gate``; 0 accepts the pose whatever
-    its NIS: after ``mocap_max_rejected`` rejected in a row).
+    its NIS: after ``mocap_max_rejected`` rejected in a row, and while a predicted jump is
+    under way).
 
     ``S`` (6, 6), ``K`` (12, 6) and ``dx`` (12) are scratch.
     """

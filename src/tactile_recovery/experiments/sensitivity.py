@@ -1,12 +1,13 @@
 """Where the paper's Table 2 numbers sit: each controller's all-recovered speed against the
-motion-capture latency, its rate and the position innovation gate (docs/estimator.md,
-"Sensitivity").
+motion-capture latency, its rate, the position innovation gate and the gate's limit on
+rejections (docs/estimator.md, "Sensitivity").
 
-Three campaigns, each Table 2's (every controller, 0.5-8 m/s) with one setting varied and
+Four campaigns, each Table 2's (every controller, 0.5-8 m/s) with one setting varied and
 30 trials per cell: ``campaigns/table2-latency.toml`` (``sensors.mocap_latency`` 0-30 ms),
-``table2-rate.toml`` (``sensors.mocap_rate`` 50-200 Hz) and ``table2-gate.toml``
-(``estimator.mocap_gate`` off and the k-sigma gates ``NIS <= k^2``, k = 3-25). Each setting's
-other values are Table 2's. ``run_sensitivity(out_dir, trials)`` runs them into
+``table2-rate.toml`` (``sensors.mocap_rate`` 50-200 Hz), ``table2-gate.toml``
+(``estimator.mocap_gate`` off and the k-sigma gates ``NIS <= k^2``, k = 3-25, without a limit
+on rejections) and ``table2-rejects.toml`` (a 5-sigma gate rejecting at most 1-20 poses in
+a row, or any number). Each setting's other values are Table 2's. ``run_sensitivity(out_dir, trials)`` runs them into
 ``out_dir/<sweep>/`` (each an ordinary campaign folder: resumable, the same trials on any
 machine) and writes into ``out_dir``:
 
@@ -51,8 +52,8 @@ SWEEPS = (
      "poses the 5-sigma gate may reject in a row"),
 )
 #: What Table 2 itself runs with, per sweep (README, docs/estimator.md); None: no value of
-#: the sweep is (the gate sweep has no limit on rejections, Table 2's 5-sigma gate has one).
-TABLE2_SETTING = {"latency": 0.0, "rate": 200.0, "gate": None, "rejects": 2}
+#: the sweep is (Table 2 runs without a gate).
+TABLE2_SETTING = {"latency": 0.0, "rate": 200.0, "gate": 0.0, "rejects": None}
 
 
 def _speed(v) -> str:

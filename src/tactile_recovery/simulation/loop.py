@@ -340,6 +340,8 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
                 gate = ep.mocap_gate
                 if ep.max_rejected > 0 and st.rejected >= ep.max_rejected:
                     gate = 0.0  # rejected too many in a row: take this one whatever it says
+                if st.ramp_left > 0:
+                    gate = 0.0  # a predicted jump under way: the state is known to change
                 nis = kf_update_pose(xe, P, mocap_ring[mdel], ep, S6, K6, dx12, gate)
                 if nis >= 0.0:
                     if gate == 0.0 and ep.mocap_gate > 0.0:
