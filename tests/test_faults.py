@@ -42,10 +42,13 @@ def _hover(faults, duration=2.0, trials=3, **sections):
 def test_no_faults_no_events_and_the_same_flight():
     sc = _scenario()
     log = sc.run()
-    assert not log.n_fault_events.any()
-    # an explicit all-default [faults] table is the same flight, number for number
-    log2 = _scenario(faults={}).run()
+    assert not log.n_fault_events.any() and not log.fault_counts.any()
+    # a [faults] table that switches the fault path on but injects nothing (a stuck time
+    # without stuck domes): the same flight, number for number -- no random draw, no change
+    log2 = _scenario(faults={"tactile_stuck_from": 0.5}).run()
+    assert FaultParams(tactile_stuck_from=0.5).any
     np.testing.assert_array_equal(log.position, log2.position)
+    np.testing.assert_array_equal(log.est_velocity, log2.est_velocity)
 
 
 def test_stuck_dome_reads_touch_from_its_time_on():
@@ -285,3 +288,20 @@ def test_fault_campaign_labels_and_tables():
     assert s["fault_free"] == {"wall 4 m/s": 1.0, "all": 1.0}
     assert s["faults"] == {"tactile_stuck_on": {"[0]": 0.5}}
     assert "| tactile_stuck_on | [0] | 50 % / 100 % |" in F.markdown(rows, s)
+
+
+def test_fault_counts_keep_every_event_beyond_the_kept_list():
+    log = _hover({"false_touch_rate": 40.0}, duration=3.0, trials=2).run()
+    touches = log.fault_counts[:, KIND["false_touch"]]
+    assert (touches > log.fault_events.shape[1]).all()  # more than the 64 kept
+    assert (log.n_fault_events == log.fault_counts.sum(axis=1)).all()
+    # every one rejected: no reflex in free air, each rejection counted
+    assert (log.fault_counts[:, KIND["touch_rejected"]] > 0.8 * touches).all()
+    assert log.n_reflex_events.sum() == 0
+
+
+def test_dead_domes_stay_dead_under_false_touches():
+    log = _hover({"tactile_dead": [0, 1, 2, 3, 4, 5], "false_touch_rate": 20.0}, duration=2.0,
+                 sensors={"tactile_vertices": [0, 1, 2, 3, 4, 5, 6]}).run()
+    assert not log.tactile[..., :6].any()
+    assert log.tactile[..., 6].any()

@@ -182,11 +182,10 @@ def trial_summaries(log, vertices: np.ndarray) -> list[dict]:
             log.time, np.linalg.norm(log.est_velocity[:, b] - log.velocity[:, b], axis=1),
             log.time[k], alive))
         # the faults injected and what the method did about them (simulation.faults)
-        n_f = min(int(log.n_fault_events[b]), log.fault_events.shape[1])
-        kinds = log.fault_events[b, :n_f]["kind"]
-        rec["n_faults_injected"] = int((kinds < FAULT_KINDS.index("stuck_detected")).sum())
+        counts = log.fault_counts[b]  # per kind, none dropped (the event list keeps 64)
+        rec["n_faults_injected"] = int(counts[:FAULT_KINDS.index("stuck_detected")].sum())
         for name in ("stuck_detected", "touch_rejected", "pose_rejected", "pose_reset"):
-            rec[f"n_{name}"] = int((kinds == FAULT_KINDS.index(name)).sum())
+            rec[f"n_{name}"] = int(counts[FAULT_KINDS.index(name)])
         rec["velocity_error_window"] = None if not np.isfinite(med) else med
         rec["estimate_converged_time"] = None if np.isnan(settle) else settle
         out.append(rec)

@@ -34,17 +34,15 @@ def _speed(x) -> str:
 WHY_TABLE2 = {
     "accelerometer": (
         "Our accelerometer baseline survives faster impacts than the paper's because our "
-        "filter takes the motion capture back soon after the impact: its 5-sigma gate "
-        "rejects the first fixes, but after 50 ms without an accepted pose "
-        "(`estimator.mocap_gate_timeout`) it accepts the next, and the collision-agnostic "
-        "estimate re-converges (the estimate figure below). A gate that never takes a "
-        "rejected fix back within the recovery window keeps the filter flying on the "
-        "pre-impact velocity -- the paper's description -- and puts the baseline at "
-        "2.5-3.0 m/s, the paper's figure, for every gate from 3 to 25 sigma; the sensitivity "
-        "figure below shows both, and the timeout at which the figure moves (30 trials per "
-        "cell). We keep the timeout: without one a 5-sigma gate also loses our tactile "
-        "filter the motion capture for good in some trials, which the paper's did not do; "
-        "README \"What we measured\" and docs/estimator.md give the study."),
+        "filter (the paper's: every motion-capture pose accepted) is pulled back to the truth "
+        "within tens of milliseconds of the impact (the estimate figure below). A gate on "
+        "the motion capture that never takes a rejected fix back keeps the collision-"
+        "agnostic filter flying on the pre-impact velocity -- the paper's description -- and "
+        "puts the baseline at 2.5-3.5 m/s, the paper's figure, for every gate from 3 to 25 "
+        "sigma; let it reject at most a few poses in a row (`estimator.mocap_max_rejected`) "
+        "and the baseline survives to 8 m/s again (the sensitivity figure below, 30 trials "
+        "per cell). We do not pick the gate that lands on the paper's number; README "
+        "\"What we measured\" and docs/estimator.md give the study."),
     "agnostic": (
         "The agnostic controller never triggers a reflex and its line reference runs on "
         "through the wall; where the paper's criterion (no ground contact) scores it as "

@@ -1,7 +1,9 @@
 """Touch conditioning: what the method takes for a contact, from the domes and the IMU.
 
-Two rules between the tactile signal and the collision-aware filter and reflex (both off
-by default, the paper's behaviour; ``[estimator]`` keys, docs/faults.md):
+Two rules between the tactile signal and the collision-aware filter and reflex (both on by
+default; ``estimator.stuck_time = 0`` and ``touch_confirm = 0`` restore the paper's
+behaviour; docs/faults.md). The simulator's loop applies them; in one's own loop apply
+them to the signal before ``CollisionAwareFilter.contact`` and ``Reflex.trigger_tactile``:
 
 * **a stuck dome is left out** (:func:`drop_stuck`, ``estimator.stuck_time``): a dome that
   has read "touch" for longer than any real contact of a vehicle backing off after its

@@ -42,7 +42,8 @@ from ..sensing.sensors import rand_normal, rand_uniform
 #: The kinds of ``SimLog.fault_events`` (``kind`` is the index into this tuple): the faults
 #: injected, then what the method did about them (sensing.touch, the filter's gate):
 #: a dome dropped as stuck (index: the vertex), a touch the accelerometer did not confirm,
-#: a pose the gate rejected (value: its NIS) and one accepted after the gate's timeout.
+#: a run of poses the gate rejected (value: the first one's NIS, all 6 dof) and a pose
+#: accepted whatever its NIS because the gate had rejected ``mocap_max_rejected`` in a row.
 FAULT_KINDS = ("tactile_stuck_on", "tactile_dead", "false_touch", "mocap_outage",
                "mocap_outlier", "gyro_bias", "accel_saturation", "motor_scale", "battery_sag",
                "stuck_detected", "touch_rejected", "pose_rejected", "pose_reset")
@@ -152,8 +153,11 @@ def empty_fault_events(n_trials: int) -> np.ndarray:
 
 # --- the rules the loop applies (compiled) ----------------------------------------------
 @njit(cache=True, error_model="numpy")
-def log_fault(events, n_events, b, t, kind, index, value):
-    """Record one injected fault of trial ``b`` (the first MAX_FAULT_EVENTS are kept)."""
+def log_fault(events, n_events, b, t, kind, index, value, counts):
+    """Record one injected fault (or detection) of trial ``b``: counted per kind in
+    ``counts`` (its row, (len(FAULT_KINDS),)) always, kept in ``events`` while it has room
+    (the first MAX_FAULT_EVENTS)."""
+    counts[kind] += 1
     e = n_events[b]
     if e < events.shape[0]:
         events[e].t = t
@@ -164,22 +168,22 @@ def log_fault(events, n_events, b, t, kind, index, value):
 
 
 @njit(cache=True, error_model="numpy")
-def faults_start(fr, instrumented, stuck, dead, rng, st, events, n_events, b):
+def faults_start(fr, instrumented, stuck, dead, rng, st, events, n_events, b, counts):
     """Trial ``b`` before its first step: the faults present from the start are logged and
     the first false touch is drawn."""
     if not fr.on:
         return
     for i in range(dead.shape[0]):
         if dead[i]:
-            log_fault(events, n_events, b, 0.0, DEAD, i, 0.0)
+            log_fault(events, n_events, b, 0.0, DEAD, i, 0.0, counts)
     for i in range(3):
         if fr.gyro_bias[i] != 0.0:
-            log_fault(events, n_events, b, 0.0, GYRO_BIAS, i, fr.gyro_bias[i])
+            log_fault(events, n_events, b, 0.0, GYRO_BIAS, i, fr.gyro_bias[i], counts)
     for i in range(4):
         if fr.motor_scale[i] != 1.0:
-            log_fault(events, n_events, b, 0.0, MOTOR_SCALE, i, fr.motor_scale[i])
+            log_fault(events, n_events, b, 0.0, MOTOR_SCALE, i, fr.motor_scale[i], counts)
     if fr.sag_per_s > 0.0:
-        log_fault(events, n_events, b, 0.0, BATTERY_SAG, -1, fr.sag)
+        log_fault(events, n_events, b, 0.0, BATTERY_SAG, -1, fr.sag, counts)
     st.ft_end = -1.0
     st.ft_vertex = -1
     st.ft_next = np.inf
@@ -188,15 +192,14 @@ def faults_start(fr, instrumented, stuck, dead, rng, st, events, n_events, b):
 
 
 @njit(cache=True, error_model="numpy")
-def tactile_faults(t, fr, instrumented, stuck, dead, rng, st, signal, events, n_events, b):
+def tactile_faults(t, fr, instrumented, stuck, dead, rng, st, signal, events, n_events, b,
+                   counts):
     """The domes' signal ``signal`` (bool, (V,)), read at time ``t``, as the faults leave it:
-    dead domes off, a chattering contact off in every other half-period, a false touch on,
-    stuck domes on."""
+    a chattering contact off in every other half-period, a false touch on, stuck domes on,
+    dead domes off (last). False touches arrive at ``false_rate`` counted from the end of
+    the previous one (a renewal process with the touch's length as dead time; below
+    ~10 per second within a few per cent of Poisson)."""
     V = signal.shape[0]
-    if fr.dead:
-        for i in range(V):
-            if dead[i]:
-                signal[i] = False
     if fr.chatter_rate > 0.0 and int(math.floor(2.0 * fr.chatter_rate * t)) % 2 == 1:
         for i in range(V):
             signal[i] = False
@@ -217,7 +220,7 @@ def tactile_faults(t, fr, instrumented, stuck, dead, rng, st, signal, events, n_
             length = max(length, fr.dt)  # at least one control step
             st.ft_end = t + length
             st.ft_next = st.ft_end - math.log(1.0 - rand_uniform(rng)) / fr.false_rate
-            log_fault(events, n_events, b, t, FALSE_TOUCH, st.ft_vertex, length)
+            log_fault(events, n_events, b, t, FALSE_TOUCH, st.ft_vertex, length, counts)
         if t < st.ft_end and st.ft_vertex >= 0:
             signal[st.ft_vertex] = True
     if fr.stuck and t >= fr.stuck_from:
@@ -225,26 +228,30 @@ def tactile_faults(t, fr, instrumented, stuck, dead, rng, st, signal, events, n_
             st.stuck_logged = True
             for i in range(V):
                 if stuck[i]:
-                    log_fault(events, n_events, b, t, STUCK_ON, i, 0.0)
+                    log_fault(events, n_events, b, t, STUCK_ON, i, 0.0, counts)
         for i in range(V):
             if stuck[i]:
                 signal[i] = True
+    if fr.dead:  # last: a dead dome reads nothing, whatever else happens to it
+        for i in range(V):
+            if dead[i]:
+                signal[i] = False
 
 
 @njit(cache=True, error_model="numpy")
-def mocap_available(t, fr, st, events, n_events, b):
+def mocap_available(t, fr, st, events, n_events, b, counts):
     """Whether a motion-capture pose can be sampled at ``t`` (not during an outage; the
     outage's start is logged once)."""
     if fr.outage_end > 0.0 and fr.outage_start <= t < fr.outage_end:
         if not st.outage_logged:
             st.outage_logged = True
-            log_fault(events, n_events, b, t, OUTAGE, -1, fr.outage_end - fr.outage_start)
+            log_fault(events, n_events, b, t, OUTAGE, -1, fr.outage_end - fr.outage_start, counts)
         return False
     return True
 
 
 @njit(cache=True, error_model="numpy")
-def mocap_faults(t, fr, rng, st, z, events, n_events, b):
+def mocap_faults(t, fr, rng, st, z, events, n_events, b, counts):
     """A pose ``z`` sampled at ``t``: the outlier, once, from its time on."""
     if fr.outlier_offset > 0.0 and not st.outlier_done and t >= fr.outlier_time:
         st.outlier_done = True
@@ -253,11 +260,11 @@ def mocap_faults(t, fr, rng, st, z, events, n_events, b):
         z[0] += fr.outlier_offset * d0 / norm
         z[1] += fr.outlier_offset * d1 / norm
         z[2] += fr.outlier_offset * d2 / norm
-        log_fault(events, n_events, b, t, OUTLIER, -1, fr.outlier_offset)
+        log_fault(events, n_events, b, t, OUTLIER, -1, fr.outlier_offset, counts)
 
 
 @njit(cache=True, error_model="numpy")
-def imu_faults(t, fr, st, gyro, accel, events, n_events, b):
+def imu_faults(t, fr, st, gyro, accel, events, n_events, b, counts):
     """The IMU's samples as the faults leave them: the gyroscope biased, the accelerometer
     saturated (its first clip logged)."""
     for i in range(3):
@@ -269,7 +276,7 @@ def imu_faults(t, fr, st, gyro, accel, events, n_events, b):
                 accel[i] = a if accel[i] > 0.0 else -a
                 if not st.sat_logged:
                     st.sat_logged = True
-                    log_fault(events, n_events, b, t, ACCEL_SATURATION, i, a)
+                    log_fault(events, n_events, b, t, ACCEL_SATURATION, i, a, counts)
 
 
 @njit(cache=True, error_model="numpy")

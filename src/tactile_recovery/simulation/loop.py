@@ -102,7 +102,7 @@ LOOP_STATE = np.dtype([("step", np.int64)] + JUMP_STATE.descr + REFLEX_STATE.des
     ("ft_next", np.float64), ("ft_end", np.float64), ("ft_vertex", np.int64),
     ("stuck_logged", np.bool_), ("outage_logged", np.bool_), ("outlier_done", np.bool_),
     ("sat_logged", np.bool_),
-    # touch conditioning (sensing.touch) and the gate's timeout
+    # touch conditioning (sensing.touch) and the gate's limit on rejections
     ("touch_pending", np.int64),  # steps left for the accelerometer to confirm a touch
     ("rejected", np.int64),  # motion-capture poses the gate rejected in a row
 ])
@@ -123,7 +123,7 @@ RouteKernel = namedtuple("RouteKernel", "on_path ref paths")
 TrialArrays = namedtuple("TrialArrays", "x xe P rng loop status t_end gyro accel command "
                          "tact_now tact_ring active mocap_ring mocap_due vforce_sum flags_max "
                          "events n_events known known_meta n_known fault_events "
-                         "n_fault_events tact_on_steps tact_dropped touch_set")
+                         "n_fault_events fault_counts tact_on_steps tact_dropped touch_set")
 #: The log, one row per log interval (``SimLog`` names them for the user).
 LOG_FIELDS = ("state", "acc", "rate", "thrust", "fcmd", "flags", "vforce", "force", "status",
               "est", "pdiag", "tact", "gyro", "accel", "events", "jump", "pfull", "reflex", "ref")
@@ -189,8 +189,9 @@ def init_trial(b, pr, veh, route, tr):
     fr = pr.faults[0]
     if fr.on:
         faults_start(fr, veh.instrumented, veh.stuck, veh.dead, tr.rng[b], st, tr.fault_events[b],
-                     tr.n_fault_events, b)
-        imu_faults(0.0, fr, st, tr.gyro[b], tr.accel[b], tr.fault_events[b], tr.n_fault_events, b)
+                     tr.n_fault_events, b, tr.fault_counts[b])
+        imu_faults(0.0, fr, st, tr.gyro[b], tr.accel[b], tr.fault_events[b], tr.n_fault_events, b,
+                   tr.fault_counts[b])
     src = tr.xe[b] if pr.sim[0].use_estimator else x
     for i in range(3):
         st.p_des[i] = src[i]
@@ -212,7 +213,7 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
     sim, cpr, ctl, sp, ep = pr.sim[0], pr.contact[0], pr.controller[0], pr.sensors[0], pr.estimator[0]
     rp, fp, vrec, fr = pr.reflex[0], pr.field[0], veh.rec[0], pr.faults[0]
     faults_on, stuck, dead = fr.on, veh.stuck, veh.dead
-    f_events, n_f_events = tr.fault_events[b], tr.n_fault_events
+    f_events, n_f_events, f_counts = tr.fault_events[b], tr.n_fault_events, tr.fault_counts[b]
     tact_on_steps, tact_dropped, touch_set = tr.tact_on_steps[b], tr.tact_dropped[b], tr.touch_set[b]
     mass, shell_radius = vrec.mass, vrec.shell_radius
     inertia, inertia_inv, alloc, alloc_inv = veh.inertia, veh.inertia_inv, veh.alloc, veh.alloc_inv
@@ -286,7 +287,7 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
             if first >= 0:
                 for i in range(V):
                     if tact_dropped[i] and tact_on_steps[i] == ep.stuck_steps + 1:
-                        log_fault(f_events, n_f_events, b, t, STUCK_DETECTED, i, 0.0)
+                        log_fault(f_events, n_f_events, b, t, STUCK_DETECTED, i, 0.0, f_counts)
             any_on = False
             for i in range(V):
                 any_on = any_on or active[i]
@@ -308,14 +309,14 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
                 else:
                     st.touch_pending -= 1
                     if st.touch_pending == 0:
-                        log_fault(f_events, n_f_events, b, t, TOUCH_REJECTED, -1, 0.0)
+                        log_fault(f_events, n_f_events, b, t, TOUCH_REJECTED, -1, 0.0, f_counts)
         mslot = s % (mocap_delay + 1)
         mocap_due[mslot] = False
         if np.floor(s * sp.mocap_per_step) != np.floor((s - 1) * sp.mocap_per_step) and (
-                not faults_on or mocap_available(t, fr, st, f_events, n_f_events, b)):
+                not faults_on or mocap_available(t, fr, st, f_events, n_f_events, b, f_counts)):
             mocap_read(x, sp, rng, mocap_ring[mslot])  # a sample at mocap_rate
             if faults_on:
-                mocap_faults(t, fr, rng, st, mocap_ring[mslot], f_events, n_f_events, b)
+                mocap_faults(t, fr, rng, st, mocap_ring[mslot], f_events, n_f_events, b, f_counts)
             mocap_due[mslot] = True
         mdel = (s - mocap_delay) % (mocap_delay + 1)
         have_mocap = s >= mocap_delay and mocap_due[mdel]
@@ -338,18 +339,19 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
                 filter_predict(xe, P, st, st.acc, st.rate, ep, dt, T12)
             if have_mocap:
                 gate = ep.mocap_gate
-                if ep.max_rejected > 0 and st.rejected >= ep.max_rejected:
-                    gate = 0.0  # rejected too many in a row: take this one whatever it says
-                if st.ramp_left > 0:
-                    gate = 0.0  # a predicted jump under way: the state is known to change
+                forced = ep.mocap_gate > 0.0 and 0 < ep.max_rejected <= st.rejected
+                if forced or st.ramp_left > 0:
+                    # rejected too many in a row, or a predicted jump under way (the state is
+                    # known to change): take this pose whatever it says
+                    gate = 0.0
                 nis = kf_update_pose(xe, P, mocap_ring[mdel], ep, S6, K6, dx12, gate)
                 if nis >= 0.0:
-                    if gate == 0.0 and ep.mocap_gate > 0.0:
-                        log_fault(f_events, n_f_events, b, t, POSE_RESET, -1, nis)
+                    if forced:
+                        log_fault(f_events, n_f_events, b, t, POSE_RESET, -1, nis, f_counts)
                     st.rejected = 0
                 else:
                     if st.rejected == 0:  # a run of rejections begins (its first NIS)
-                        log_fault(f_events, n_f_events, b, t, POSE_REJECTED, -1, -nis)
+                        log_fault(f_events, n_f_events, b, t, POSE_REJECTED, -1, -nis, f_counts)
                     st.rejected += 1
         if event:
             st.events_in_row += 1
@@ -505,8 +507,8 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
         imu_read(x, Rm, mass, fstep, sp, rng, gyro, accel)
         if faults_on:  # what the faulty sensors deliver of the step that just ended
             tactile_faults(t + dt, fr, instrumented, stuck, dead, rng, st, tact_now, f_events,
-                           n_f_events, b)
-            imu_faults(t + dt, fr, st, gyro, accel, f_events, n_f_events, b)
+                           n_f_events, b, f_counts)
+            imu_faults(t + dt, fr, st, gyro, accel, f_events, n_f_events, b, f_counts)
         for i in range(V):
             if tact_now[i]:
                 L_tact[k, b, i] = 1

@@ -23,7 +23,7 @@ from ..sensing.sensors import SensorParams, trial_seeds
 from ..vehicle.dynamics import MOTORS, OMEGA, POS, QUAT, STATE_SIZE, VEL, VehicleArrays
 from ..vehicle.params import VehicleParams
 from ..world.obstacles import PackedWorld, World, pack
-from .faults import FAULT_EVENT, FaultParams, empty_fault_events
+from .faults import FAULT_EVENT, FAULT_KINDS, FaultParams, empty_fault_events
 from .loop import (LOOP_STATE, RUNNING, STATUS_NAMES, LogArrays, ParamsKernel, RouteKernel,
                    TrialArrays, VehicleKernel, WorldKernel, init_kernel, simulate_kernel,
                    step_kernel)
@@ -162,6 +162,8 @@ class SimLog:
     #: ``n_fault_events`` (B,) counts them (the first 64 are kept)
     fault_events: np.ndarray | None = None
     n_fault_events: np.ndarray | None = None
+    #: (B, len(FAULT_KINDS)) every fault and detection counted per kind (none dropped)
+    fault_counts: np.ndarray | None = None
 
     ARRAYS = ("time", "position", "velocity", "quaternion", "omega", "motor_thrust", "acc_cmd",
               "rate_cmd", "thrust_cmd", "motor_cmd", "contact_flags", "vertex_force",
@@ -170,18 +172,19 @@ class SimLog:
               "accel", "contact_events", "jump", "reflex_active", "reflex_events",
               "n_reflex_events", "ref_position", "ref_velocity", "ref_yaw", "ref_tau", "path",
               "known_points", "n_known", "world_kinds", "world_groups", "world_prims",
-              "vertices", "rods", "rotor_positions", "ground", "fault_events", "n_fault_events")
+              "vertices", "rods", "rotor_positions", "ground", "fault_events", "n_fault_events",
+              "fault_counts")
     #: per-trial arrays without a time axis
     PER_TRIAL = ("status", "t_end", "final_state", "reflex_events", "n_reflex_events", "path",
                  "known_points", "n_known", "world_kinds", "world_groups", "world_prims",
-                 "fault_events", "n_fault_events")
+                 "fault_events", "n_fault_events", "fault_counts")
     #: arrays shared by every trial (no trial axis)
     SHARED = ("time", "vertices", "rods", "rotor_positions")
     #: saved from and loaded into ``meta``
     META = ("ground",)
     #: added after the first logs were written: a saved log may lack them
     OPTIONAL = ("vertices", "rods", "rotor_positions", "ground", "fault_events",
-                "n_fault_events")
+                "n_fault_events", "fault_counts")
 
     def __post_init__(self) -> None:
         if self.vertices is None or self.rods is None or self.rotor_positions is None:
@@ -197,7 +200,10 @@ class SimLog:
         self.rotor_positions = np.asarray(self.rotor_positions, dtype=float).reshape(-1, 3)
         if self.fault_events is None:  # a log saved before faults existed: none injected
             self.fault_events = empty_fault_events(self.n_trials)
+        if self.n_fault_events is None:
             self.n_fault_events = np.zeros(self.n_trials, dtype=np.int64)
+        if self.fault_counts is None:
+            self.fault_counts = np.zeros((self.n_trials, len(FAULT_KINDS)), dtype=np.int64)
         self.fault_events = np.asarray(self.fault_events).astype(FAULT_EVENT, copy=False)
         ev = np.asarray(self.reflex_events)
         if ev.dtype != REFLEX_EVENT:  # a log saved before the fields had names: (B, E, 13)
@@ -322,6 +328,7 @@ def trial_arrays(x, xe, P, rng, pr: ParamsKernel, n_vertices: int, known, known_
         events=empty_events(B), n_events=np.zeros(B, dtype=np.int64),
         known=known, known_meta=known_meta, n_known=n_known,
         fault_events=empty_fault_events(B), n_fault_events=np.zeros(B, dtype=np.int64),
+        fault_counts=np.zeros((B, len(FAULT_KINDS)), dtype=np.int64),
         tact_on_steps=np.zeros((B, V), dtype=np.int64),
         tact_dropped=np.zeros((B, V), dtype=np.bool_),
         touch_set=np.zeros((B, V), dtype=np.bool_))
@@ -538,6 +545,7 @@ def simulate(
         n_reflex_events=n_events,
         fault_events=tr.fault_events,
         n_fault_events=tr.n_fault_events,
+        fault_counts=tr.fault_counts,
         ref_position=L["ref"][..., 0:3],
         ref_velocity=L["ref"][..., 3:6],
         ref_yaw=L["ref"][..., 6],
