@@ -267,7 +267,7 @@ def test_a_dask_worker_killed_mid_campaign_changes_nothing(files, tmp_path):
                                       reason="dask is not installed (pip install '.[dask]')")
     from tactile_recovery.experiments.campaign import Progress, execute
 
-    d, write = files
+    _, write = files
     path = write("slow-dask.toml", 'scenario = "scenarios/slow.toml"\ntrials = 30\nchunk = 5\n')
     whole = run_campaign(path, tmp_path / "whole", workers=1)
     killed = []

@@ -2,11 +2,11 @@
 bad [faults] input is one clear error naming the key."""
 
 import math
-import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
+import tomllib
 
 from tactile_recovery.errors import ConfigError
 from tactile_recovery.experiments.scenario import scenario_from_dict

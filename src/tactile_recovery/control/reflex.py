@@ -29,6 +29,7 @@ Presets (:data:`PRESETS`): ``agnostic`` (the collision-agnostic filter, no refle
 from __future__ import annotations
 
 import math
+
 import numpy as np
 from numba import njit
 

@@ -101,8 +101,11 @@ def run_local(todo, workers, write):
 
     pool, futures = _submit_all(workers, run_unit, todo)
     try:
-        for fut in as_completed(futures):
-            write(futures[fut], fut.result())
+        for fut in as_completed(list(futures)):
+            # let go of the future once its part is written: a finished future holds its rows,
+            # and a large campaign's would otherwise all stay in memory until the end
+            write(futures.pop(fut), fut.result())
+            del fut
     except BaseException:
         for fut in futures:
             fut.cancel()

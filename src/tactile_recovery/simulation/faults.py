@@ -200,7 +200,7 @@ def tactile_faults(t, fr, instrumented, stuck, dead, rng, st, signal, events, n_
     the previous one (a renewal process with the touch's length as dead time; below
     ~10 per second within a few per cent of Poisson)."""
     V = signal.shape[0]
-    if fr.chatter_rate > 0.0 and int(math.floor(2.0 * fr.chatter_rate * t)) % 2 == 1:
+    if fr.chatter_rate > 0.0 and math.floor(2.0 * fr.chatter_rate * t) % 2 == 1:
         for i in range(V):
             signal[i] = False
     if fr.false_rate > 0.0:

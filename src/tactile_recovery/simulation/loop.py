@@ -69,12 +69,12 @@ from ..math3d import quat_to_rotmat
 from ..planning.clearance import learn_point
 from ..planning.field import reference_step
 from ..sensing.sensors import imu_read, mocap_read, tactile_read
+from ..sensing.sensors import rand_normal as _normal
 from ..sensing.touch import drop_stuck, touch_confirmed
+from ..vehicle.dynamics import STATE_SIZE, heun_step, make_workspace
 from .faults import (POSE_REJECTED, POSE_RESET, STUCK_DETECTED, TOUCH_REJECTED, faults_start,
                      imu_faults, log_fault, mocap_available, mocap_faults, motor_faults,
                      tactile_faults)
-from ..sensing.sensors import rand_normal as _normal
-from ..vehicle.dynamics import STATE_SIZE, heun_step, make_workspace
 
 CONTROLLER_RATES = CONTROLLERS.index("rates")
 RECOVERY_UPRIGHT = RECOVERIES.index("upright")

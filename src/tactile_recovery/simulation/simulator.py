@@ -15,9 +15,9 @@ from ..control.cascade import ControllerParams
 from ..control.reflex import REFLEX_EVENT, ReflexParams, empty_events
 from ..errors import ConfigError
 from ..estimation.kf import EST_SIZE, EstimatorParams
+from ..parameters import as_array, block, param, record
 from ..planning.clearance import empty_meta
 from ..planning.field import FieldParams, learn_points
-from ..parameters import as_array, block, param, record
 from ..planning.paths import pack_paths
 from ..sensing.sensors import SensorParams, trial_seeds
 from ..vehicle.dynamics import MOTORS, OMEGA, POS, QUAT, STATE_SIZE, VEL, VehicleArrays
@@ -435,7 +435,7 @@ def _setup(initial_state, reference, vehicle, world, controller, contact, option
             f"GiB (limit {MAX_LOG_BYTES / 2**30:.0f}); lower sim.log_rate or the trial count"
         )
     if faults is not None and not isinstance(faults, FaultParams):
-        raise ValueError(f"faults: a FaultParams, got {type(faults).__name__}")
+        raise TypeError(f"faults: a FaultParams, got {type(faults).__name__}")
     veh = vehicle_kernel(vehicle, sensors, faults)
     wk = WorldKernel(kinds, groups, prims, packed.n_groups, packed.ground_group,
                      options.bounds.copy())
