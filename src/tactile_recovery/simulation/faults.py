@@ -12,8 +12,9 @@ What each fault does (docs/faults.md):
 
 * ``tactile_stuck_on``: those domes read "touch" from ``tactile_stuck_from`` on;
 * ``tactile_dead``: those domes never read "touch";
-* ``false_touch_rate``: false touches arrive as a Poisson process (per second, the whole
-  vehicle), each on a dome drawn uniformly from the instrumented ones and lasting a time
+* ``false_touch_rate``: false touches arrive at this rate (per second, the whole vehicle;
+  each next one drawn from the end of the last: a Poisson process with the touch as dead
+  time), each on a dome drawn uniformly from the instrumented ones and lasting a time
   drawn uniformly from ``false_touch_duration``;
 * ``chatter_rate``: a real contact's signal flickers: it reads "no touch" in every other
   half-period of a square wave at this frequency (absolute time);
@@ -67,8 +68,9 @@ class FaultParams:
     tactile_stuck_from: float = param(0.0, "s", "when the stuck domes stick", lo=0, hi=1e6)
     tactile_dead: tuple = param((), "", "domes (vertex indices) that never read touch",
                                 kind="ints", lo=0, hi=10_000)
-    false_touch_rate: float = param(0.0, "1/s", "Poisson rate of false touches, each on a "
-                                    "random instrumented dome", lo=0, hi=1000)
+    false_touch_rate: float = param(0.0, "1/s", "rate of false touches, each on a random "
+                                    "instrumented dome (the next counted from the end of the "
+                                    "last)", lo=0, hi=1000)
     false_touch_duration: tuple = param((0.002, 0.01), "s", "[shortest, longest] false "
                                         "touch, drawn uniformly", kind="floats", size=2,
                                         lo=0, hi=10)
