@@ -5,6 +5,7 @@ import json
 import os
 import re
 import shutil
+import time
 
 import pytest
 
@@ -148,6 +149,13 @@ def test_html_report_loads_in_headless_chromium(report_dir, tmp_path):
     drv = webdriver.Chrome(service=Service(driver_exe), options=opts)
     try:
         drv.get((report_dir / "report.html").resolve().as_uri())
+        # a page of some MB of inlined figures: wait until it is parsed and every image decoded
+        n_fig = len(re.findall(r"!\[", (report_dir / "REPORT.md").read_text()))
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not drv.execute_script(
+                "return document.readyState === 'complete' && document.images.length >= "
+                f"{n_fig} && Array.from(document.images).every(i => i.complete)"):
+            time.sleep(0.2)
         images = drv.execute_script(
             "return Array.from(document.images).map(i => [i.complete, i.naturalWidth, "
             "i.naturalHeight, i.src.slice(0, 15)])")
