@@ -97,7 +97,10 @@ def tabulate(table, folder: str, success: str) -> list[dict]:
 
 
 def summarize(rows: list[dict], trials: int, wall_s: float, seeds: dict) -> dict:
-    scenarios = sorted({r["scenario"] for r in rows}, key=lambda s: (s.startswith("fig"), s))
+    def order(s):  # the walls by speed, then the ellipse
+        return (s.startswith("fig"), float(s.split()[1]) if s.startswith("wall ") else 0.0, s)
+
+    scenarios = sorted({r["scenario"] for r in rows}, key=order)
     by: dict = {s: {} for s in scenarios}
     fault_free = {}
     for r in rows:
