@@ -72,41 +72,26 @@ def reproduce_all(out_dir, trials: int | None = None, workers: int | None = None
     walls: dict = {}
     results: dict = {}
 
-    progress.step("Table 2 (head-on wall impacts, three controllers)")
-    t = time.perf_counter()
-    results["table2"] = reproduce_table2(out / "table2", trials=trials, workers=workers,
-                                         progress=progress)
-    walls["table2"] = time.perf_counter() - t
-
-    progress.step("Where Table 2's numbers sit (motion-capture latency, rate and gate)")
-    t = time.perf_counter()
-    results["sensitivity"] = reproduce_sensitivity(out / "sensitivity", trials=trials,
-                                                   workers=workers, progress=progress)
-    walls["sensitivity"] = time.perf_counter() - t
-
-    progress.step("Figure 7 (the prototype's recovery)")
-    t = time.perf_counter()
-    results["fig7"] = reproduce_fig7(out / "fig7", trials=trials, workers=workers,
-                                     progress=progress, animation=animation)
-    walls["fig7"] = time.perf_counter() - t
-
-    progress.step("Figures 6 and 8 (path recovery)")
-    t = time.perf_counter()
-    results["fig6"] = reproduce_fig6(out / "fig6", trials=trials)
-    walls["fig6"] = time.perf_counter() - t
-
-    progress.step("The impact envelope (banked and off-centre impacts, each recovery "
-                  "controller against the physical limit)")
-    t = time.perf_counter()
-    results["envelope"] = reproduce_envelope(out / "envelope", trials=trials, workers=workers,
-                                             progress=progress)
-    walls["envelope"] = time.perf_counter() - t
-
-    progress.step("Faults (stuck and false touches, lost motion capture, weak motors, ...)")
-    t = time.perf_counter()
-    results["faults"] = reproduce_faults(out / "faults", trials=trials, workers=workers,
-                                         progress=progress)
-    walls["faults"] = time.perf_counter() - t
+    campaign_kw = {"trials": trials, "workers": workers, "progress": progress}
+    experiments = (  # (name, what the progress line says, the run into out/name)
+        ("table2", "Table 2 (head-on wall impacts, three controllers)",
+         lambda d: reproduce_table2(d, **campaign_kw)),
+        ("sensitivity", "Where Table 2's numbers sit (motion-capture latency, rate and gate)",
+         lambda d: reproduce_sensitivity(d, **campaign_kw)),
+        ("fig7", "Figure 7 (the prototype's recovery)",
+         lambda d: reproduce_fig7(d, animation=animation, **campaign_kw)),
+        ("fig6", "Figures 6 and 8 (path recovery)", lambda d: reproduce_fig6(d, trials=trials)),
+        ("envelope", "The impact envelope (banked and off-centre impacts, each recovery "
+                     "controller against the physical limit)",
+         lambda d: reproduce_envelope(d, **campaign_kw)),
+        ("faults", "Faults (stuck and false touches, lost motion capture, weak motors, ...)",
+         lambda d: reproduce_faults(d, **campaign_kw)),
+    )
+    for name, text, run in experiments:
+        progress.step(text)
+        t = time.perf_counter()
+        results[name] = run(out / name)
+        walls[name] = time.perf_counter() - t
 
     # the seeds the experiments ran with, as their summaries report them
     meta["seeds"] = {"table2 campaign": results["table2"]["seed"],

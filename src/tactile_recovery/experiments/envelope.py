@@ -27,7 +27,6 @@ row per cell), ``envelope.md`` and ``summary.json`` (:func:`summarize`).
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import time
@@ -39,6 +38,7 @@ from ..errors import ConfigError
 from ..math3d import euler_from_quat, tilt_angle
 from ..vehicle.dynamics import MOTORS, OMEGA, POS, QUAT, VEL
 from ..vehicle.limits import demonstrated_recovery, impact_limits
+from . import store
 from .bundled import CAMPAIGN_DIR
 from .campaign import Progress, execute, load_campaign
 from .metrics import OUTCOMES as OUTCOME_CLASSES
@@ -355,10 +355,7 @@ def run_envelope(out_dir, trials: int | None = None, workers: int | None = None,
     rows = tabulate(result.table, shell)
     n = trials if trials is not None else camp.trials
     summary = summarize(rows, n * len(camp.cells), time.perf_counter() - t0, camp.seed)
-    with (out / "envelope.csv").open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    store.write_csv(out / "envelope.csv", rows)
     (out / "envelope.md").write_text(markdown(rows, summary), encoding="utf-8")
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return rows, summary

@@ -24,15 +24,14 @@ docs/faults.md). ``run_faults(out_dir, trials)`` runs them into ``out_dir/wall``
 
 from __future__ import annotations
 
-import csv
 import json
-import math
 import time
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import ConfigError
+from . import store
 from .bundled import CAMPAIGN_DIR
 from .campaign import Progress, execute, load_campaign
 from .metrics import json_safe, require_current_columns
@@ -162,10 +161,7 @@ def run_faults(out_dir, trials: int | None = None, workers: int | None = None,
         seeds[folder] = camp.seed
         n = r.trials
     summary = summarize(rows, n, time.perf_counter() - t0, seeds)
-    with (out / "faults.csv").open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows({k: (math.nan if v is None else v) for k, v in r.items()} for r in rows)
+    store.write_csv(out / "faults.csv", rows)  # every value is computed: no None
     (out / "faults.md").write_text(markdown(rows, summary), encoding="utf-8")
     (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
     return rows, summary

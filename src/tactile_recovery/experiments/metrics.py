@@ -18,11 +18,17 @@ def vertex_heights(log, vertices: np.ndarray) -> np.ndarray:
     return log.position[..., 2:3] + np.einsum("tbj,vj->tbv", R[..., 2, :], vertices)
 
 
-def alive_rows(log, b: int) -> np.ndarray:
-    """``(T,)`` mask of the log rows before trial ``b`` ended (row 0 always)."""
-    m = log.time < log.t_end[b] - 1e-12
+def alive_mask(time, t_end: float) -> np.ndarray:
+    """``(T,)`` mask of the log rows at ``time`` before a trial's end ``t_end`` (row 0
+    always)."""
+    m = np.asarray(time, dtype=float) < t_end - 1e-12
     m[0] = True
     return m
+
+
+def alive_rows(log, b: int) -> np.ndarray:
+    """``(T,)`` mask of the log rows before trial ``b`` ended (row 0 always)."""
+    return alive_mask(log.time, log.t_end[b])
 
 
 def _first(mask: np.ndarray) -> int | None:
@@ -80,8 +86,7 @@ def outcome_class(time, t_end: float, status: str, obstacle, ground, tilt_deg,
     tilt_deg = np.asarray(tilt_deg, dtype=float)
     if status == "non_finite":
         return "non_finite"
-    alive = time < t_end - 1e-12
-    alive[0] = True
+    alive = alive_mask(time, t_end)
     # the rows the trial lived, and a row starting exactly at its end (the final state)
     reached = alive | (time <= t_end + 1e-12)
     touched = ground & reached

@@ -28,7 +28,6 @@ machine) and writes into ``out_dir``:
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import time
@@ -37,6 +36,7 @@ from pathlib import Path
 import pyarrow as pa
 
 from ..errors import ConfigError
+from . import store
 from .bundled import CAMPAIGN_DIR
 from .campaign import Progress, execute, load_campaign
 from .metrics import json_safe, require_current_columns
@@ -86,30 +86,27 @@ def sweep_rows(table, sweep: str) -> list[dict]:
     return rows
 
 
-def summarize(rows: list[dict], trials: int, wall_s: float, seeds: dict) -> dict:
-    """``summary.json`` of the sweeps (``seeds``: each sweep's campaign seed)."""
+def summarize(rows: list[dict], trials: int, wall_s: float, campaigns: dict) -> dict:
+    """``summary.json`` of the sweeps (``campaigns``: each sweep's loaded campaign, for its
+    seed and the path its column varies)."""
     sweeps: dict = {}
-    for name, path, unit, _ in SWEEPS:
+    for name, _, unit, _ in SWEEPS:
         mine = [r for r in rows if r["sweep"] == name]
         if not mine:
             continue
         values = sorted({r["value"] for r in mine})
         by = {(r["controller"], r["value"]): r for r in mine}
         ctrls = controllers(mine)
+        camp = campaigns[name]
         sweeps[name] = {
-            "path": _varied_path(path, name), "unit": unit, "values": values,
-            "seed": seeds.get(name),
+            "path": next(",".join(g.paths) for g in camp.grid if g.name == name), "unit": unit,
+            "values": values, "seed": camp.seed,
             **{key: {c: [by[c, v][key] if (c, v) in by else None for v in values]
                      for c in ctrls}
                for key in ("max_speed_all_recovered", "max_speed_all_hovering")},
         }
     return json_safe({"sweeps": sweeps, "paper": dict(PAPER_MAX_SPEED),
                       "trials_per_cell": trials, "wall_s": round(wall_s, 2)})
-
-
-def _varied_path(campaign_path: Path, name: str) -> str:
-    camp = load_campaign(campaign_path)
-    return next(",".join(g.paths) for g in camp.grid if g.name == name)
 
 
 def markdown(summary: dict) -> str:
@@ -150,7 +147,7 @@ def run_sensitivity(out_dir, trials: int | None = None, workers: int | None = No
         raise ConfigError(f"sweeps: {bad or chosen} not among {known}")
     rows: list[dict] = []
     n = None
-    seeds: dict = {}
+    campaigns: dict = {}
     for name, path, _, _ in SWEEPS:
         if name not in chosen:
             continue
@@ -160,14 +157,11 @@ def run_sensitivity(out_dir, trials: int | None = None, workers: int | None = No
         r = execute(camp, out / name, trials=trials, workers=workers, progress=progress)
         require_current_columns(r.table, out / name)
         n = r.trials
-        seeds[name] = camp.seed
+        campaigns[name] = camp
         rows += sweep_rows(r.table, name)
-    summary = summarize(rows, n, time.perf_counter() - t0, seeds)
+    summary = summarize(rows, n, time.perf_counter() - t0, campaigns)
     out.mkdir(parents=True, exist_ok=True)
-    with (out / "sensitivity.csv").open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows({k: (math.nan if v is None else v) for k, v in r.items()} for r in rows)
+    store.write_csv(out / "sensitivity.csv", rows, missing=math.nan)
     (out / "sensitivity.md").write_text(markdown(summary), encoding="utf-8")
     (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
     return rows, summary

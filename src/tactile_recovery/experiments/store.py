@@ -15,6 +15,18 @@ import uuid
 from pathlib import Path
 
 
+def write_csv(path: Path, rows: list[dict], missing=None) -> None:
+    """``rows`` (dicts with the same keys, in order) as a CSV table at ``path``, a header
+    first; ``missing``, when given, stands for ``None`` values."""
+    import csv
+
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows if missing is None else
+                    ({k: missing if v is None else v for k, v in r.items()} for r in rows))
+
+
 def part_name(cell: int, first: int, n: int) -> str:
     return f"cell-{cell:04d}-trials-{first:06d}-{first + n - 1:06d}.parquet"
 

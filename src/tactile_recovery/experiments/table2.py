@@ -30,7 +30,6 @@ through :mod:`~tactile_recovery.experiments.campaign` and writes next to its
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import time
@@ -38,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import store
 from .bundled import CAMPAIGN_DIR
 from .campaign import Progress, execute, load_campaign
 from .metrics import (
@@ -144,10 +144,7 @@ def write_outputs(rows, out: Path, trials_per_cell: int, wall_s: float, stem: st
     ``paper`` maps a controller to the paper's outcome (a speed in m/s, or a text)."""
     paper = PAPER_MAX_SPEED if paper is None else paper
     out.mkdir(parents=True, exist_ok=True)
-    with open(out / f"{stem}.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    store.write_csv(out / f"{stem}.csv", rows)
     ctrls = controllers(rows)
     speeds = sorted({r["speed"] for r in rows})
     by = {(r["controller"], r["speed"]): r for r in rows}
