@@ -14,7 +14,7 @@ from ..sensing.sensors import SensorParams
 from ..vehicle.dynamics import OMEGA, POS, QUAT, VEL
 from ..vehicle.params import VehicleParams
 from .kf import (EST_SIZE, JUMP_STATE, N_ERR, EstimatorParams, filter_predict, jump_start,
-                 kf_update_pose)
+                 kf_update_pose, pose_gate)
 
 
 def _vec(x, n: int, name: str) -> np.ndarray:
@@ -91,10 +91,7 @@ class CollisionAwareFilter:
         ``params.mocap_max_rejected`` rejected in a row, or while a contact's predicted jump
         is under way, a pose is accepted whatever its NIS, as in the simulator's loop."""
         z = np.concatenate([_vec(position, 3, "position"), _vec(quaternion, 4, "quaternion")])
-        most = self._ep.max_rejected
-        gate = 0.0 if most > 0 and self._rejected >= most else -1.0
-        if self._jump.ramp_left[0] > 0:
-            gate = 0.0  # a predicted jump under way: the state is known to change
+        gate, _ = pose_gate(self._ep, self._rejected, self._jump.ramp_left[0] > 0)
         nis = float(kf_update_pose(self.x, self.P, z, self._ep, self._S, self._K, self._dx, gate))
         self.last_nis = abs(nis)
         self._rejected = 0 if nis >= 0.0 else self._rejected + 1

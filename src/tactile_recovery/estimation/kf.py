@@ -214,6 +214,16 @@ def kf_predict(xe, P, a_cmd, w_cmd, kappa, dv, dw_body, ep, dt, T):
             P[9 + i, 9 + i] += nw
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def pose_gate(ep, rejected, jumping):
+    """The NIS gate for the next motion-capture pose (for :func:`kf_update_pose`) and whether
+    the limit forced it open: ``ep.mocap_gate``, or 0 -- accept the pose whatever its NIS --
+    once the gate has rejected ``ep.max_rejected`` poses in a row (``rejected``) or while a
+    predicted jump is under way (``jumping``: the state is known to change then)."""
+    forced = ep.mocap_gate > 0.0 and 0 < ep.max_rejected <= rejected
+    return (0.0 if forced or jumping else ep.mocap_gate), forced
+
+
 @njit(cache=True, error_model="numpy")
 def kf_update_pose(xe, P, z, ep, S, K, dx, gate=-1.0):
     """Motion-capture update on ``z = [p (3), q (4)]`` then the reset. Returns the NIS,

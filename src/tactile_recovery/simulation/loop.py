@@ -64,7 +64,7 @@ from ..control.cascade import CONTROLLERS, cascade_control, rates_control, recov
 from ..control.reflex import (RECOVERIES, REFLEX_RUNNING, REFLEX_SETTLED, REFLEX_STATE,
                               contact_location, reflex_progress, reflex_trigger)
 from ..estimation.kf import (EST_SIZE, JUMP_STATE, N_ERR, filter_predict, jump_start,
-                             kf_update_pose)
+                             kf_update_pose, pose_gate)
 from ..math3d import quat_to_rotmat
 from ..planning.clearance import learn_point
 from ..planning.field import reference_step
@@ -278,19 +278,16 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
         if s >= tact_delay:
             for i in range(V):
                 active[i] = tact_ring[delivered, i]
-                any_on = any_on or active[i]
-        # touch conditioning (sensing.touch): stuck domes dropped; a touch confirmed by the
-        # accelerometer (``touched``: the domes of the touch being confirmed)
-        touched = active
-        if ep.stuck_steps > 0 and s >= tact_delay:
-            first = drop_stuck(active, tact_on_steps, tact_dropped, ep.stuck_steps)
-            if first >= 0:
+            # touch conditioning (sensing.touch): stuck domes dropped from the signal
+            if ep.stuck_steps > 0 and drop_stuck(active, tact_on_steps, tact_dropped,
+                                                 ep.stuck_steps) >= 0:
                 for i in range(V):
                     if tact_dropped[i] and tact_on_steps[i] == ep.stuck_steps + 1:
                         log_fault(f_events, n_f_events, b, t, STUCK_DETECTED, i, 0.0, f_counts)
-            any_on = False
             for i in range(V):
                 any_on = any_on or active[i]
+        # ... and a touch confirmed by the accelerometer (``touched``: its domes)
+        touched = active
         event = any_on and not st.tact_seen
         st.tact_seen = any_on
         if ep.confirm_steps > 0:
@@ -338,12 +335,7 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
             if s > 0:
                 filter_predict(xe, P, st, st.acc, st.rate, ep, dt, T12)
             if have_mocap:
-                gate = ep.mocap_gate
-                forced = ep.mocap_gate > 0.0 and 0 < ep.max_rejected <= st.rejected
-                if forced or st.ramp_left > 0:
-                    # rejected too many in a row, or a predicted jump under way (the state is
-                    # known to change): take this pose whatever it says
-                    gate = 0.0
+                gate, forced = pose_gate(ep, st.rejected, st.ramp_left > 0)
                 nis = kf_update_pose(xe, P, mocap_ring[mdel], ep, S6, K6, dx12, gate)
                 if nis >= 0.0:
                     if forced:
