@@ -173,6 +173,11 @@ def test_weak_motor_and_battery_sag_limit_the_thrust():
     ({"gyro_bias": [math.nan, 0, 0]}, r"faults.gyro_bias"),
     ({"stuck": [1]}, r"faults.*stuck"),
     ({"tactile_stuck_on": [1], "tactile_dead": [1]}, r"both"),
+    ({"false_touch_rate": [2.0, 1.0]}, r"faults.false_touch_rate: a range \[lo, hi\] needs lo <= hi"),
+    ({"motor_scale": [[0.0, 1.0], 1, 1, 1]}, r"faults.motor_scale\[0\]\[0\]: 0.0 is out of range"),
+    ({"mocap_outage": [[0.1, 0.2, 0.3], 0.5]}, r"faults.mocap_outage\[0\]: expected a list of 2"),
+    ({"mocap_jitter": -0.01}, r"faults.mocap_jitter"),
+    ({"false_touch_duration": [[0.001, 0.002], 0.01]}, r"faults.false_touch_duration\[0\]"),
 ])
 def test_bad_faults_are_one_clear_error(table, match):
     with pytest.raises(ConfigError, match=match):
@@ -272,6 +277,9 @@ def test_fault_campaign_labels_and_tables():
     assert F.fault_label('{"mocap_outage": [0.1, 0.5]}') == ("mocap_outage", "0.5")
     assert F.fault_label({"motor_scale": [1.0, 0.4, 1.0, 1.0]}) == ("motor_scale", "0.4")
     assert F.fault_label({"tactile_stuck_on": [0, 1]}) == ("tactile_stuck_on", "[0, 1]")
+    # a drawn severity is labelled by its range
+    assert F.fault_label({"motor_scale": [[0.3, 1.0], 1, 1, 1]}) == ("motor_scale", "[0.3, 1.0]")
+    assert F.fault_label({"mocap_outage": [0.1, [0.2, 0.5]]}) == ("mocap_outage", "[0.2, 0.5]")
     with pytest.raises(ConfigError, match="one key"):
         F.fault_label({"false_touch_rate": 1.0, "chatter_rate": 5.0})
     # two cells of the wall at 4 m/s: fault-free (both recover) and stuck (one of two)
@@ -305,3 +313,82 @@ def test_dead_domes_stay_dead_under_false_touches():
                  sensors={"tactile_vertices": [0, 1, 2, 3, 4, 5, 6]}).run()
     assert not log.tactile[..., :6].any()
     assert log.tactile[..., 6].any()
+
+
+# --- severities drawn per trial, and motion-capture latency jitter -----------------------
+def test_ranges_are_drawn_per_trial_from_the_trials_own_stream():
+    faults = {"mocap_outage": [[0.2, 0.6], 0.2], "motor_scale": [[0.6, 0.9], 1, 1, 1],
+              "false_touch_rate": [0.0, 3.0]}
+    sc = _hover(faults, duration=1.0, trials=6)
+    log = sc.run()
+    d = log.fault_draws
+    assert d.dtype.names == ("false_touch_rate", "mocap_outage[0]", "motor_scale[0]")
+    assert np.all((d["mocap_outage[0]"] >= 0.2) & (d["mocap_outage[0]"] <= 0.6))
+    assert len(set(d["motor_scale[0]"])) == 6  # each trial its own
+    top = sc.vehicle.thrust_max[0]
+    for b in range(6):
+        # each trial's outage starts at its own draw (at the first pose it misses) ...
+        ev = _events(log, b, "mocap_outage")
+        assert len(ev) == 1 and d["mocap_outage[0]"][b] <= ev[0]["t"] < d["mocap_outage[0]"][b] + 0.01
+        # ... its weak motor is the one it drew, logged with that factor and held to it
+        ev = _events(log, b, "motor_scale")
+        assert ev[0]["value"] == d["motor_scale[0]"][b]
+        assert log.motor_thrust[:, b, 0].max() <= d["motor_scale[0]"][b] * top + 1e-9
+    # a trial draws the same wherever it is flown: trials 3-5 alone
+    part = sc.run(trials=3, first=3)
+    np.testing.assert_array_equal(part.fault_draws, d[3:])
+    np.testing.assert_array_equal(part.position, log.position[:, 3:])
+    # the draws reach the trial table, and survive a save and a load
+    from tactile_recovery.experiments.metrics import trial_summaries
+
+    rec = trial_summaries(log, sc.vehicle.vertices)[2]
+    assert rec["fault.motor_scale[0]"] == d["motor_scale[0]"][2]
+
+
+def test_ranged_faults_round_trip_through_a_saved_log(tmp_path):
+    from tactile_recovery.simulation.simulator import SimLog
+
+    log = _hover({"gyro_bias": [[-0.1, 0.1], 0, 0]}, duration=0.2, trials=3).run()
+    log.save(tmp_path / "log.npz")
+    back = SimLog.load(tmp_path / "log.npz")
+    np.testing.assert_array_equal(back.fault_draws, log.fault_draws)
+    assert back.trial(1).fault_draws.shape == (1,)
+    plain = _hover(None, duration=0.2, trials=2).run()
+    plain.save(tmp_path / "plain.npz")
+    assert SimLog.load(tmp_path / "plain.npz").fault_draws is None
+
+
+def test_a_python_range_needs_the_draws():
+    f = FaultParams(false_touch_rate=(0.5, 2.0))
+    assert f.ranges() == [("false_touch_rate", 0.5, 2.0)]
+    with pytest.raises(ValueError, match="draws"):
+        f.record(0.002, 1.0)
+    recs = f.records(0.002, 1.0, f.draws(seed=1, first=0, n=4))
+    assert recs.shape == (4,) and np.all((recs["false_rate"] >= 0.5) & (recs["false_rate"] <= 2.0))
+
+
+def test_mocap_jitter_delays_each_pose_within_its_bound_and_in_order():
+    """A 1 m outlier, ungated, shows the step its pose arrives on: the estimate leaps then.
+    With a latency of L steps and a jitter of J steps the leap comes L .. L + J steps after
+    the pose was sampled, over the trials every delay in between."""
+    dt, latency, jitter = 0.002, 0.004, 0.01
+    L, J = round(latency / dt), round(jitter / dt)
+    sc = _hover({"mocap_outlier": [0.5, 1.0], "mocap_jitter": jitter}, duration=0.6, trials=40,
+                sensors={"mocap_latency": latency}, estimator={"mocap_gate": 0.0})
+    log = sc.run()
+    delays = []
+    for b in range(log.n_trials):
+        t0 = _events(log, b, "mocap_outlier")[0]["t"]
+        err = np.linalg.norm(log.est_position[:, b] - log.position[:, b], axis=1)
+        k = int(np.flatnonzero(err > 0.3)[0])  # a row holds the estimate after its update
+        delays.append(round((log.time[k] - t0) / dt))
+    assert min(delays) >= L and max(delays) <= L + J
+    assert len(set(delays)) >= J  # spread over the bound, not stuck at one delay
+    # without jitter every pose comes exactly L steps late
+    sc0 = _hover({"mocap_outlier": [0.5, 1.0]}, duration=0.6, trials=3,
+                 sensors={"mocap_latency": latency}, estimator={"mocap_gate": 0.0})
+    log0 = sc0.run()
+    for b in range(3):
+        t0 = _events(log0, b, "mocap_outlier")[0]["t"]
+        err = np.linalg.norm(log0.est_position[:, b] - log0.position[:, b], axis=1)
+        assert round((log0.time[np.flatnonzero(err > 0.3)[0]] - t0) / dt) == L

@@ -47,7 +47,8 @@ def test_run_writes_the_documented_files(tmp_path):
     assert log.contact_flags.shape == (T, 3, 12)
     assert log.vertex_force.shape == (T, 3, 12, 3)
     with np.load(out / "log.npz") as data:
-        assert set(SimLog.ARRAYS) | {"status_names"} == set(data.files)
+        # every array but fault_draws, which only a log with [lo, hi] fault ranges has
+        assert set(SimLog.ARRAYS) - {"fault_draws"} | {"status_names"} == set(data.files)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["n_trials"] == 3
     assert [t["status"] for t in summary["trials"]] == ["completed"] * 3

@@ -62,6 +62,10 @@ class Param:
     * ``"custom"``: ``reader(value, where)`` returns the normalised value or raises
       :class:`ConfigError`; ``range_text`` says what it accepts.
 
+    ``ranged`` (``"float"``, ``"floats"``): a number (each of them, for ``"floats"``) may
+    instead be ``[lo, hi]``, both in the range and ``lo <= hi``, kept as a tuple: a range
+    the block draws from per trial (``simulation.faults``).
+
     ``toml``: False for a field set only from Python (not a scenario key).
     """
 
@@ -81,6 +85,7 @@ class Param:
     reader: object = None
     range_text: str = ""
     toml: bool = True
+    ranged: bool = False
 
     # --- reading and validation: one function for Python values and TOML values ---------
     def _number(self, v, where: str, integer: bool):
@@ -95,14 +100,27 @@ class Param:
         return V.number(v, where, self.lo, self.hi, lo_open=self.lo_open, hi_open=self.hi_open,
                         integer=integer)
 
+    def _item(self, v, where: str):
+        """One number of a ``"float"``/``"floats"`` value: a number, or ``[lo, hi]`` when
+        ``ranged``."""
+        if self.ranged and isinstance(v, (list, tuple, np.ndarray)):
+            items = _sequence(v, where, 2, "numbers ([lo, hi])")
+            lo, hi = (self._number(x, f"{where}[{i}]", False) for i, x in enumerate(items))
+            if lo > hi:
+                raise ConfigError(f"{where}: a range [lo, hi] needs lo <= hi, got {[lo, hi]}")
+            return (lo, hi)
+        return self._number(v, where, False)
+
     def read(self, v, where: str):
         """``v`` checked against this declaration and normalised; :class:`ConfigError`
         naming ``where`` otherwise."""
         if v is None and self.optional:
             return None
         kind = self.kind
-        if kind in ("float", "int"):
-            return self._number(v, where, kind == "int")
+        if kind == "float":
+            return self._item(v, where)
+        if kind == "int":
+            return self._number(v, where, True)
         if kind == "bool":
             return V.boolean(bool(v) if isinstance(v, np.bool_) else v, where)
         if kind == "choice":
@@ -113,7 +131,7 @@ class Param:
                 items = [x] * (self.size or 1)
             else:
                 items = _sequence(v, where, self.size, "numbers")
-                items = [self._number(x, f"{where}[{i}]", False) for i, x in enumerate(items)]
+                items = [self._item(x, f"{where}[{i}]") for i, x in enumerate(items)]
             return np.array(items, dtype=float) if self.array else tuple(items)
         if kind == "ints":
             items = _sequence(v, where, self.size, "integers", allow_empty=True)
@@ -144,6 +162,8 @@ class Param:
             text = f"{n}numbers, each {text}" + (" (or one)" if self.scalar_ok else "")
         elif self.kind == "ints":
             text = f"distinct integers, each {text}"
+        if self.ranged:
+            text += "; each number or [lo, hi] (drawn per trial)"
         return text
 
 

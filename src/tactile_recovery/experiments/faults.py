@@ -60,8 +60,8 @@ def fault_label(value) -> tuple[str, str]:
     (name, v), = table.items()
     if name in TIMED and isinstance(v, list) and len(v) == 2:
         v = v[1]
-    elif name == "motor_scale" and isinstance(v, list) and v:
-        v = min(v)
+    elif name == "motor_scale" and isinstance(v, list) and v:  # a range by its low end
+        v = min(v, key=lambda x: x[0] if isinstance(x, list) else x)
     return name, json.dumps(v)
 
 

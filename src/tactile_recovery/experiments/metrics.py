@@ -191,6 +191,9 @@ def trial_summaries(log, vertices: np.ndarray) -> list[dict]:
         rec["n_faults_injected"] = int(counts[:FAULT_KINDS.index("stuck_detected")].sum())
         for name in ("stuck_detected", "touch_rejected", "pose_rejected", "pose_reset"):
             rec[f"n_{name}"] = int(counts[FAULT_KINDS.index(name)])
+        if log.fault_draws is not None:  # the severity each trial drew from a range
+            for name in log.fault_draws.dtype.names:
+                rec[f"fault.{name}"] = float(log.fault_draws[name][b])
         rec["velocity_error_window"] = None if not np.isfinite(med) else med
         rec["estimate_converged_time"] = None if np.isnan(settle) else settle
         out.append(rec)

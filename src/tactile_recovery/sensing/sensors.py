@@ -107,6 +107,32 @@ def trial_seeds(seed: int, first: int, n: int) -> np.ndarray:
     return out
 
 
+_MIX1, _MIX2, _GOLDEN = (np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB),
+                         np.uint64(0x9E3779B97F4A7C15))
+
+
+def _splitmix(z: np.ndarray) -> np.ndarray:
+    """SplitMix64's finaliser (Steele et al. 2014) on uint64 arrays (wrapping arithmetic)."""
+    z = z + _GOLDEN
+    z = (z ^ (z >> np.uint64(30))) * _MIX1
+    z = (z ^ (z >> np.uint64(27))) * _MIX2
+    return z ^ (z >> np.uint64(31))
+
+
+def trial_uniforms(seed: int, first: int, n: int, stream: int, k: int) -> np.ndarray:
+    """``(n, k)`` floats in [0, 1) for trials ``first .. first + n - 1`` of ``seed``: draw
+    ``j`` of trial ``i`` a hash of (seed, stream, i, j) only, so a trial draws the same
+    numbers whatever batch it is flown in, and ``stream`` keeps users apart (each a
+    constant of its own). Vectorised: no Python loop over trials."""
+    mask = (1 << 64) - 1
+    h = _splitmix(np.array([int(seed) & mask], dtype=np.uint64) ^ _splitmix(
+        np.array([int(stream) & mask], dtype=np.uint64)))
+    trials = np.arange(first, first + n, dtype=np.uint64)
+    h = _splitmix(h ^ _splitmix(trials))[:, None]
+    h = _splitmix(h ^ _splitmix(np.arange(k, dtype=np.uint64))[None, :])
+    return (h >> np.uint64(11)).astype(np.float64) * 2.0**-53
+
+
 # --- per-trial random stream (xoroshiro128+), numba ------------------------------------
 @njit(cache=True, error_model="numpy", inline="always")
 def _rotl(x, k):

@@ -26,7 +26,18 @@ What each fault does (docs/faults.md):
 * ``motor_scale``: motor ``i`` gives at most ``motor_scale[i]`` of its thrust limit (the
   controller is not told);
 * ``battery_sag``: every thrust limit falls linearly over the flight, to
-  ``1 - battery_sag`` of itself at the scenario's duration.
+  ``1 - battery_sag`` of itself at the scenario's duration;
+* ``mocap_jitter``: each pose arrives a further 0 .. ``round(mocap_jitter / dt)`` control
+  steps (uniform) after ``sensors.mocap_latency``, in order: never before the pose sent
+  before it (the filter fuses it on arrival, as it does a pose of fixed latency).
+
+Severities drawn per trial: every number above but the vertex lists and
+``false_touch_duration`` (itself a range, drawn per touch) may be given as ``[lo, hi]``
+(``false_touch_rate = [0.5, 2.0]``, ``motor_scale = [[0.5, 1.0], 1, 1, 1]``,
+``mocap_outage = [[0.2, 0.8], 0.5]``). Each trial draws uniformly in it, from its own
+stream (a hash of the scenario's seed and the trial's index, :func:`FaultParams.draws`), so
+a trial's fault is the same however the campaign is split; the loop then reads one fault
+record per trial, and ``SimLog.fault_draws`` keeps what each trial drew.
 """
 
 from __future__ import annotations
@@ -37,8 +48,8 @@ import numpy as np
 from numba import njit
 
 from ..errors import ConfigError
-from ..parameters import block, param, record
-from ..sensing.sensors import rand_normal, rand_uniform
+from ..parameters import block, param
+from ..sensing.sensors import rand_normal, rand_uniform, trial_uniforms
 
 #: The kinds of ``SimLog.fault_events`` (``kind`` is the index into this tuple): the faults
 #: injected, then what the method did about them (sensing.touch, the filter's gate):
@@ -54,6 +65,8 @@ FAULT_KINDS = ("tactile_stuck_on", "tactile_dead", "false_touch", "mocap_outage"
 #: its size (a false touch's duration, an outlier's offset, a motor's factor, ...).
 FAULT_EVENT = np.dtype([("t", np.float64), ("kind", np.int64), ("index", np.int64),
                         ("value", np.float64)])
+#: The stream of :func:`~..sensing.sensors.trial_uniforms` the ranges draw from.
+FAULT_STREAM = 0xFA17
 #: Fault events kept per trial (``SimLog.n_fault_events`` counts them all).
 MAX_FAULT_EVENTS = 64
 
@@ -65,33 +78,39 @@ class FaultParams:
     tactile_stuck_on: tuple = param((), "", "domes (vertex indices, instrumented ones) that "
                                     "read touch from tactile_stuck_from on", kind="ints",
                                     lo=0, hi=10_000)
-    tactile_stuck_from: float = param(0.0, "s", "when the stuck domes stick", lo=0, hi=1e6)
+    tactile_stuck_from: float = param(0.0, "s", "when the stuck domes stick", lo=0, hi=1e6,
+                                      ranged=True)
     tactile_dead: tuple = param((), "", "domes (vertex indices) that never read touch",
                                 kind="ints", lo=0, hi=10_000)
     false_touch_rate: float = param(0.0, "1/s", "rate of false touches, each on a random "
                                     "instrumented dome (the next counted from the end of the "
-                                    "last)", lo=0, hi=1000)
+                                    "last)", lo=0, hi=1000, ranged=True)
     false_touch_duration: tuple = param((0.002, 0.01), "s", "[shortest, longest] false "
                                         "touch, drawn uniformly", kind="floats", size=2,
                                         lo=0, hi=10)
     chatter_rate: float = param(0.0, "Hz", "a real contact's signal reads off in every other "
                                 "half-period of a square wave at this rate (0: none)",
-                                lo=0, hi=1e4)
+                                lo=0, hi=1e4, ranged=True)
     mocap_outage: tuple = param((0.0, 0.0), "s", "[start, duration] without motion-capture "
                                 "poses (duration 0: none)", kind="floats", size=2, lo=0,
-                                hi=1e6)
+                                hi=1e6, ranged=True)
     mocap_outlier: tuple = param((0.0, 0.0), "", "[time s, offset m]: the first pose from "
                                  "time on is off by offset in a random direction (0: none)",
-                                 kind="floats", size=2, lo=0, hi=1e6)
+                                 kind="floats", size=2, lo=0, hi=1e6, ranged=True)
     gyro_bias: tuple = param((0.0, 0.0, 0.0), "rad/s", "added to every gyroscope sample",
-                             kind="floats", size=3, lo=-100, hi=100)
+                             kind="floats", size=3, lo=-100, hi=100, ranged=True)
     accel_saturation: float = param(0.0, "m/s^2", "accelerometer axes clipped to +- this "
-                                    "(0: none)", lo=0, hi=1e4)
+                                    "(0: none)", lo=0, hi=1e4, ranged=True)
     motor_scale: tuple = param((1.0, 1.0, 1.0, 1.0), "", "each motor's thrust limit scaled "
                                "by this (the controller is not told)", kind="floats", size=4,
-                               lo=0, hi=1, lo_open=True)
+                               lo=0, hi=1, lo_open=True, ranged=True)
+    mocap_jitter: float = param(0.0, "s", "each pose arrives up to this much later than "
+                                "sensors.mocap_latency (uniform in whole control steps, in "
+                                "order: never before the previous pose)", lo=0, hi=1.0,
+                                ranged=True)
     battery_sag: float = param(0.0, "", "every thrust limit falls linearly to (1 - this) of "
-                               "itself at the end of the flight", lo=0, hi=1, hi_open=True)
+                               "itself at the end of the flight", lo=0, hi=1, hi_open=True,
+                               ranged=True)
 
     def check(self) -> None:
         lo, hi = self.false_touch_duration
@@ -125,22 +144,77 @@ class FaultParams:
             out.append(m)
         return out[0], out[1]
 
+    def ranges(self) -> list[tuple[str, float, float]]:
+        """Every number given as ``[lo, hi]``, in declaration order: ``(label, lo, hi)``,
+        the label ``key`` or ``key[i]`` (an element of a list)."""
+        out = []
+        for name, p in self.PARAMS.items():
+            if not p.ranged:
+                continue
+            v = getattr(self, name)
+            if p.kind == "float":
+                if isinstance(v, tuple):
+                    out.append((name, *v))
+            else:
+                out.extend((f"{name}[{i}]", *x) for i, x in enumerate(v) if isinstance(x, tuple))
+        return out
+
+    def draws(self, seed: int, first: int, n: int) -> np.ndarray | None:
+        """What trials ``first .. first + n - 1`` of ``seed`` draw for each range (uniform;
+        a function of the seed and the trial's index alone, its own stream): ``(n,)``
+        structured, one float field per label of :meth:`ranges`; None without ranges."""
+        rs = self.ranges()
+        if not rs:
+            return None
+        u = trial_uniforms(seed, first, n, FAULT_STREAM, len(rs))
+        out = np.empty(n, dtype=[(label, np.float64) for label, _, _ in rs])
+        for j, (label, lo, hi) in enumerate(rs):
+            out[label] = lo + (hi - lo) * u[:, j]
+        return out
+
+    def _value(self, name: str, draws, n: int) -> np.ndarray:
+        """Key ``name`` per trial: ``(n,)``, or ``(n, size)`` for a list; ranges read from
+        ``draws``."""
+        v = getattr(self, name)
+        if self.PARAMS[name].kind == "float":
+            return draws[name].copy() if isinstance(v, tuple) else np.full(n, float(v))
+        cols = [draws[f"{name}[{i}]"] if isinstance(x, tuple) else np.full(n, float(x))
+                for i, x in enumerate(v)]
+        return np.stack(cols, axis=1)
+
+    def records(self, dt: float, duration: float, draws: np.ndarray | None = None) -> np.ndarray:
+        """What the loop reads (``dt``: the control step; ``duration``: the flight's): one
+        record, in a ``(1,)`` array, without ranges; with them one per trial of ``draws``
+        (:meth:`draws`), ``(n,)``."""
+        if draws is None and self.ranges():
+            raise ValueError("faults: ranges given; pass the trials' draws (FaultParams.draws)")
+        n = 1 if draws is None else draws.shape[0]
+        val = lambda name: self._value(name, draws, n)  # noqa: E731
+        start, length = val("mocap_outage").T
+        outlier = val("mocap_outlier")
+        sag = val("battery_sag")
+        fields = dict(
+            on=np.full(n, self.any), stuck=np.full(n, bool(self.tactile_stuck_on)),
+            stuck_from=val("tactile_stuck_from"), dead=np.full(n, bool(self.tactile_dead)),
+            false_rate=val("false_touch_rate"),
+            false_min=np.full(n, self.false_touch_duration[0]),
+            false_max=np.full(n, self.false_touch_duration[1]),
+            chatter_rate=val("chatter_rate"), outage_start=start,
+            outage_end=np.where(length > 0, start + length, -1.0),
+            outlier_time=outlier[:, 0], outlier_offset=outlier[:, 1],
+            gyro_bias=val("gyro_bias"), accel_saturation=val("accel_saturation"),
+            motor_scale=val("motor_scale"), sag=sag,
+            sag_per_s=sag / duration if duration > 0 else np.zeros(n),
+            jitter_steps=np.rint(val("mocap_jitter") / dt).astype(np.int64),
+            dt=np.full(n, dt))
+        out = np.zeros(n, dtype=[(k, a.dtype, a.shape[1:]) for k, a in fields.items()])
+        for k, a in fields.items():
+            out[k] = a
+        return out
+
     def record(self, dt: float, duration: float) -> np.record:
-        """What the loop reads (``dt``: the control step; ``duration``: the flight's)."""
-        start, length = self.mocap_outage
-        return record(
-            on=self.any, stuck=bool(self.tactile_stuck_on),
-            stuck_from=self.tactile_stuck_from, dead=bool(self.tactile_dead),
-            false_rate=self.false_touch_rate, false_min=self.false_touch_duration[0],
-            false_max=self.false_touch_duration[1], chatter_rate=self.chatter_rate,
-            outage_start=start, outage_end=start + length if length > 0 else -1.0,
-            outlier_time=self.mocap_outlier[0], outlier_offset=self.mocap_outlier[1],
-            gyro_bias=np.array(self.gyro_bias, dtype=float),
-            accel_saturation=self.accel_saturation,
-            motor_scale=np.array(self.motor_scale, dtype=float),
-            sag=self.battery_sag,
-            sag_per_s=self.battery_sag / duration if duration > 0 else 0.0,
-            dt=dt)
+        """The one record of :meth:`records` (faults without ranges), its fields read by name."""
+        return self.records(dt, duration).view(np.recarray)[0]
 
 
 def empty_fault_events(n_trials: int) -> np.ndarray:

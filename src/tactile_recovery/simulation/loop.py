@@ -68,7 +68,7 @@ from ..estimation.kf import (EST_SIZE, JUMP_STATE, N_ERR, filter_predict, jump_s
 from ..math3d import quat_to_rotmat
 from ..planning.clearance import learn_point
 from ..planning.field import reference_step
-from ..sensing.sensors import imu_read, mocap_read, tactile_read
+from ..sensing.sensors import imu_read, mocap_read, rand_uniform, tactile_read
 from ..sensing.sensors import rand_normal as _normal
 from ..sensing.touch import drop_stuck, touch_confirmed
 from ..vehicle.dynamics import STATE_SIZE, heun_step, make_workspace
@@ -105,6 +105,7 @@ LOOP_STATE = np.dtype([("step", np.int64)] + JUMP_STATE.descr + REFLEX_STATE.des
     # touch conditioning (sensing.touch) and the gate's limit on rejections
     ("touch_pending", np.int64),  # steps left for the accelerometer to confirm a touch
     ("rejected", np.int64),  # motion-capture poses the gate rejected in a row
+    ("mocap_last", np.int64),  # the step the last pose sent arrives at (faults.mocap_jitter)
 ])
 
 #: The kernel's view of the vehicle: its scalar record and its arrays. (Records sit in
@@ -180,13 +181,14 @@ def init_trial(b, pr, veh, route, tr):
     st = tr.loop[b]
     x = tr.x[b]
     st.yaw_tau[0] = route.ref[b, 6]
+    st.mocap_last = -1  # no pose sent yet
     if route.on_path:
         st.yaw_tau[1] = -1.0  # the first step searches the whole path for the nearest point
     R = np.empty((3, 3))
     quat_to_rotmat(x[6:10], R)
     imu_read(x, R, veh.rec[0].mass, np.zeros(3), pr.sensors[0], tr.rng[b], tr.gyro[b],
              tr.accel[b])  # no contact force yet
-    fr = pr.faults[0]
+    fr = pr.faults[b % pr.faults.shape[0]]
     if fr.on:
         faults_start(fr, veh.instrumented, veh.stuck, veh.dead, tr.rng[b], st, tr.fault_events[b],
                      tr.n_fault_events, b, tr.fault_counts[b])
@@ -211,7 +213,8 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
     tuple and viewed once per trial.
     """
     sim, cpr, ctl, sp, ep = pr.sim[0], pr.contact[0], pr.controller[0], pr.sensors[0], pr.estimator[0]
-    rp, fp, vrec, fr = pr.reflex[0], pr.field[0], veh.rec[0], pr.faults[0]
+    rp, fp, vrec = pr.reflex[0], pr.field[0], veh.rec[0]
+    fr = pr.faults[b % pr.faults.shape[0]]  # one record per trial when ranges were drawn
     faults_on, stuck, dead = fr.on, veh.stuck, veh.dead
     f_events, n_f_events, f_counts = tr.fault_events[b], tr.n_fault_events, tr.fault_counts[b]
     tact_on_steps, tact_dropped, touch_set = tr.tact_on_steps[b], tr.tact_dropped[b], tr.touch_set[b]
@@ -243,6 +246,7 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
     actuated, h = sim.actuated, sim.dt / sim.substeps
     V = vertices.shape[0]
     tact_delay, mocap_delay = sp.tactile_delay_steps, sp.mocap_delay_steps
+    n_mocap_slots = mocap_ring.shape[0]
     max_ev = events.shape[0]
     # the lowest the recovery controller lets the centre fall: the shell on the ground
     floor = prims[0, 2] + shell_radius if ground_group == 0 else -np.inf
@@ -307,16 +311,24 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
                     st.touch_pending -= 1
                     if st.touch_pending == 0:
                         log_fault(f_events, n_f_events, b, t, TOUCH_REJECTED, -1, 0.0, f_counts)
-        mslot = s % (mocap_delay + 1)
-        mocap_due[mslot] = False
+        # a pose sampled at mocap_rate goes into the ring at the step it arrives
+        # (mocap_delay later, and up to jitter_steps more, never before the last pose sent);
+        # the pose due at this step is read from its slot, which is then freed
         if np.floor(s * sp.mocap_per_step) != np.floor((s - 1) * sp.mocap_per_step) and (
                 not faults_on or mocap_available(t, fr, st, f_events, n_f_events, b, f_counts)):
-            mocap_read(x, sp, rng, mocap_ring[mslot])  # a sample at mocap_rate
+            arrive = s + mocap_delay
+            if faults_on and fr.jitter_steps > 0:
+                arrive += min(int(rand_uniform(rng) * (fr.jitter_steps + 1)), fr.jitter_steps)
+                arrive = max(arrive, st.mocap_last + 1)
+                st.mocap_last = arrive
+            wslot = arrive % n_mocap_slots
+            mocap_read(x, sp, rng, mocap_ring[wslot])
             if faults_on:
-                mocap_faults(t, fr, rng, st, mocap_ring[mslot], f_events, n_f_events, b, f_counts)
-            mocap_due[mslot] = True
-        mdel = (s - mocap_delay) % (mocap_delay + 1)
-        have_mocap = s >= mocap_delay and mocap_due[mdel]
+                mocap_faults(t, fr, rng, st, mocap_ring[wslot], f_events, n_f_events, b, f_counts)
+            mocap_due[wslot] = True
+        mdel = s % n_mocap_slots
+        have_mocap = mocap_due[mdel]
+        mocap_due[mdel] = False
         # the speed the controller believed before this step's news (Eq. 11's |v|)
         if use_est:
             speed_before = np.sqrt(xe_v[0] ** 2 + xe_v[1] ** 2 + xe_v[2] ** 2)

@@ -164,6 +164,10 @@ class SimLog:
     n_fault_events: np.ndarray | None = None
     #: (B, len(FAULT_KINDS)) every fault and detection counted per kind (none dropped)
     fault_counts: np.ndarray | None = None
+    #: (B,) structured: what each trial drew for each ``[lo, hi]`` fault range, one field per
+    #: range (``FaultParams.draws``: ``false_touch_rate``, ``motor_scale[0]``, ...); None
+    #: without ranges
+    fault_draws: np.ndarray | None = None
 
     ARRAYS = ("time", "position", "velocity", "quaternion", "omega", "motor_thrust", "acc_cmd",
               "rate_cmd", "thrust_cmd", "motor_cmd", "contact_flags", "vertex_force",
@@ -173,18 +177,18 @@ class SimLog:
               "n_reflex_events", "ref_position", "ref_velocity", "ref_yaw", "ref_tau", "path",
               "known_points", "n_known", "world_kinds", "world_groups", "world_prims",
               "vertices", "rods", "rotor_positions", "ground", "fault_events", "n_fault_events",
-              "fault_counts")
+              "fault_counts", "fault_draws")
     #: per-trial arrays without a time axis
     PER_TRIAL = ("status", "t_end", "final_state", "reflex_events", "n_reflex_events", "path",
                  "known_points", "n_known", "world_kinds", "world_groups", "world_prims",
-                 "fault_events", "n_fault_events", "fault_counts")
+                 "fault_events", "n_fault_events", "fault_counts", "fault_draws")
     #: arrays shared by every trial (no trial axis)
     SHARED = ("time", "vertices", "rods", "rotor_positions")
     #: saved from and loaded into ``meta``
     META = ("ground",)
     #: added after the first logs were written: a saved log may lack them
     OPTIONAL = ("vertices", "rods", "rotor_positions", "ground", "fault_events",
-                "n_fault_events", "fault_counts")
+                "n_fault_events", "fault_counts", "fault_draws")
 
     def __post_init__(self) -> None:
         if self.vertices is None or self.rods is None or self.rotor_positions is None:
@@ -235,6 +239,8 @@ class SimLog:
             if name in self.META:
                 continue
             a = getattr(self, name)
+            if a is None:  # an optional array this log has not got
+                continue
             if name in self.SHARED:
                 kw[name] = a
             elif name in self.PER_TRIAL:
@@ -245,7 +251,8 @@ class SimLog:
 
     def save(self, path) -> None:
         """Write the arrays (and the status names) to a compressed ``.npz``."""
-        arrays = {name: np.asarray(getattr(self, name)) for name in self.ARRAYS}
+        arrays = {name: np.asarray(getattr(self, name)) for name in self.ARRAYS
+                  if getattr(self, name) is not None}
         arrays["status_names"] = np.array(STATUS_NAMES)
         np.savez_compressed(path, **arrays)
 
@@ -281,9 +288,11 @@ def hover_state(vehicle: VehicleParams, position, yaw: float = 0.0, velocity=(0.
 
 
 def kernel_params(options, vehicle, controller, contact, sensors, estimator, reflex, field,
-                  actuated: bool, use_estimator: bool, faults=None) -> ParamsKernel:
+                  actuated: bool, use_estimator: bool, faults=None,
+                  fault_draws=None) -> ParamsKernel:
     """Every parameter block's kernel record, at the control step ``options.dt`` (each in a
-    one-element array)."""
+    one-element array; the faults' one per trial when ``fault_draws``, their ranges'
+    draws, are given)."""
     return ParamsKernel(
         sim=as_array(options.record(actuated, use_estimator)), contact=as_array(contact.record()),
         controller=as_array(controller.record(vehicle.motor_time_constant + options.dt / 2,
@@ -292,7 +301,7 @@ def kernel_params(options, vehicle, controller, contact, sensors, estimator, ref
         estimator=as_array(estimator.record(options.dt, sensors)),
         reflex=as_array(reflex.record(options.dt)), field=as_array(field.record(vehicle,
                                                                                   controller)),
-        faults=as_array((faults or FaultParams()).record(options.dt, options.duration)))
+        faults=(faults or FaultParams()).records(options.dt, options.duration, fault_draws))
 
 
 def vehicle_kernel(vehicle: VehicleParams, sensors: SensorParams,
@@ -316,7 +325,8 @@ def trial_arrays(x, xe, P, rng, pr: ParamsKernel, n_vertices: int, known, known_
     command[:, 0] = hover_thrust
     V = n_vertices
     td = int(pr.sensors[0]["tactile_delay_steps"]) + 1
-    md = int(pr.sensors[0]["mocap_delay_steps"]) + 1
+    # the motion-capture ring: a slot per step a pose can be in flight (latency + jitter)
+    md = int(pr.sensors[0]["mocap_delay_steps"]) + int(pr.faults["jitter_steps"].max()) + 1
     return TrialArrays(
         x=x, xe=xe, P=P, rng=rng, loop=np.zeros(B, dtype=LOOP_STATE),
         status=np.zeros(B, dtype=np.int8), t_end=np.zeros(B), gyro=np.zeros((B, 3)),
@@ -351,7 +361,7 @@ def log_arrays(T: int, B: int, V: int, covariance: bool = False) -> LogArrays:
 
 #: What :func:`_setup` builds: the parameters checked and every array a batch needs.
 Setup = namedtuple("Setup", "options vehicle params vehicle_kernel world route trials rows "
-                   "use_estimator")
+                   "use_estimator fault_draws")
 
 
 def _setup(initial_state, reference, vehicle, world, controller, contact, options, actuated,
@@ -407,9 +417,12 @@ def _setup(initial_state, reference, vehicle, world, controller, contact, option
                 raise ValueError(f"known_points: at most {max_known} finite points per trial")
             known[b, : a.shape[0]] = a
             n_known[b] = a.shape[0]
+    if faults is not None and not isinstance(faults, FaultParams):
+        raise TypeError(f"faults: a FaultParams, got {type(faults).__name__}")
+    fault_draws = faults.draws(seed, first_trial, B) if faults is not None else None
     pr = kernel_params(options, vehicle, controller, contact, sensors,
                        estimator or EstimatorParams(), reflex, field_params or FieldParams(),
-                       actuated, estimator is not None, faults)
+                       actuated, estimator is not None, faults, fault_draws)
     known_meta = empty_meta(B, max_known)
     if on_path:  # points known before the flight are learnt in their order
         for b in range(B):
@@ -434,8 +447,6 @@ def _setup(initial_state, reference, vehicle, world, controller, contact, option
             f"sim.log_rate: the log of {B} trials x {T} rows would take {log_bytes / 2**30:.1f} "
             f"GiB (limit {MAX_LOG_BYTES / 2**30:.0f}); lower sim.log_rate or the trial count"
         )
-    if faults is not None and not isinstance(faults, FaultParams):
-        raise TypeError(f"faults: a FaultParams, got {type(faults).__name__}")
     veh = vehicle_kernel(vehicle, sensors, faults)
     wk = WorldKernel(kinds, groups, prims, packed.n_groups, packed.ground_group,
                      options.bounds.copy())
@@ -443,7 +454,7 @@ def _setup(initial_state, reference, vehicle, world, controller, contact, option
     tr = trial_arrays(x, xe, np.repeat(est.initial_covariance()[None], B, axis=0),
                       trial_seeds(seed, first_trial, B), pr, V, known, known_meta, n_known,
                       vehicle.hover_thrust())
-    return Setup(options, vehicle, pr, veh, wk, route, tr, T, use_est)
+    return Setup(options, vehicle, pr, veh, wk, route, tr, T, use_est, fault_draws)
 
 
 def simulate(
@@ -546,6 +557,7 @@ def simulate(
         fault_events=tr.fault_events,
         n_fault_events=tr.n_fault_events,
         fault_counts=tr.fault_counts,
+        fault_draws=su.fault_draws,
         ref_position=L["ref"][..., 0:3],
         ref_velocity=L["ref"][..., 3:6],
         ref_yaw=L["ref"][..., 6],
