@@ -73,6 +73,24 @@ def vertex_contact_force(depth, n0, n1, n2, v0, v1, v2, cp):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def contact_possible(p, v, dt, max_accel, shell_radius, kinds, prims):
+    """The step's broad phase: whether any vertex of a shell centred at ``p`` moving at
+    ``v`` can touch an obstacle within ``dt``. Without contact the centre's acceleration is
+    at most ``max_accel`` (full thrust plus gravity), so it travels at most
+    ``|v| dt + max_accel dt^2 / 2``; every vertex lies within ``shell_radius`` of it, and
+    the distances are exact (1-Lipschitz): an obstacle farther from the centre than the
+    sum is out of reach for the whole step, whatever the attitude does."""
+    reach = shell_radius + math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) * dt + (
+        0.5 * max_accel * dt * dt)
+    for j in range(kinds.shape[0]):
+        if kinds[j] != KIND_NONE:
+            dc, _, _, _ = primitive_sdf(kinds[j], prims, j, p[0], p[1], p[2])
+            if dc < reach:
+                return True
+    return False
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def shell_contact(p, R, v, w_world, vertices, kinds, groups, prims, n_groups, shell_radius,
                   cp, ground_group, force, torque, vertex_force, flags, near, best_d, best_n):
     """Sum the contact forces and torques on the shell (Eq. 31).

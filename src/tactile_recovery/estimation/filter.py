@@ -85,13 +85,15 @@ class CollisionAwareFilter:
         filter_predict(self.x, self.P, self._jump[0], _vec(acc_cmd, 3, "acc_cmd"),
                        _vec(rate_cmd, 3, "rate_cmd"), self._ep, self.dt, self._T)
 
-    def update_pose(self, position, quaternion) -> bool:
+    def update_pose(self, position, quaternion, reflex_active: bool = False) -> bool:
         """Motion-capture update on a pose. Returns False when ``params.mocap_gate`` rejected
         it as an outlier (``last_nis`` holds its normalised innovation squared); after
-        ``params.mocap_max_rejected`` rejected in a row, or while a contact's predicted jump
-        is under way, a pose is accepted whatever its NIS, as in the simulator's loop."""
+        ``params.mocap_max_rejected`` rejected in a row, while a contact's predicted jump is
+        under way, or while the caller's reflex runs (``reflex_active``: pass
+        ``Reflex.active``), a pose is accepted whatever its NIS, as in the simulator's loop."""
         z = np.concatenate([_vec(position, 3, "position"), _vec(quaternion, 4, "quaternion")])
-        gate, _ = pose_gate(self._ep, self._rejected, self._jump.ramp_left[0] > 0)
+        gate, _ = pose_gate(self._ep, self._rejected,
+                            self._jump.ramp_left[0] > 0 or bool(reflex_active))
         nis = float(kf_update_pose(self.x, self.P, z, self._ep, self._S, self._K, self._dx, gate))
         self.last_nis = abs(nis)
         self._rejected = 0 if nis >= 0.0 else self._rejected + 1

@@ -70,9 +70,10 @@ class EstimatorParams:
     initial_std: tuple = param((0.05, 0.2, 0.05, 0.5), "", "initial standard deviations: "
                                "position m, velocity m/s, attitude rad, rates rad/s",
                                kind="floats", size=4, lo=0, hi=100, lo_open=True)
-    mocap_gate: float = param(0.0, "", "reject a motion-capture pose whose position NIS (3 "
-                              "dof) exceeds this (25: a 5-sigma gate, as PX4 and ArduPilot "
-                              "ship); 0 = accept every pose, as the paper", lo=0, hi=1e12)
+    mocap_gate: float = param(25.0, "", "reject a motion-capture pose whose position NIS "
+                              "(3 dof) exceeds this (a 5-sigma gate, as PX4 and ArduPilot "
+                              "ship; open during a predicted jump or a reflex); 0 = accept "
+                              "every pose, as the paper", lo=0, hi=1e12)
     mocap_max_rejected: int = param(1, "", "at most this many poses in a row are rejected by "
                                     "the gate, the next is accepted whatever its NIS (an "
                                     "outlier is one pose; a real change of the state is taken "
@@ -215,13 +216,16 @@ def kf_predict(xe, P, a_cmd, w_cmd, kappa, dv, dw_body, ep, dt, T):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def pose_gate(ep, rejected, jumping):
+def pose_gate(ep, rejected, unmodelled):
     """The NIS gate for the next motion-capture pose (for :func:`kf_update_pose`) and whether
     the limit forced it open: ``ep.mocap_gate``, or 0 -- accept the pose whatever its NIS --
-    once the gate has rejected ``ep.max_rejected`` poses in a row (``rejected``) or while a
-    predicted jump is under way (``jumping``: the state is known to change then)."""
+    once the gate has rejected ``ep.max_rejected`` poses in a row (``rejected``) or while
+    the state changes in ways the filter's model does not describe (``unmodelled``: a
+    predicted jump is under way or a reflex runs -- contact, tumble, saturated motors;
+    there the covariance does not bound the error: the 5-sigma gate rejected poses of a
+    median NIS of 580 during the envelope's reflexes, 96 % of its rejections)."""
     forced = ep.mocap_gate > 0.0 and 0 < ep.max_rejected <= rejected
-    return (0.0 if forced or jumping else ep.mocap_gate), forced
+    return (0.0 if forced or unmodelled else ep.mocap_gate), forced
 
 
 @njit(cache=True, error_model="numpy")

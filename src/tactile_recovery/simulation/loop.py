@@ -60,6 +60,7 @@ from collections import namedtuple
 import numpy as np
 from numba import njit, prange
 
+from ..contact.model import contact_possible
 from ..control.cascade import CONTROLLERS, cascade_control, rates_control, recovery_control
 from ..control.reflex import (RECOVERIES, REFLEX_RUNNING, REFLEX_SETTLED, REFLEX_STATE,
                               contact_location, reflex_progress, reflex_trigger)
@@ -244,6 +245,9 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
                                                           n_groups)
     dt, n_steps, log_every, use_est = sim.dt, sim.n_steps, sim.log_every, sim.use_estimator
     actuated, h = sim.actuated, sim.dt / sim.substeps
+    # the fastest turn one free-flight step of dt may take: Heun's rotation error per unit
+    # time, ~(w h)^3 / h, no worse than the substeps' at the rate limit: w <= max_rate / n^(2/3)
+    free_rate2 = (ctl.max_rate / sim.substeps ** (2.0 / 3.0)) ** 2
     V = vertices.shape[0]
     tact_delay, mocap_delay = sp.tactile_delay_steps, sp.mocap_delay_steps
     n_mocap_slots = mocap_ring.shape[0]
@@ -347,7 +351,8 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
             if s > 0:
                 filter_predict(xe, P, st, st.acc, st.rate, ep, dt, T12)
             if have_mocap:
-                gate, forced = pose_gate(ep, st.rejected, st.ramp_left > 0)
+                # the gate, open while a jump is under way or a reflex runs (kf.pose_gate)
+                gate, forced = pose_gate(ep, st.rejected, st.ramp_left > 0 or st.reflex_on)
                 nis = kf_update_pose(xe, P, mocap_ring[mdel], ep, S6, K6, dx12, gate)
                 if nis >= 0.0:
                     if forced:
@@ -493,8 +498,15 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
             motor_faults(t, fr, thrust_min, thrust_max, st.f_cmd, f_act)
         else:
             f_act[:] = st.f_cmd
-        for _ in range(sim.substeps):
-            if heun_step(x, h, f_act, vrec, inertia, inertia_inv, alloc, vertices, kinds,
+        # contact-adaptive: one Heun step of the same integrator for a step in which no
+        # contact is possible and the body turns slowly enough, the substeps otherwise
+        n_sub, h_sub = sim.substeps, h
+        if sim.adaptive and n_sub > 1 and (
+                x_w[0] * x_w[0] + x_w[1] * x_w[1] + x_w[2] * x_w[2] <= free_rate2) and not (
+                contact_possible(x_p, x_v, dt, vrec.max_accel, shell_radius, kinds, prims)):
+            n_sub, h_sub = 1, dt
+        for _ in range(n_sub):
+            if heun_step(x, h_sub, f_act, vrec, inertia, inertia_inv, alloc, vertices, kinds,
                          groups, prims, n_groups, cpr, ground_group, ws, fstep, vfstep, flstep):
                 ground = True
         st.steps_in_row += 1

@@ -49,6 +49,11 @@ class SimOptions:
     dt: float = param(0.002, "s", "control (and logging base) step; 2 ms = 500 Hz",
                       lo=0, hi=0.1, lo_open=True)
     substeps: int = param(4, "", "physics steps per control step", kind="int", lo=1, hi=1000)
+    adaptive_substeps: bool = param(True, "", "one Heun step of dt for a control step in "
+                                    "which no contact is possible (the step's broad phase: "
+                                    "every obstacle farther from the centre than the shell "
+                                    "radius plus the farthest the centre can travel in dt); "
+                                    "false: always substeps", kind="bool")
     log_rate: float = param(500.0, "Hz", "log rows per second; must divide the control "
                             "rate (a row aggregates the steps it covers)",
                             lo=0, hi=1e6, lo_open=True)
@@ -92,6 +97,7 @@ class SimOptions:
     def record(self, actuated: bool, use_estimator: bool) -> np.record:
         """What the loop reads: steps, the disturbance kicks' standard deviations per step."""
         return record(dt=self.dt, n_steps=self.n_steps, substeps=self.substeps,
+                      adaptive=self.adaptive_substeps,
                       log_every=self.log_every, end_on_ground=self.end_on_ground_contact,
                       actuated=bool(actuated), use_estimator=bool(use_estimator),
                       kick_v=self.disturbance_accel * math.sqrt(self.dt),

@@ -53,7 +53,8 @@ class VehicleArrays:
     def record(self) -> np.record:
         """The vehicle's scalars as the kernels read them (the arrays are attributes)."""
         return record(mass=self.mass, shell_radius=self.shell_radius,
-                      motor_time_constant=self.motor_tau, gravity=GRAVITY)
+                      motor_time_constant=self.motor_tau, gravity=GRAVITY,
+                      max_accel=float(self.thrust_max.sum()) / self.mass + GRAVITY)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
