@@ -11,7 +11,8 @@ the collision-aware filter's estimate) for 2 s of simulated time. One drone-step
 {"drone_steps_per_s": {"1": ..., "100": ..., ...}, "drone_steps_per_s_filter": ..., ...,
 "drone_steps_per_s_field": ... (filter + reflex + the path as a vector field),
 "drone_steps_per_s_batch_step": ... (filter + reflex, the batch advanced one control step
-per call: simulation.Batch), "control_cycle_us": ...}.
+per call: simulation.Batch), "control_cycle_us": ..., "setup_us_per_trial": ... (10,000
+trials of the Table 2 wall set up, Scenario.batch), "refuse_ms": ...}.
 
     python benchmarks/bench_sim.py [--repeat 3] [--duration 2.0]
 """
@@ -138,6 +139,34 @@ def control_cycle_us(model: str = "clearance", n_known: int = 32, n: int = 200_0
     return (time.perf_counter() - t) / n * 1e6
 
 
+def setup_costs(repeat: int, n: int = 10_000) -> tuple[float, float]:
+    """Best-of-``repeat`` setup time per trial of ``n`` Table 2 wall trials (everything
+    before the first step: the scenario's per-trial arrays, the simulator's checks and
+    kernel arrays, each trial's initial sensor reading), and the time to refuse a run whose
+    log cannot fit, ms."""
+    import tomllib
+    from pathlib import Path
+
+    from tactile_recovery.experiments.scenario import scenario_from_dict
+
+    root = Path(__file__).resolve().parents[1] / "scenarios"
+    doc = tomllib.loads((root / "table2-wall.toml").read_text())
+    doc["trials"] = n
+    sc = scenario_from_dict(doc)
+    sc.batch(2)  # compile
+    best = np.inf
+    for _ in range(max(repeat, 3)):
+        t = time.perf_counter()
+        sc.batch(n)
+        best = min(best, time.perf_counter() - t)
+    t = time.perf_counter()
+    try:
+        sc.run(1_000_000)
+    except ValueError:
+        pass
+    return best / n * 1e6, (time.perf_counter() - t) * 1e3
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3, help="best of N runs per batch size")
@@ -211,6 +240,10 @@ def main() -> None:
             print(f"{B:>7} trials stepped one control step at a time (Batch.step, filter + "
                   f"reflex): {rates_step[str(B)]:,} steps/s "
                   f"({rates_step[str(B)] / rates_reflex[str(B)]:.2f} x the whole-trial kernel)")
+    setup_us, refuse_ms = setup_costs(args.repeat)
+    print(f"setting up 10,000 trials of the Table 2 wall (Scenario.batch: jitter, initial "
+          f"states, worlds, kernels' arrays): {setup_us:.2f} us per trial; a request whose "
+          f"log cannot fit (1,000,000 trials) refused in {refuse_ms:.1f} ms")
     cycle = control_cycle_us("clearance")
     cycle_paper = control_cycle_us("paper")
     print(f"one control cycle of one drone with 32 known points (filter, jump, trigger, "
@@ -224,6 +257,7 @@ def main() -> None:
                       "drone_steps_per_s_field_paper": rates_field_paper,
                       "drone_steps_per_s_batch_step": rates_step,
                       "control_cycle_us": round(cycle, 3),
+                      "setup_us_per_trial": round(setup_us, 2), "refuse_ms": round(refuse_ms, 1),
                       "control_cycle_us_paper": round(cycle_paper, 3),
                       "filter_core_ns_per_drone_step": filter_ns, "warmup_s": round(warmup, 2),
                       "substeps": opts.substeps, "dt": opts.dt}))

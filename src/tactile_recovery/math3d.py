@@ -83,20 +83,17 @@ def rotmat(q: np.ndarray) -> np.ndarray:
     return R
 
 
-def quat_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """Quaternion (w, x, y, z) of the z-y-x (yaw, then pitch, then roll) Euler angles in rad."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    q = np.array(
-        [
-            cr * cp * cy + sr * sp * sy,
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-        ]
-    )
-    return q if q[0] >= 0 else -q
+def quat_from_euler(roll, pitch, yaw) -> np.ndarray:
+    """Quaternion (w, x, y, z), ``w >= 0``, of the z-y-x (yaw, then pitch, then roll) Euler
+    angles in rad; angles of any (broadcast) shape give ``shape + (4,)``."""
+    roll, pitch, yaw = (np.asarray(a, dtype=float) / 2 for a in (roll, pitch, yaw))
+    cr, sr = np.cos(roll), np.sin(roll)
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    q = np.stack(np.broadcast_arrays(cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy),
+                 axis=-1)
+    return np.where(q[..., :1] >= 0, q, -q)
 
 
 def euler_from_quat(q: np.ndarray) -> np.ndarray:

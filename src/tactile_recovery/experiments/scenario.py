@@ -47,13 +47,15 @@ from ..errors import ConfigError
 from ..estimation.kf import EstimatorParams
 from ..planning.field import FieldParams
 from ..planning.paths import PATH_TYPES
-from ..sensing.sensors import SensorParams
+from ..sensing.sensors import SensorParams, trial_uniforms
 from ..math3d import GRAVITY, quat_from_euler, rotmat
 from ..simulation.faults import FaultParams
-from ..simulation.simulator import Batch, SimLog, SimOptions, hover_state, simulate
+from ..simulation.simulator import (Batch, SimLog, SimOptions, check_log_size, hover_state,
+                                    simulate)
 from ..vehicle.dynamics import OMEGA, POS, QUAT, VEL
 from ..vehicle.params import VehicleParams, vehicle_preset
-from ..world.obstacles import Box, Compound, Cylinder, HalfSpace, Sphere, World, rotation_zyx
+from ..world.obstacles import (Box, Compound, Cylinder, HalfSpace, PackedWorld, Sphere, World,
+                               pack, rotation_zyx)
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -87,6 +89,8 @@ TURN_SPEC = {
     "lead_deg": lambda v, w: V.number(v, w, 0, 180, lo_open=True),
     "yaw_deg": lambda v, w: V.number(v, w, -360, 360),
 }
+#: The stream of :func:`trial_uniforms` the jitters draw from.
+JITTER_STREAM = 0x717E
 #: [initial] keys a turn sets itself (its jitters still apply)
 TURN_SETS = ("position", "velocity", "speed", "attitude_rpy_deg", "omega")
 
@@ -99,7 +103,8 @@ def turn_rate(speed: float, bank: float) -> float:
 
 def turn_start(target, heading, speed, bank, lead_time=0.5, lead_angle=math.pi / 2,
                yaw=0.0, mass=None):
-    """Where a level coordinated turn starts: ``(reference row (8,), initial state (17,))``.
+    """Where a level coordinated turn starts: ``(reference row (8,), initial state (17,))``,
+    or ``(B, 8), (B, 17)`` for ``B`` targets ``(B, 3)`` and/or yaws ``(B,)``.
 
     The turn (rate ``w = g tan(bank) / speed``, left for a positive bank) passes ``target``
     at ``heading`` (rad, the direction of travel) after ``lead_time``, or after turning by
@@ -112,31 +117,36 @@ def turn_start(target, heading, speed, bank, lead_time=0.5, lead_angle=math.pi /
     """
     from ..simulation.loop import turn_reference
 
+    target = np.asarray(target, dtype=float)
+    yaw = np.asarray(yaw, dtype=float)
+    single = target.ndim == 1 and yaw.ndim == 0
+    target = np.atleast_2d(target)
+    B = max(target.shape[0], yaw.size)
     w = turn_rate(speed, bank)
     t0 = lead_time if w == 0.0 else min(lead_time, lead_angle / abs(w))
     vt = speed * np.array([math.cos(heading), math.sin(heading), 0.0])
-    row = np.array([*target, *vt, heading + yaw, w])
+    # the turn from the target back to its start, t0 earlier (a translation moves it along)
     p, v, a = np.empty(3), np.empty(3), np.zeros(3)
     if w == 0.0:
-        p[:] = np.asarray(target, dtype=float) - vt * t0
+        p[:] = -vt * t0
         v[:] = vt
     else:
-        turn_reference(row, -t0, p, v, a)
-    yaw0 = heading + yaw - w * t0
-    row[0:3], row[3:6], row[6] = p, v, yaw0
+        turn_reference(np.array([0.0, 0.0, 0.0, *vt, 0.0, w]), -t0, p, v, a)
+    yaw0 = np.broadcast_to(heading + yaw - w * t0, (B,))
+    row = np.empty((B, 8))
+    row[:, 0:3], row[:, 3:6], row[:, 6], row[:, 7] = target + p, v, yaw0, w
     # the bank: body z along a + g e3, seen in the yawed frame (z-y-x Euler angles)
-    c, sn = math.cos(yaw0), math.sin(yaw0)
+    c, sn = np.cos(yaw0), np.sin(yaw0)
     ax, ay = c * a[0] + sn * a[1], -sn * a[0] + c * a[1]
-    roll = math.atan2(-ay, math.hypot(ax, GRAVITY))
-    pitch = math.atan2(ax, GRAVITY)
-    x = np.zeros(17)
-    x[POS], x[VEL] = p, v
-    x[QUAT] = quat_from_euler(roll, pitch, yaw0)
-    R = rotmat(x[QUAT])
-    x[OMEGA] = R.T @ np.array([0.0, 0.0, w])
+    roll = np.arctan2(-ay, np.hypot(ax, GRAVITY))
+    pitch = np.arctan2(ax, GRAVITY)
+    x = np.zeros((B, 17))
+    x[:, POS], x[:, VEL] = row[:, 0:3], v
+    x[:, QUAT] = quat_from_euler(roll, pitch, yaw0)
+    x[:, OMEGA] = w * rotmat(x[:, QUAT])[:, 2, :]  # R^T (0, 0, w): w times R's last row
     if mass is not None:
-        x[13:17] = mass * math.hypot(math.hypot(a[0], a[1]), GRAVITY) / 4
-    return row, x
+        x[:, 13:17] = mass * math.hypot(math.hypot(a[0], a[1]), GRAVITY) / 4
+    return (row[0], x[0]) if single else (row, x)
 
 
 def _read_fields(table: dict, where: str, spec: dict) -> dict:
@@ -239,20 +249,6 @@ def _primitive(t: dict, where: str, allow_compound: bool = True):
         raise ConfigError(f"{where}: {exc}") from None
 
 
-def _shift(ob, offset):
-    """A copy of obstacle ``ob`` translated by ``offset``."""
-    o = np.asarray(offset, dtype=float)
-    if isinstance(ob, Compound):
-        return Compound([_shift(p, o) for p in ob.parts])
-    if isinstance(ob, HalfSpace):
-        return HalfSpace(np.asarray(ob.point) + o, ob.normal)
-    if isinstance(ob, Box):
-        return Box(np.asarray(ob.center) + o, ob.size, ob.rotation)
-    if isinstance(ob, Cylinder):
-        return Cylinder(np.asarray(ob.center) + o, ob.radius, ob.length, ob.axis)
-    return Sphere(np.asarray(ob.center) + o, ob.radius)
-
-
 # --- the scenario -----------------------------------------------------------------------
 @dataclass
 class Scenario:
@@ -282,14 +278,14 @@ class Scenario:
     #: Sensor and motor faults to inject (``[faults]``; simulation.faults).
     faults: FaultParams = field(default_factory=FaultParams)
 
-    def trial_rng(self, index: int) -> np.random.Generator:
-        """The random stream of trial ``index``: a function of (seed, index) only."""
-        return np.random.default_rng([self.seed, index])
-
     def build(self, trials: int | None = None, first: int = 0):
-        """Per-trial ``(initial_state (B, 17), reference (B, 7), worlds)`` for trials
+        """Per-trial ``(initial_state (B, 17), reference (B, 7), world)`` for trials
         ``first .. first + B - 1`` (a turn's reference rows have its rate as an 8th
-        column)."""
+        column; ``world`` a :class:`PackedWorld` of ``B`` rows when an obstacle has a
+        jitter, one shared row otherwise). Built as arrays for the whole batch: the jitters
+        are uniform draws of :func:`trial_uniforms` (a hash of the seed and the trial's
+        index, one column per jittered number, so adding a jitter reshuffles nothing else
+        and a trial is the same in any batch)."""
         B = self.trials if trials is None else trials
         ini = self.initial
         pos0 = np.array(ini.get("position", [0.0, 0.0, 1.0]))
@@ -301,47 +297,52 @@ class Scenario:
         yj = math.radians(ini.get("yaw_jitter_deg", 0.0))
         ref = self.reference
         turn = ref["type"] == "turn"
-        x0 = np.empty((B, 17))
-        refs = np.empty((B, 8 if turn else 7))
-        worlds = []
-        for b in range(B):
-            rng = self.trial_rng(first + b)
-            # fixed draw order, so adding jitter to one thing never reshuffles another
-            dp = rng.uniform(-1, 1, 3) * pj
-            dv = rng.uniform(-1, 1, 3) * vj
-            dyaw = rng.uniform(-1, 1) * yj
-            offsets = [rng.uniform(-1, 1, 3) * np.asarray(j) for _, j in self.obstacles]
-            if turn:  # starts on the turn: the position jitter moves it, the yaw one the body
-                refs[b], x = turn_start(
-                    np.asarray(ref["target"]) + dp, math.radians(ref["heading_deg"]),
-                    ref["speed"], math.radians(ref["bank_deg"]), ref["lead_time"],
-                    math.radians(ref["lead_deg"]), math.radians(ref["yaw_deg"]) + dyaw,
-                    self.vehicle.mass)
-                x[VEL] += dv
-                x0[b] = x
+        u = 2.0 * trial_uniforms(self.seed, first, B, JITTER_STREAM,
+                                 7 + 3 * len(self.obstacles)) - 1.0
+        dp, dv, dyaw = u[:, 0:3] * pj, u[:, 3:6] * vj, u[:, 6] * yj
+        if turn:  # starts on the turn: the position jitter moves it, the yaw one the body
+            refs, x0 = turn_start(
+                np.asarray(ref["target"]) + dp, math.radians(ref["heading_deg"]),
+                ref["speed"], math.radians(ref["bank_deg"]), ref["lead_time"],
+                math.radians(ref["lead_deg"]), math.radians(ref["yaw_deg"]) + dyaw,
+                self.vehicle.mass)
+            x0[:, VEL] += dv
+        else:
+            x0 = np.repeat(hover_state(self.vehicle, pos0)[None], B, axis=0)
+            x0[:, POS] += dp
+            x0[:, VEL] = vel0 + dv
+            x0[:, QUAT] = quat_from_euler(rpy[0], rpy[1], rpy[2] + dyaw)
+            x0[:, OMEGA] = omega0
+            refs = np.empty((B, 7))
+            if ref["type"] in ("hover", "path"):
+                p_ref = (np.array(ref["position"]) if "position" in ref
+                         else pos0 + dp if ref["type"] == "hover" else x0[:, POS])
+                v_ref = np.zeros(3)
             else:
-                x = hover_state(self.vehicle, pos0 + dp, velocity=vel0 + dv)
-                x[QUAT] = quat_from_euler(rpy[0], rpy[1], rpy[2] + dyaw)
-                x[OMEGA] = omega0
-                x0[b] = x
-                if ref["type"] in ("hover", "path"):
-                    p_ref = np.array(ref.get("position", pos0 if ref["type"] == "hover"
-                                             else x[POS]))
-                    v_ref = np.zeros(3)
-                else:
-                    p_ref = np.array(ref["start"]) if "start" in ref else x[POS]
-                    v_ref = np.array(ref["velocity"])
-                refs[b, 0:3], refs[b, 3:6] = p_ref, v_ref
-                refs[b, 6] = math.radians(ref.get("yaw_deg", 0.0))
-                if ref["type"] == "path":
-                    refs[b, 6] = rpy[2] + dyaw  # the initial heading; then along the field
-            obs = [_shift(o, off) if np.any(off) else o for (o, _), off in zip(self.obstacles, offsets)]
-            worlds.append(World(obs, ground=self.ground, ground_height=self.ground_height))
-        return x0, refs, worlds
+                p_ref = np.array(ref["start"]) if "start" in ref else x0[:, POS]
+                v_ref = np.array(ref["velocity"])
+            refs[:, 0:3], refs[:, 3:6] = p_ref, v_ref
+            refs[:, 6] = math.radians(ref.get("yaw_deg", 0.0))
+            if ref["type"] == "path":
+                refs[:, 6] = rpy[2] + dyaw  # the initial heading; then along the field
+        world = pack(World([o for o, _ in self.obstacles], ground=self.ground,
+                           ground_height=self.ground_height))
+        jittered = [k for k, (_, j) in enumerate(self.obstacles) if np.any(j)]
+        if jittered:  # each obstacle's primitives moved by its trial's offset
+            kinds, groups, prims = world.broadcast(B)
+            first_group = 1 if self.ground else 0
+            for k in jittered:
+                off = u[:, 7 + 3 * k: 10 + 3 * k] * np.asarray(self.obstacles[k][1])
+                mine = groups[0] == first_group + k
+                prims[:, mine, 0:3] += off[:, None, :]
+            world = PackedWorld(kinds, groups, prims, world.n_groups, world.ground_group)
+        return x0, refs, world
 
-    def _kwargs(self, trials: int | None, first: int) -> dict:
-        x0, refs, worlds = self.build(trials, first)
-        return dict(initial_state=x0, reference=refs, vehicle=self.vehicle, world=worlds,
+    def _kwargs(self, trials: int | None, first: int, log_rows: int | None = None) -> dict:
+        check_log_size(self.sim, self.vehicle, self.trials if trials is None else trials,
+                       log_rows)  # a log that cannot fit is refused before any trial is built
+        x0, refs, world = self.build(trials, first)
+        return dict(initial_state=x0, reference=refs, vehicle=self.vehicle, world=world,
                     controller=self.controller, contact=self.contact, options=self.sim,
                     actuated=self.actuated, sensors=self.sensors, estimator=self.estimator,
                     seed=self.seed, first_trial=first, reflex=self.reflex, path=self.path,
@@ -356,7 +357,7 @@ class Scenario:
 
     def batch(self, trials: int | None = None, first: int = 0) -> Batch:
         """The same trials as :meth:`run`, as a :class:`Batch` to advance step by step."""
-        return Batch(**self._kwargs(trials, first))
+        return Batch(**self._kwargs(trials, first, log_rows=1))
 
 
 def _scaled(velocity, speed: float, where: str) -> list[float]:

@@ -265,8 +265,12 @@ PATH_TYPES = {"line": Line, "polynomial": Polynomial, "spline": Spline, "ellipse
 
 def pack_paths(paths) -> np.ndarray:
     """One packed row per trial, padded to a common width: ``(B, L)``."""
-    rows = [p.pack() if isinstance(p, Path) else np.asarray(p, dtype=float) for p in paths]
+    packed: dict = {}  # a path shared by many trials is packed once
+    rows = [packed[id(p)] if id(p) in packed else packed.setdefault(
+        id(p), p.pack() if isinstance(p, Path) else np.asarray(p, dtype=float)) for p in paths]
     width = max(r.shape[0] for r in rows)
+    if len(packed) == 1:  # one path for every trial
+        return np.repeat(rows[0][None, :], len(rows), axis=0)
     out = np.zeros((len(rows), width))
     for b, r in enumerate(rows):
         out[b, : r.shape[0]] = r

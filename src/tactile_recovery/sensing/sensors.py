@@ -97,13 +97,11 @@ def tactile_false_positive_rate(threshold: float, noise_std: float) -> float:
 
 
 def trial_seeds(seed: int, first: int, n: int) -> np.ndarray:
-    """``(n, 2)`` uint64 xoroshiro states for trials ``first .. first + n - 1`` of ``seed``."""
-    out = np.empty((n, 2), dtype=np.uint64)
-    for k in range(n):
-        s = np.random.SeedSequence([int(seed), int(first + k), 0x7AC7]).generate_state(2, np.uint64)
-        if not s.any():
-            s[0] = 1
-        out[k] = s
+    """``(n, 2)`` uint64 xoroshiro states for trials ``first .. first + n - 1`` of ``seed``:
+    two words of :func:`trial_uniforms`' hash (SplitMix64, the seeding its authors
+    recommend for xoroshiro), never both zero. Vectorised."""
+    out = _trial_hash(seed, first, n, 0x7AC7, 2)
+    out[(out == 0).all(axis=1), 0] = 1
     return out
 
 
@@ -119,18 +117,23 @@ def _splitmix(z: np.ndarray) -> np.ndarray:
     return z ^ (z >> np.uint64(31))
 
 
-def trial_uniforms(seed: int, first: int, n: int, stream: int, k: int) -> np.ndarray:
-    """``(n, k)`` floats in [0, 1) for trials ``first .. first + n - 1`` of ``seed``: draw
-    ``j`` of trial ``i`` a hash of (seed, stream, i, j) only, so a trial draws the same
-    numbers whatever batch it is flown in, and ``stream`` keeps users apart (each a
-    constant of its own). Vectorised: no Python loop over trials."""
+def _trial_hash(seed: int, first: int, n: int, stream: int, k: int) -> np.ndarray:
+    """``(n, k)`` uint64: word ``j`` of trial ``first + i`` a SplitMix64 hash of (seed,
+    stream, trial, j)."""
     mask = (1 << 64) - 1
     h = _splitmix(np.array([int(seed) & mask], dtype=np.uint64) ^ _splitmix(
         np.array([int(stream) & mask], dtype=np.uint64)))
     trials = np.arange(first, first + n, dtype=np.uint64)
     h = _splitmix(h ^ _splitmix(trials))[:, None]
-    h = _splitmix(h ^ _splitmix(np.arange(k, dtype=np.uint64))[None, :])
-    return (h >> np.uint64(11)).astype(np.float64) * 2.0**-53
+    return _splitmix(h ^ _splitmix(np.arange(k, dtype=np.uint64))[None, :])
+
+
+def trial_uniforms(seed: int, first: int, n: int, stream: int, k: int) -> np.ndarray:
+    """``(n, k)`` floats in [0, 1) for trials ``first .. first + n - 1`` of ``seed``: draw
+    ``j`` of trial ``i`` a hash of (seed, stream, i, j) only, so a trial draws the same
+    numbers whatever batch it is flown in, and ``stream`` keeps users apart (each a
+    constant of its own). Vectorised: no Python loop over trials."""
+    return (_trial_hash(seed, first, n, stream, k) >> np.uint64(11)).astype(np.float64) * 2.0**-53
 
 
 # --- per-trial random stream (xoroshiro128+), numba ------------------------------------

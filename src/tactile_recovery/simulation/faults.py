@@ -217,14 +217,27 @@ class FaultParams:
         return self.records(dt, duration).view(np.recarray)[0]
 
 
-def empty_fault_events(n_trials: int) -> np.ndarray:
-    """``(n_trials, MAX_FAULT_EVENTS)`` fault events, every field unset (t NaN, kind -1)."""
-    ev = np.zeros((n_trials, MAX_FAULT_EVENTS), dtype=FAULT_EVENT)
+def empty_fault_events(n_trials: int, width: int = MAX_FAULT_EVENTS) -> np.ndarray:
+    """``(n_trials, width)`` fault events, every field unset (t NaN, kind -1)."""
+    ev = np.zeros((n_trials, width), dtype=FAULT_EVENT)
     ev["t"] = np.nan
     ev["kind"] = -1
     ev["index"] = -1
     ev["value"] = np.nan
     return ev
+
+
+def kept_fault_events(events: np.ndarray, n_events: np.ndarray) -> np.ndarray:
+    """The events a batch kept, as the log holds them: ``(B, K)``, ``K`` the most any trial
+    kept (at most MAX_FAULT_EVENTS), the slots past a trial's count unset. (The loop's
+    ``(B, MAX_FAULT_EVENTS)`` buffer is left uninitialised: 2 kB a trial that most trials
+    never touch.)"""
+    kept = np.minimum(n_events, events.shape[1])
+    K = int(kept.max()) if kept.size else 0
+    out = empty_fault_events(events.shape[0], K)
+    used = np.arange(K)[None, :] < kept[:, None]
+    out[used] = events[:, :K][used]
+    return out
 
 
 # --- the rules the loop applies (compiled) ----------------------------------------------

@@ -23,7 +23,8 @@ from ..sensing.sensors import SensorParams, trial_seeds
 from ..vehicle.dynamics import MOTORS, OMEGA, POS, QUAT, STATE_SIZE, VEL, VehicleArrays
 from ..vehicle.params import VehicleParams
 from ..world.obstacles import PackedWorld, World, pack
-from .faults import FAULT_EVENT, FAULT_KINDS, FaultParams, empty_fault_events
+from .faults import (FAULT_EVENT, FAULT_KINDS, MAX_FAULT_EVENTS, FaultParams, empty_fault_events,
+                     kept_fault_events)
 from .loop import (LOOP_STATE, RUNNING, STATUS_NAMES, LogArrays, ParamsKernel, RouteKernel,
                    TrialArrays, VehicleKernel, WorldKernel, init_kernel, simulate_kernel,
                    step_kernel)
@@ -164,8 +165,8 @@ class SimLog:
     vertices: np.ndarray | None = None  # (V, 3) shell vertices, body frame, m
     rods: np.ndarray | None = None  # (R, 2) int: the rods as vertex pairs
     rotor_positions: np.ndarray | None = None  # (4, 3) rotor centres, body frame, m
-    #: (B, F) simulation.faults.FAULT_EVENT: every injected fault (t, kind, index, value);
-    #: ``n_fault_events`` (B,) counts them (the first 64 are kept)
+    #: (B, K) simulation.faults.FAULT_EVENT: every injected fault (t, kind, index, value);
+    #: ``n_fault_events`` (B,) counts them (the first 64 are kept; K: the most any trial kept)
     fault_events: np.ndarray | None = None
     n_fault_events: np.ndarray | None = None
     #: (B, len(FAULT_KINDS)) every fault and detection counted per kind (none dropped)
@@ -343,7 +344,8 @@ def trial_arrays(x, xe, P, rng, pr: ParamsKernel, n_vertices: int, known, known_
         flags_max=np.zeros((B, V), dtype=np.int8),
         events=empty_events(B), n_events=np.zeros(B, dtype=np.int64),
         known=known, known_meta=known_meta, n_known=n_known,
-        fault_events=empty_fault_events(B), n_fault_events=np.zeros(B, dtype=np.int64),
+        fault_events=np.empty((B, MAX_FAULT_EVENTS), dtype=FAULT_EVENT),  # kept_fault_events
+        n_fault_events=np.zeros(B, dtype=np.int64),
         fault_counts=np.zeros((B, len(FAULT_KINDS)), dtype=np.int64),
         tact_on_steps=np.zeros((B, V), dtype=np.int64),
         tact_dropped=np.zeros((B, V), dtype=np.bool_),
@@ -363,6 +365,23 @@ def log_arrays(T: int, B: int, V: int, covariance: bool = False) -> LogArrays:
         jump=np.zeros((T, B, 6)),
         pfull=np.zeros((T, B, 12, 12) if covariance else (0, 1, 12, 12)),
         reflex=np.zeros((T, B), dtype=np.uint8), ref=np.zeros((T, B, 8)))
+
+
+def check_log_size(options: SimOptions, vehicle: VehicleParams, n_trials: int,
+                   log_rows: int | None = None) -> int:
+    """The log's rows for ``n_trials`` (``log_rows``, or the whole run's); ``ValueError``
+    in one line when the log would not fit in :data:`MAX_LOG_BYTES` -- checked before any
+    per-trial work, so a request too large is refused at once whatever its size."""
+    T = -(-options.n_steps // options.log_every) if log_rows is None else log_rows
+    V = vehicle.n_vertices
+    log_bytes = T * n_trials * (8 * (STATE_SIZE + 14 + 48) + 3 + V * 26
+                                + 1152 * options.log_covariance)
+    if log_bytes > MAX_LOG_BYTES:
+        raise ValueError(
+            f"sim.log_rate: the log of {n_trials} trials x {T} rows would take "
+            f"{log_bytes / 2**30:.1f} GiB (limit {MAX_LOG_BYTES / 2**30:.0f}); lower "
+            f"sim.log_rate or the trial count")
+    return T
 
 
 #: What :func:`_setup` builds: the parameters checked and every array a batch needs.
@@ -386,6 +405,7 @@ def _setup(initial_state, reference, vehicle, world, controller, contact, option
     if x.shape[1] != STATE_SIZE:
         raise ValueError(f"initial_state: rows must have {STATE_SIZE} entries, got {x.shape[1]}")
     B = x.shape[0]
+    T = check_log_size(options, vehicle, B, log_rows)  # before any per-trial work
     ref = np.atleast_2d(np.asarray(reference, dtype=float))
     if ref.ndim != 2 or ref.shape[1] not in (7, 8):
         raise ValueError("reference: rows must be [p0 (3), velocity (3), yaw] or [p0, velocity, "
@@ -431,7 +451,7 @@ def _setup(initial_state, reference, vehicle, world, controller, contact, option
                        actuated, estimator is not None, faults, fault_draws)
     known_meta = empty_meta(B, max_known)
     if on_path:  # points known before the flight are learnt in their order
-        for b in range(B):
+        for b in np.flatnonzero(n_known):
             learn_points(paths[b], known[b], known_meta[b], int(n_known[b]), pr.field[0])
     packed = world if isinstance(world, PackedWorld) else pack(world)
     kinds, groups, prims = packed.broadcast(B)
@@ -444,15 +464,7 @@ def _setup(initial_state, reference, vehicle, world, controller, contact, option
         if not np.isfinite(xe).all():
             raise ValueError("initial_estimate: must be finite")
         xe[:, QUAT] /= np.linalg.norm(xe[:, QUAT], axis=1)[:, None]
-    n_steps, log_every = options.n_steps, options.log_every
-    T = -(-n_steps // log_every) if log_rows is None else log_rows
     V = vehicle.n_vertices
-    log_bytes = T * B * (8 * (STATE_SIZE + 14 + 48) + 3 + V * 26 + 1152 * options.log_covariance)
-    if log_bytes > MAX_LOG_BYTES:
-        raise ValueError(
-            f"sim.log_rate: the log of {B} trials x {T} rows would take {log_bytes / 2**30:.1f} "
-            f"GiB (limit {MAX_LOG_BYTES / 2**30:.0f}); lower sim.log_rate or the trial count"
-        )
     veh = vehicle_kernel(vehicle, sensors, faults)
     wk = WorldKernel(kinds, groups, prims, packed.n_groups, packed.ground_group,
                      options.bounds.copy())
@@ -560,7 +572,7 @@ def simulate(
         reflex_active=L["reflex"],
         reflex_events=events,
         n_reflex_events=n_events,
-        fault_events=tr.fault_events,
+        fault_events=kept_fault_events(tr.fault_events, tr.n_fault_events),
         n_fault_events=tr.n_fault_events,
         fault_counts=tr.fault_counts,
         fault_draws=su.fault_draws,
