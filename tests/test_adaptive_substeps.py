@@ -76,7 +76,7 @@ def test_free_flight_matches_the_fixed_substep_integrator():
     everywhere would be ~20x farther (the body-rate rule is what keeps it close)."""
     x0, ref = _recoveries()
     world = World([], ground=True)
-    run = lambda **o: simulate(x0, ref, VEH, world, options=SimOptions(duration=3.0, **o))  # noqa: E731
+    run = lambda **o: simulate(x0, ref, VEH, world, options=SimOptions(duration=3.0, **o))
     fine = run(substeps=16, adaptive_substeps=False)
     fixed = run(adaptive_substeps=False)
     adaptive = run()

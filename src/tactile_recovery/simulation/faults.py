@@ -189,7 +189,7 @@ class FaultParams:
         if draws is None and self.ranges():
             raise ValueError("faults: ranges given; pass the trials' draws (FaultParams.draws)")
         n = 1 if draws is None else draws.shape[0]
-        val = lambda name: self._value(name, draws, n)  # noqa: E731
+        val = lambda name: self._value(name, draws, n)
         start, length = val("mocap_outage").T
         outlier = val("mocap_outlier")
         sag = val("battery_sag")
