@@ -179,3 +179,22 @@ def test_mocap_gate_rejects_position_outliers_only_when_on():
         assert nis > 0.0
         assert xe[0] > 0.9 * offset  # the pose was used: the estimate moved to it
         assert P[0, 0] < P0[0, 0]
+
+
+def test_the_gate_is_open_while_a_reflex_runs_unless_asked_otherwise():
+    """CollisionAwareFilter.update_pose: a 0.5 m outlier is rejected in free flight, used
+    while the caller's reflex runs (the filter's covariance does not bound its error then),
+    and rejected again with mocap_gate_in_reflex -- the loop's rule, kf.pose_gate."""
+    from tactile_recovery import VehicleParams
+    from tactile_recovery.estimation.filter import CollisionAwareFilter
+
+    def outlier_used(reflex_active, in_reflex=False):
+        f = CollisionAwareFilter(VehicleParams(), EstimatorParams(
+            mocap_gate=25.0, mocap_gate_in_reflex=in_reflex, mocap_max_rejected=0))
+        p = f.position
+        return f.update_pose(p + np.array([0.5, 0.0, 0.0]), f.quaternion,
+                             reflex_active=reflex_active)
+
+    assert not outlier_used(False)
+    assert outlier_used(True)
+    assert not outlier_used(True, in_reflex=True)

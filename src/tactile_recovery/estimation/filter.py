@@ -90,10 +90,11 @@ class CollisionAwareFilter:
         it as an outlier (``last_nis`` holds its normalised innovation squared); after
         ``params.mocap_max_rejected`` rejected in a row, while a contact's predicted jump is
         under way, or while the caller's reflex runs (``reflex_active``: pass
-        ``Reflex.active``), a pose is accepted whatever its NIS, as in the simulator's loop."""
+        ``Reflex.active``; unless ``params.mocap_gate_in_reflex``), a pose is accepted
+        whatever its NIS, as in the simulator's loop."""
         z = np.concatenate([_vec(position, 3, "position"), _vec(quaternion, 4, "quaternion")])
-        gate, _ = pose_gate(self._ep, self._rejected,
-                            self._jump.ramp_left[0] > 0 or bool(reflex_active))
+        gate, _ = pose_gate(self._ep, self._rejected, self._jump.ramp_left[0] > 0,
+                            bool(reflex_active))
         nis = float(kf_update_pose(self.x, self.P, z, self._ep, self._S, self._K, self._dx, gate))
         self.last_nis = abs(nis)
         self._rejected = 0 if nis >= 0.0 else self._rejected + 1

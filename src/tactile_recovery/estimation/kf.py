@@ -74,6 +74,9 @@ class EstimatorParams:
                               "(3 dof) exceeds this (a 5-sigma gate, as PX4 and ArduPilot "
                               "ship; open during a predicted jump or a reflex); 0 = accept "
                               "every pose, as the paper", lo=0, hi=1e12)
+    mocap_gate_in_reflex: bool = param(False, "", "apply the gate while a reflex runs too, "
+                                       "as a filter that knows no reflex would (false: "
+                                       "every pose accepted during a reflex)", kind="bool")
     mocap_max_rejected: int = param(1, "", "at most this many poses in a row are rejected by "
                                     "the gate, the next is accepted whatever its NIS (an "
                                     "outlier is one pose; a real change of the state is taken "
@@ -104,7 +107,7 @@ class EstimatorParams:
             r_theta=max(math.radians(sensors.mocap_attitude_std_deg), 1e-6) ** 2,
             jump_steps=max(1, int(round(self.jump_duration / dt))),
             mocap_gate=self.mocap_gate,
-            max_rejected=self.mocap_max_rejected,
+            max_rejected=self.mocap_max_rejected, gate_in_reflex=self.mocap_gate_in_reflex,
             confirm_steps=int(math.ceil(self.touch_confirm / dt - 1e-9)),
             confirm_accel=self.touch_confirm_accel,
             stuck_steps=int(math.ceil(self.stuck_time / dt - 1e-9)))
@@ -216,16 +219,18 @@ def kf_predict(xe, P, a_cmd, w_cmd, kappa, dv, dw_body, ep, dt, T):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def pose_gate(ep, rejected, unmodelled):
+def pose_gate(ep, rejected, jumping, reflexing):
     """The NIS gate for the next motion-capture pose (for :func:`kf_update_pose`) and whether
     the limit forced it open: ``ep.mocap_gate``, or 0 -- accept the pose whatever its NIS --
-    once the gate has rejected ``ep.max_rejected`` poses in a row (``rejected``) or while
-    the state changes in ways the filter's model does not describe (``unmodelled``: a
-    predicted jump is under way or a reflex runs -- contact, tumble, saturated motors;
-    there the covariance does not bound the error: the 5-sigma gate rejected poses of a
-    median NIS of 580 during the envelope's reflexes, 96 % of its rejections)."""
+    once the gate has rejected ``ep.max_rejected`` poses in a row (``rejected``), while a
+    predicted jump is under way (``jumping``) and, unless ``ep.gate_in_reflex``, while a
+    reflex runs (``reflexing``): contact, tumble, saturated motors change the state in ways
+    the filter's model does not describe, and its covariance does not bound the error
+    there (the 5-sigma gate rejected poses of a median NIS of 580 during the envelope's
+    reflexes, 96 % of its rejections; docs/estimator.md)."""
     forced = ep.mocap_gate > 0.0 and 0 < ep.max_rejected <= rejected
-    return (0.0 if forced or unmodelled else ep.mocap_gate), forced
+    open_ = forced or jumping or (reflexing and not ep.gate_in_reflex)
+    return (0.0 if open_ else ep.mocap_gate), forced
 
 
 @njit(cache=True, error_model="numpy")

@@ -7,7 +7,9 @@ Four campaigns, each Table 2's (every controller, 0.5-8 m/s) with one setting va
 ``table2-rate.toml`` (``sensors.mocap_rate`` 50-200 Hz), ``table2-gate.toml``
 (``estimator.mocap_gate`` off and the k-sigma gates ``NIS <= k^2``, k = 3-25, without a limit
 on rejections) and ``table2-rejects.toml`` (a 5-sigma gate rejecting at most 1-20 poses in
-a row, or any number). Each setting's other values are Table 2's. ``run_sensitivity(out_dir, trials)`` runs them into
+a row, or any number), both with the gate applied during reflexes too
+(``mocap_gate_in_reflex``: a gated filter that knows no reflex, as the paper's baseline's).
+Each setting's other values are Table 2's. ``run_sensitivity(out_dir, trials)`` runs them into
 ``out_dir/<sweep>/`` (each an ordinary campaign folder: resumable, the same trials on any
 machine) and writes into ``out_dir``:
 
@@ -47,13 +49,15 @@ from .table2 import PAPER_MAX_SPEED, controllers, max_speed_all_recovered, tabul
 SWEEPS = (
     ("latency", CAMPAIGN_DIR / "table2-latency.toml", "s", "motion-capture latency"),
     ("rate", CAMPAIGN_DIR / "table2-rate.toml", "Hz", "motion-capture rate"),
-    ("gate", CAMPAIGN_DIR / "table2-gate.toml", "NIS", "position gate, no limit on rejections"),
+    ("gate", CAMPAIGN_DIR / "table2-gate.toml", "NIS",
+     "position gate applied everywhere, no limit on rejections"),
     ("rejects", CAMPAIGN_DIR / "table2-rejects.toml", "poses",
-     "poses the 5-sigma gate may reject in a row"),
+     "poses the 5-sigma gate applied everywhere may reject in a row"),
 )
 #: What Table 2 itself runs with, per sweep (README, docs/estimator.md); None: no value of
-#: the sweep is (Table 2 runs without a gate).
-TABLE2_SETTING = {"latency": 0.0, "rate": 200.0, "gate": 0.0, "rejects": None}
+#: the sweep is (Table 2's gate is open during reflexes; these two sweeps apply it
+#: everywhere, as a filter that knows no reflex would).
+TABLE2_SETTING = {"latency": 0.0, "rate": 200.0, "gate": None, "rejects": None}
 
 
 def _speed(v) -> str:

@@ -352,7 +352,7 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
                 filter_predict(xe, P, st, st.acc, st.rate, ep, dt, T12)
             if have_mocap:
                 # the gate, open while a jump is under way or a reflex runs (kf.pose_gate)
-                gate, forced = pose_gate(ep, st.rejected, st.ramp_left > 0 or st.reflex_on)
+                gate, forced = pose_gate(ep, st.rejected, st.ramp_left > 0, st.reflex_on)
                 nis = kf_update_pose(xe, P, mocap_ring[mdel], ep, S6, K6, dx12, gate)
                 if nis >= 0.0:
                     if forced:
