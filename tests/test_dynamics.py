@@ -11,8 +11,11 @@ FREE = World(ground=False)
 
 
 def free_body(x0, duration, dt=0.002, substeps=4, vehicle=VEH):
+    """The integrator itself: the substeps fixed (sim.adaptive_substeps would take one step
+    of dt here, in free flight; tests/test_adaptive_substeps.py covers that)."""
     return simulate(np.atleast_2d(x0), np.zeros(7), vehicle, FREE,
-                    options=SimOptions(duration=duration, dt=dt, substeps=substeps),
+                    options=SimOptions(duration=duration, dt=dt, substeps=substeps,
+                                       adaptive_substeps=False),
                     actuated=False)
 
 
