@@ -41,10 +41,15 @@ def wall():
 
 @pytest.fixture(scope="module")
 def fig8():
-    """One trial of the lab ellipse into the cube, cut short: one reflex, a known point."""
+    """One trial of the lab ellipse into the cube, cut short: the first of a few whose
+    first lap meets the cube (one reflex, a known point; the start is jittered per trial,
+    and some trials pass it untouched)."""
     sc = load_scenario(SCEN / "fig8-prototype.toml")
-    sc.sim.duration = 5.0
-    return sc, sc.run()
+    sc.sim.duration = 8.0
+    log = sc.run(trials=6)
+    hit = np.flatnonzero(log.n_known >= 1)
+    assert hit.size, "no trial of six met the cube"
+    return sc, log.trial(int(hit[0]))
 
 
 @pytest.fixture(scope="module")

@@ -56,9 +56,11 @@ def reflex_spans(log, b: int) -> list[tuple[float, float]]:
     Rows after the trial ended do not count.
     """
     mask = np.asarray(log.reflex_active[:, b], dtype=bool) & alive_rows(log, b)
-    t_last = min(float(log.time[-1]) + _row_dt(log), float(log.t_end[b]))
-    return [(float(log.time[k0]), float(log.time[k1]) if k1 < log.time.size else t_last)
-            for k0, k1 in active_spans(mask)]
+    t_end = float(log.t_end[b])
+    t_last = min(float(log.time[-1]) + _row_dt(log), t_end)
+    # a run ends at the next row's start, or where the trial ended within its last row
+    return [(float(log.time[k0]), min(float(log.time[k1]), t_end) if k1 < log.time.size
+             else t_last) for k0, k1 in active_spans(mask)]
 
 
 @dataclass
