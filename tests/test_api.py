@@ -18,7 +18,7 @@ def flight(request):
     sc = load_scenario(SCENARIO)  # tactile preset: collision-aware filter, tactile reflex
     sc.sensors.tactile_latency = request.param
     sc.sim.log_rate = 500  # one row per control step: every input of the filter is logged
-    sc.sim.duration = 1.6
+    sc.sim.duration = 2.5  # the reflex settles (trial 0 of the jittered draws: ~1.9 s)
     sc.sensors.mocap_position_std = 0.0  # the pose the filter saw = the logged truth
     sc.sensors.mocap_attitude_std_deg = 0.0
     log = sc.run(1)
@@ -44,7 +44,9 @@ def test_filter_replays_the_simulators_estimate(flight):
         if s > 0:
             f.predict(log.acc_cmd[s - 1, 0], log.rate_cmd[s - 1, 0])
         if np.floor(s * per_step) != np.floor((s - 1) * per_step):
-            f.update_pose(log.position[s, 0], log.quaternion[s, 0])
+            # the gate is open while the reflex runs (the log's reflex state at the step's start)
+            f.update_pose(log.position[s, 0], log.quaternion[s, 0],
+                          reflex_active=bool(log.reflex_active[s, 0]))
         est = np.concatenate([log.est_position[s, 0], log.est_velocity[s, 0],
                               log.est_quaternion[s, 0], log.est_omega[s, 0]])
         worst = max(worst, float(np.abs(f.x - est).max()))
