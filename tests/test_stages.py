@@ -110,3 +110,58 @@ def test_unknown_controller_type_is_one_line():
 
     with pytest.raises(ConfigError, match=r"controller.type: 'pid' is not one of"):
         ControllerParams(type="pid")
+
+
+def test_acceleration_controller_flies_the_acceleration_it_is_given():
+    """controller.type = "acceleration": Batch.command's world acceleration and yaw rate are
+    flown by the cascade below its position loop (the same steps 2-5 as the cascade: a
+    trial given the cascade's own position-loop output flies the cascade's trajectory), and
+    the filter predicts with the acceleration commanded."""
+    x0 = hover_state(VEH, [0.0, 0.0, 2.0])
+    kw = dict(controller=ControllerParams(type="acceleration"), estimator=EstimatorParams(),
+              options=SimOptions(duration=1.0))
+    batch = Batch(np.tile(x0, (2, 1)), [0, 0, 2.0, 0, 0, 0, 0], VEH, World(ground=False), **kw)
+    np.testing.assert_array_equal(batch.command, 0.0)  # a hover
+    batch.command[1] = [1.0, 0.0, 0.5, 0.5]  # 1 m/s^2 forward, 0.5 up, yaw at 0.5 rad/s
+    batch.step(250)  # 0.5 s
+    hover, moved = batch.state
+    assert np.abs(hover[0:3] - [0, 0, 2.0]).max() < 0.01
+    # x = a t^2 / 2 less the attitude loop's lag (~0.1 s of it): 0.125 m at most
+    assert 0.08 < moved[0] < 0.126 and 2.0 + 0.04 < moved[2] < 2.0 + 0.0626
+    assert moved[12] == pytest.approx(0.5, abs=0.05)
+    last = batch.last
+    np.testing.assert_allclose(last["acc"][1], [1.0, 0.0, 0.5])
+    assert last["rate"][1, 2] == pytest.approx(0.5)
+    assert batch.estimate[1, 3] == pytest.approx(moved[3], abs=0.05)
+
+
+def test_acceleration_controller_given_the_position_loop_is_the_cascade():
+    from tactile_recovery.control.cascade import position_accel
+
+    x0 = hover_state(VEH, [0.0, 0.0, 1.0])
+    x0[3] = 1.5  # moving off a hover reference
+    ref = [0.5, 0.0, 1.2, 0.0, 0.0, 0.0, 0.3]
+    opts = SimOptions(duration=0.4)
+    cas = Batch(x0, ref, VEH, World(ground=False), options=opts)
+    acc = Batch(x0, ref, VEH, World(ground=False), options=opts,
+                controller=ControllerParams(type="acceleration"))
+    rec = ControllerParams().record()
+    for _ in range(200):
+        x = acc.state[0]
+        a = np.empty(3)
+        position_accel(x[0:3], x[3:6], np.array(ref[0:3]), np.zeros(3), np.zeros(3), rec, a)
+        R = quat_to_rotmat_np(x[6:10])
+        yaw = np.arctan2(R[1, 0], R[0, 0])
+        wz = ((ref[6] - yaw + np.pi) % (2 * np.pi) - np.pi) / ControllerParams().yaw_tau
+        acc.command[0] = [*a, wz]
+        acc.step()
+        cas.step()
+    np.testing.assert_allclose(acc.state, cas.state, atol=1e-9)
+
+
+def quat_to_rotmat_np(q):
+    from tactile_recovery.math3d import quat_to_rotmat
+
+    R = np.empty((3, 3))
+    quat_to_rotmat(np.asarray(q, dtype=float), R)
+    return R

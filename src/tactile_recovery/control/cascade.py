@@ -37,7 +37,7 @@ from ..parameters import block, param, record
 
 
 #: The controllers ``controller.type`` selects (the contract: docs/extending.md).
-CONTROLLERS = ("cascade", "rates")
+CONTROLLERS = ("cascade", "rates", "acceleration")
 
 
 @block("controller")
@@ -47,7 +47,9 @@ class ControllerParams:
 
     type: str = param("cascade", "", "the controller: the cascade (position, attitude, "
                       "rates), or \"rates\": thrust and body rates given from outside "
-                      "(Batch.command), flown by the cascade's rate loop", kind="choice",
+                      "(Batch.command), flown by the cascade's rate loop; or \"acceleration\": a world "
+                      "acceleration and yaw rate given from outside, flown by the cascade "
+                      "below its position loop", kind="choice",
                       choices=CONTROLLERS)
     position_wn: float = param(2.0, "rad/s", "position loop natural frequency",
                                lo=0, hi=100, lo_open=True)
@@ -195,10 +197,21 @@ def cascade_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inertia
     ``R`` is the attitude's rotation matrix, ``w`` the body rates. Returns the commanded
     collective thrust (before mixing).
     """
-    g = GRAVITY
-    max_tilt, min_vert = cpar.max_tilt, cpar.min_vertical_accel
     # 1. position loop
     position_accel(p, v, p_ref, v_ref, a_ff, cpar, acc_cmd)
+    return accel_control(acc_cmd, yaw_rate(R, yaw_ref, cpar), R, w, cpar, mass, inertia,
+                         alloc_inv, fmin, fmax, rate_cmd, f_cmd)
+
+
+@njit(cache=True, error_model="numpy")
+def accel_control(acc_cmd, r2, R, w, cpar, mass, inertia, alloc_inv, fmin, fmax, rate_cmd,
+                  f_cmd):
+    """Steps 2-5 of the cascade: the world acceleration ``acc_cmd`` (m/s^2, kept) flown at
+    yaw rate ``r2`` (rad/s) -- thrust direction with the tilt limit, collective thrust,
+    reduced attitude, rate loop, mixer. Writes ``rate_cmd`` and ``f_cmd``; returns the
+    collective thrust."""
+    g = GRAVITY
+    max_tilt, min_vert = cpar.max_tilt, cpar.min_vertical_accel
     # 2. thrust direction with tilt limit
     t0, t1, t2 = acc_cmd[0], acc_cmd[1], acc_cmd[2] + g
     t2 = max(t2, min_vert)
@@ -214,12 +227,25 @@ def cascade_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inertia
     # 3. reduced attitude: rotate body z (e3) onto the desired direction, in the body frame
     angle, ax0, ax1 = tilt_error(R, z0, z1, z2)
     r0, r1 = tilt_rates(angle, ax0, ax1, cpar.attitude_tau, cpar.max_rate)
-    r2 = yaw_rate(R, yaw_ref, cpar)
+    r2 = min(max(r2, -cpar.max_rate), cpar.max_rate)
     rate_cmd[0], rate_cmd[1], rate_cmd[2] = r0, r1, r2
     # 4. rate loop, 5. mixer
     tx, ty, tz = rate_torque(w, r0, r1, r2, cpar, inertia)
     mix(T, tx, ty, tz, alloc_inv, fmin, fmax, f_cmd)
     return T
+
+
+@njit(cache=True, error_model="numpy")
+def acceleration_control(command, R, w, cpar, mass, inertia, alloc_inv, fmin, fmax, acc_cmd,
+                         rate_cmd, f_cmd):
+    """Controller ``"acceleration"``: a world acceleration and a yaw rate given from outside
+    (``command = [ax, ay, az (m/s^2), wz (rad/s)]``, e.g. a policy above the rate loop),
+    flown by the cascade below its position loop (:func:`accel_control`: tilt limit,
+    thrust, attitude, rates, mixer). The filter predicts with the acceleration commanded."""
+    for i in range(3):
+        acc_cmd[i] = command[i]
+    return accel_control(acc_cmd, command[3], R, w, cpar, mass, inertia, alloc_inv, fmin, fmax,
+                         rate_cmd, f_cmd)
 
 
 #: The recovery controller's stages (:func:`recovery_control`).

@@ -44,7 +44,8 @@ the compiled rules it is made of (the same ones the Python classes for one's own
    contact point joins the field (section 4.2.2);
 4. reference: the held recovery point, ``reference_step`` on the path's vector field
    (Eqs. 12-18; ``FieldReference``) or the scenario's line;
-5. control: the controller ``controller.type`` (``cascade_control`` or ``rates_control``;
+5. control: the controller ``controller.type`` (``cascade_control``, ``rates_control`` or
+   ``acceleration_control``;
    the contract in docs/extending.md; while a reflex runs the cascade is
    ``recovery_control``, unless ``reflex.recovery = "paper"``) on the estimate (or the
    truth when the estimator is off), the rate loop on the gyroscope (or the true rates);
@@ -61,7 +62,8 @@ import numpy as np
 from numba import njit, prange
 
 from ..contact.model import contact_possible
-from ..control.cascade import CONTROLLERS, cascade_control, rates_control, recovery_control
+from ..control.cascade import (CONTROLLERS, acceleration_control, cascade_control, rates_control,
+                               recovery_control)
 from ..control.reflex import (RECOVERIES, REFLEX_RUNNING, REFLEX_SETTLED, REFLEX_STATE,
                               contact_location, reflex_progress, reflex_trigger)
 from ..estimation.kf import (EST_SIZE, JUMP_STATE, N_ERR, filter_predict, jump_start,
@@ -78,6 +80,7 @@ from .faults import (POSE_REJECTED, POSE_RESET, STUCK_DETECTED, TOUCH_REJECTED, 
                      tactile_faults)
 
 CONTROLLER_RATES = CONTROLLERS.index("rates")
+CONTROLLER_ACCELERATION = CONTROLLERS.index("acceleration")
 RECOVERY_UPRIGHT = RECOVERIES.index("upright")
 STATUS_NAMES = ("running", "completed", "ground_contact", "out_of_bounds", "non_finite")
 RUNNING, COMPLETED, GROUND, OUT_OF_BOUNDS, NON_FINITE = range(5)
@@ -458,6 +461,9 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
             if ctl.kind == CONTROLLER_RATES:
                 thrust = rates_control(command, Re, wc, ctl, mass, inertia, alloc_inv,
                                        thrust_min, thrust_max, st.acc, st.rate, st.f_cmd)
+            elif ctl.kind == CONTROLLER_ACCELERATION:
+                thrust = acceleration_control(command, Re, wc, ctl, mass, inertia, alloc_inv,
+                                              thrust_min, thrust_max, st.acc, st.rate, st.f_cmd)
             elif st.reflex_on and rp.recovery == RECOVERY_UPRIGHT:
                 thrust, st.recovery_stage = recovery_control(
                     pc, vc, Re, wc, p_ref, v_ref, st.a_ff, yaw_ref, ctl, mass, inertia,
