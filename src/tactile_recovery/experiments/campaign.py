@@ -201,6 +201,13 @@ def _set_path(doc: dict, keys: list, value, where: str) -> None:
             node = node[key]
 
 
+def set_dotted(doc: dict, path: str, value, where: str) -> None:
+    """Set ``value`` at the dotted path ``path`` (``"initial.speed"``, ``"obstacles[0].radius"``)
+    of the scenario document ``doc``, as a campaign's grid does; ``ConfigError`` names
+    ``where`` and the path."""
+    _set_path(doc, _parse_path(path, where), value, f"{where}: ")
+
+
 def _read_grid(g, where: str) -> list:
     if not isinstance(g, dict):
         raise ConfigError(f"{where}: expected a table of grid entries, got {g!r}")

@@ -501,9 +501,11 @@ def _read_path(t: dict, p: str):
     return path
 
 
-def load_scenario(path) -> Scenario:
+def load_scenario(path, overrides: dict | None = None) -> Scenario:
     """Read and validate a scenario file (or the bundled scenario of that name, e.g.
-    ``"wall-4ms"``); :class:`ConfigError` names the file and the key."""
+    ``"wall-4ms"``); :class:`ConfigError` names the file and the key. ``overrides``:
+    dotted paths of the document set before it is validated, as a campaign's grid sets
+    them (``{"initial.speed": 6.0, "reference.speed": 6.0}``)."""
     from .bundled import scenario_path
 
     path = scenario_path(path)
@@ -514,6 +516,14 @@ def load_scenario(path) -> Scenario:
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: malformed TOML: {exc}") from None
     d.setdefault("name", path.stem)
+    if overrides:
+        from .campaign import set_dotted
+
+        if not isinstance(overrides, dict):
+            raise ConfigError(f"{path}: overrides: expected a table of dotted paths, got "
+                              f"{type(overrides).__name__}")
+        for key, value in overrides.items():
+            set_dotted(d, key, value, f"{path}: overrides")
     return scenario_from_dict(d, str(path))
 
 

@@ -326,7 +326,9 @@ def vehicle_kernel(vehicle: VehicleParams, sensors: SensorParams,
 def trial_arrays(x, xe, P, rng, pr: ParamsKernel, n_vertices: int, known, known_meta,
                  n_known, hover_thrust: float) -> TrialArrays:
     """The per-trial arrays a batch carries from step to step, zero state (one row each);
-    the outside command (controller ``"rates"``) at hover: ``[hover_thrust, 0, 0, 0]``."""
+    the outside command (controllers ``"rates"``, ``"acceleration"``) at
+    ``[hover_thrust, 0, 0, 0]`` (a hover for ``"rates"`` with the hover thrust given, for
+    ``"acceleration"`` with 0)."""
     B = x.shape[0]
     command = np.zeros((B, 4))
     command[:, 0] = hover_thrust
@@ -471,7 +473,7 @@ def _setup(initial_state, reference, vehicle, world, controller, contact, option
     route = RouteKernel(on_path, ref, paths)
     tr = trial_arrays(x, xe, np.repeat(est.initial_covariance()[None], B, axis=0),
                       trial_seeds(seed, first_trial, B), pr, V, known, known_meta, n_known,
-                      vehicle.hover_thrust())
+                      vehicle.hover_thrust() if controller.type == "rates" else 0.0)
     return Setup(options, vehicle, pr, veh, wk, route, tr, T, use_est, fault_draws)
 
 
@@ -633,14 +635,55 @@ class Batch:
         su = self._su
         step_kernel(n, su.params, su.vehicle_kernel, su.world, su.route, su.trials, self._logs)
 
+    def replace(self, rows, other: "Batch") -> None:
+        """Put the trials of ``other`` in place of the trials in ``rows`` (one of ``other``'s
+        per row, in order), everything they carry: state, filter, reflex, sensors' delay
+        lines, world, reference, path, fault draws, step count -- as if each row had been
+        built with ``other``'s trial (stepped on, it flies that trial bit for bit). For
+        resets: build ``other`` from the same scenario (``Scenario.batch(k, first)``).
+        ``ValueError`` in one line when ``other`` is not a batch of the same kind (its
+        parameters, vehicle, or any array's shape beyond the batch axis differ)."""
+        rows = np.asarray(rows, dtype=np.int64).ravel()
+        if rows.size == 0:
+            return
+        su, so = self._su, other._su
+        B = self.n_trials
+        if rows.size != other.n_trials or rows.min() < 0 or rows.max() >= B or (
+                np.unique(rows).size != rows.size):
+            raise ValueError(f"Batch.replace: {rows.size} distinct rows in [0, {B}) expected, "
+                             f"one per trial of the other batch ({other.n_trials})")
+        same = all(np.array_equal(getattr(su.params, f), getattr(so.params, f))
+                   for f in su.params._fields if f != "faults")
+        same = same and all(np.array_equal(a, b) for a, b in zip(su.vehicle_kernel,
+                                                                  so.vehicle_kernel))
+        per_trial = [(su.trials, so.trials), (su.world, so.world), (su.route, so.route)]
+        pairs = [(getattr(a, f), getattr(b, f)) for a, b in per_trial for f in a._fields
+                 if isinstance(getattr(a, f), np.ndarray) and getattr(a, f).ndim
+                 and getattr(a, f).shape[0] == B and f != "bounds"]
+        same = same and all(a.shape[1:] == b.shape[1:] and a.dtype == b.dtype for a, b in pairs)
+        same = same and su.world.n_groups == so.world.n_groups and (
+            su.route.on_path == so.route.on_path)
+        faults_per_trial = su.fault_draws is not None  # ranges drawn: a record per trial
+        same = same and (faults_per_trial or np.array_equal(su.params.faults, so.params.faults))
+        if not same:
+            raise ValueError("Batch.replace: the other batch is not of the same kind (build it "
+                             "from the same scenario and parameters)")
+        for a, b in pairs:
+            a[rows] = b
+        if faults_per_trial:
+            su.params.faults[rows] = np.broadcast_to(so.params.faults, (rows.size,))
+            su.fault_draws[rows] = so.fault_draws
+
     @property
     def n_trials(self) -> int:
         return int(self._su.trials.x.shape[0])
 
     @property
     def command(self) -> np.ndarray:
-        """``(B, 4)`` the outside command ``[thrust N, wx, wy, wz rad/s]`` that controller
-        ``"rates"`` flies (write into it between steps; it starts at hover)."""
+        """``(B, 4)`` the outside command: ``[thrust N, wx, wy, wz rad/s]`` for controller
+        ``"rates"`` (it starts at the hover thrust), ``[ax, ay, az m/s^2, wz rad/s]`` (world
+        acceleration, yaw rate) for ``"acceleration"`` (it starts at zero, a hover). Write
+        into it between steps."""
         return self._su.trials.command
 
     @property
