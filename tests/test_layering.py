@@ -16,6 +16,7 @@ LAYERS = (
     ("estimation", "control", "planning"),
     ("simulation",),
     ("experiments",),
+    ("envs",),
     ("viz",),
     ("reproduce",),
     ("cli", "__main__"),

@@ -1,0 +1,436 @@
+"""Gymnasium environments on the batched simulator: a vector env that steps N trials
+together through the compiled loop (``simulation.Batch``; no Python loop over trials), and a
+single env for one drone. The contract -- observation, action, reward, termination, reset --
+is documented in docs/envs.md; this module is its one implementation.
+
+One env-step is one control step (``sim.dt``, 2 ms by default) of one drone: the action is
+written into the batch's outside command, the compiled loop runs the sense, estimate,
+reflex, reference, control and physics stages once, and the observation is read from the
+arrays the loop keeps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+
+from ..control.cascade import ControllerParams
+from ..errors import ConfigError
+from ..experiments.scenario import Scenario, load_scenario
+from ..math3d import GRAVITY, rotmat
+from ..simulation.loop import COMPLETED, GROUND, NON_FINITE, OUT_OF_BOUNDS, STATUS_NAMES
+
+#: What an action commands (``action_mode``): ``"rates"``, a collective thrust and body
+#: rates ``[T, wx, wy, wz]`` flown by the cascade's rate loop (the standard of agile-flight
+#: learning); ``"acceleration"``, a world acceleration and a yaw rate ``[ax, ay, az, wz]``
+#: flown by the cascade below its position loop (a policy above our attitude loop).
+ACTION_MODES = ("rates", "acceleration")
+#: The observation's parts, in order, with their sizes (``V``: the shell's vertices).
+OBS_PARTS = (("position_error", 3), ("velocity", 3), ("velocity_error", 3), ("attitude", 9),
+             ("yaw_error", 1), ("rates", 3), ("gyro", 3), ("accel", 3), ("tactile", "V"),
+             ("reflex", 1))
+#: Appended with ``privileged=True``: the true state ``[p, v, q (w, x, y, z), omega]``.
+PRIVILEGED_PART = ("true_state", 13)
+TERMINAL = (GROUND, OUT_OF_BOUNDS, NON_FINITE)
+_STATUS = np.array(STATUS_NAMES)
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """The default reward, per step of ``dt`` seconds, from the true state:
+    ``dt * (alive - position |p_ref - p| - tilt * tilt - rate * |omega| - effort * |a|^2)``
+    minus ``crash`` once on a termination (ground contact, out of bounds); ``a`` is the
+    normalised action. Units: per second (``position`` per metre, ``tilt`` per radian,
+    ``rate`` per rad/s); ``crash`` is a one-off."""
+
+    alive: float = 1.0
+    position: float = 1.0
+    tilt: float = 0.5
+    rate: float = 0.02
+    effort: float = 0.02
+    crash: float = 10.0
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+                raise ConfigError(f"reward.{f.name}: expected a finite number, got {v!r}")
+
+
+def action_bounds(scenario: Scenario, mode: str) -> tuple[np.ndarray, np.ndarray]:
+    """The physical command ``[lo, hi]`` that actions -1 and +1 map to, from the vehicle and
+    the controller's limits (docs/envs.md):
+
+    * ``"rates"``: thrust from the motors' collective range ``[sum thrust_min,
+      sum thrust_max]`` (N), each body rate within ``+-controller.max_rate`` (rad/s);
+    * ``"acceleration"``: horizontal ``+-(sum thrust_max / m) sin(max_tilt)`` (the most the
+      motors give at the tilt limit), vertical ``[min_vertical_accel - g,
+      sum thrust_max / m - g]`` (m/s^2), yaw rate ``+-max_rate``.
+    """
+    veh, ctl = scenario.vehicle, scenario.controller
+    t_lo, t_hi = float(np.sum(veh.thrust_min)), float(np.sum(veh.thrust_max))
+    r = ctl.max_rate
+    if mode == "rates":
+        return np.array([t_lo, -r, -r, -r]), np.array([t_hi, r, r, r])
+    a_top = t_hi / veh.mass
+    a_h = a_top * math.sin(math.radians(ctl.max_tilt_deg))
+    return (np.array([-a_h, -a_h, ctl.min_vertical_accel - GRAVITY, -r]),
+            np.array([a_h, a_h, a_top - GRAVITY, r]))
+
+
+def _wrap_pi(a):
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def _prepare(scenario, overrides, action_mode: str) -> Scenario:
+    """The scenario the env flies: loaded (a path or bundled name), its controller the
+    action mode's, a ground contact ending the trial."""
+    if action_mode not in ACTION_MODES:
+        raise ConfigError(f"action_mode: {action_mode!r} is not one of "
+                          f"{', '.join(ACTION_MODES)}")
+    if isinstance(scenario, Scenario):
+        if overrides:
+            raise ConfigError("overrides: only for a scenario given by name or path")
+        sc = scenario
+    else:
+        sc = load_scenario(scenario, overrides)
+    if not sc.actuated:
+        raise ConfigError(f"scenario {sc.name}: sim.actuated = false (a free body) has no "
+                          "reference to fly; the environment needs a flown vehicle")
+    if sc.path is None and sc.reference.get("type") not in ("hover", "line", "turn"):
+        raise ConfigError(f"scenario {sc.name}: has no reference to fly")
+    controller = dataclasses.replace(sc.controller, type=action_mode)
+    sim = dataclasses.replace(sc.sim, end_on_ground_contact=True)
+    return dataclasses.replace(sc, controller=controller, sim=sim)
+
+
+class RecoveryVectorEnv(VectorEnv):
+    """``num_envs`` drones of one scenario stepped together by the compiled loop.
+
+    ``scenario``: a scenario file, a bundled name (default ``"table2-wall"``) or a
+    :class:`~tactile_recovery.experiments.scenario.Scenario`; ``overrides``: dotted paths
+    set in the scenario file first (``{"initial.speed": 6.0, "reference.speed": 6.0}``).
+    ``action_mode``: one of :data:`ACTION_MODES`. ``privileged``: append the true state to
+    the observation. ``frame_stack``: observations of the last ``k`` steps, oldest first.
+    ``reward``: :class:`RewardWeights` (or a dict of them). Episodes end as the scenario's
+    trials do (``sim.duration`` truncates; ground contact, leaving ``sim.bounds`` and a
+    non-finite state terminate). Autoreset: Gymnasium's next-step mode. Every episode is
+    a new trial of the scenario (its jitter, noise and fault draws), numbered from 0 after
+    each seeded reset; ``seed`` replaces the scenario's seed.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+
+    def __init__(self, num_envs: int = 1, scenario="table2-wall", action_mode: str = "rates",
+                 privileged: bool = False, frame_stack: int = 1, reward=None,
+                 overrides: dict | None = None, autoreset: bool = True):
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or (
+                num_envs < 1):
+            raise ConfigError(f"num_envs: expected an integer >= 1, got {num_envs!r}")
+        if isinstance(frame_stack, bool) or not isinstance(frame_stack, (int, np.integer)) or (
+                not 1 <= frame_stack <= 1000):
+            raise ConfigError(f"frame_stack: expected an integer in [1, 1000], got "
+                              f"{frame_stack!r}")
+        if not isinstance(privileged, bool):
+            raise ConfigError(f"privileged: expected true or false, got {privileged!r}")
+        if reward is None:
+            reward = RewardWeights()
+        elif isinstance(reward, dict):
+            names = {f.name for f in dataclasses.fields(RewardWeights)}
+            unknown = sorted(set(reward) - names)
+            if unknown:
+                raise ConfigError(f"reward: unknown key {unknown[0]!r} (known: "
+                                  f"{', '.join(sorted(names))})")
+            reward = RewardWeights(**reward)
+        elif not isinstance(reward, RewardWeights):
+            raise ConfigError(f"reward: expected RewardWeights or a dict, got "
+                              f"{type(reward).__name__}")
+        self.scenario = _prepare(scenario, overrides, action_mode)
+        self.num_envs = int(num_envs)
+        self.action_mode = action_mode
+        self.privileged = privileged
+        self.frame_stack = int(frame_stack)
+        self.reward_weights = reward
+        self.autoreset = bool(autoreset)
+        self.dt = self.scenario.sim.dt
+        self._lo, self._hi = action_bounds(self.scenario, action_mode)
+        V = self.scenario.vehicle.n_vertices
+        parts = OBS_PARTS + ((PRIVILEGED_PART,) if privileged else ())
+        self.obs_index, k = {}, 0
+        for name, size in parts:
+            n = V if size == "V" else size
+            self.obs_index[name] = slice(k, k + n)
+            k += n
+        self._obs_size = k
+        D = k * self.frame_stack
+        self.single_observation_space = spaces.Box(-np.inf, np.inf, (D,), np.float32)
+        self.single_action_space = spaces.Box(-1.0, 1.0, (4,), np.float32)
+        self.observation_space = gymnasium.vector.utils.batch_space(
+            self.single_observation_space, self.num_envs)
+        self.action_space = gymnasium.vector.utils.batch_space(self.single_action_space,
+                                                               self.num_envs)
+        self._batch = None
+        self._seed = None
+        self._np_random = None
+
+    # --- the observation ----------------------------------------------------------------
+    def _observe(self) -> np.ndarray:
+        """``(B, obs)`` of the current step, float64 (the frame stack is kept apart)."""
+        su = self._batch._su
+        tr = su.trials
+        x = tr.x
+        est = tr.xe if su.use_estimator else x[:, 0:13]
+        ref = self._ref
+        R = rotmat(est[:, 6:10])
+        o = np.empty((x.shape[0], self._obs_size))
+        ix = self.obs_index
+        o[:, ix["position_error"]] = ref[:, 0:3] - est[:, 0:3]
+        o[:, ix["velocity"]] = est[:, 3:6]
+        o[:, ix["velocity_error"]] = ref[:, 3:6] - est[:, 3:6]
+        o[:, ix["attitude"]] = R.reshape(-1, 9)
+        o[:, ix["yaw_error"]] = _wrap_pi(ref[:, 6] - np.arctan2(R[:, 1, 0], R[:, 0, 0]))[:, None]
+        o[:, ix["rates"]] = tr.gyro if su.use_estimator else x[:, 10:13]
+        o[:, ix["gyro"]] = tr.gyro
+        o[:, ix["accel"]] = tr.accel
+        o[:, ix["tactile"]] = self._tactile()
+        o[:, ix["reflex"]] = tr.loop["reflex_on"][:, None]
+        if self.privileged:
+            o[:, ix["true_state"]] = x[:, 0:13]
+        return o
+
+    def _tactile(self) -> np.ndarray:
+        """``(B, V)`` the domes' bits as the next step delivers them to the estimator (after
+        ``sensors.tactile_latency``; a stuck or dead dome as its fault makes it)."""
+        tr = self._batch._su.trials
+        d = tr.tact_ring.shape[1] - 1
+        if d == 0:
+            return tr.tact_now
+        s = tr.loop["step"] + 1 - d  # the step whose reading the next step delivers
+        slot = np.mod(s, d + 1)
+        out = tr.tact_ring[np.arange(slot.size), slot]
+        out[s < 0] = False
+        return out
+
+    def _stacked(self, obs: np.ndarray, fresh) -> np.ndarray:
+        """Push ``obs`` into the frame stack (``fresh`` rows: filled with it)."""
+        if self.frame_stack == 1:
+            return obs.astype(np.float32)
+        st = self._stack
+        st[:, :-1] = st[:, 1:]
+        st[:, -1] = obs
+        if np.any(fresh):
+            st[fresh] = obs[fresh][:, None, :]
+        return st.reshape(st.shape[0], -1).astype(np.float32)
+
+    def _start_reference(self, rows) -> None:
+        """The reference at a trial's start (the loop logs it from its first step on)."""
+        su = self._batch._su
+        if su.route.on_path:
+            st = su.trials.loop[rows]
+            self._ref[rows, 0:3] = st["p_des"]
+            self._ref[rows, 3:6] = st["v_des"]
+            self._ref[rows, 6] = st["yaw_tau"][:, 0]
+        else:
+            self._ref[rows, 0:7] = su.route.ref[rows, 0:7]
+
+    # --- reset and step -------------------------------------------------------------------
+    def _trials(self, k: int):
+        """The next ``k`` trials of the scenario (numbered from 0 since the seeded reset)."""
+        first = self._next_trial
+        self._next_trial += k
+        return self._scenario_seeded.batch(k, first), np.arange(first, first + k)
+
+    def _restart(self, rows) -> None:
+        """New episodes in ``rows``: the scenario's next trials in their place."""
+        rows = np.asarray(rows, dtype=np.int64)
+        other, numbers = self._trials(rows.size)
+        self._batch.replace(rows, other)
+        self._trial_no[rows] = numbers
+        self._start_reference(rows)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Start ``num_envs`` new episodes: trials ``0 .. num_envs - 1`` of the scenario
+        with ``seed`` (an int; default: the last one given, or one drawn at random the
+        first time). ``options`` is unused (must be None or empty)."""
+        if options:
+            raise ConfigError(f"reset: options are not used, got {sorted(options)}")
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))
+                                 or not 0 <= seed < 2**63):
+            raise ConfigError(f"reset: seed must be an integer in [0, 2^63), got {seed!r}")
+        if seed is not None:
+            self._np_random, _ = gymnasium.utils.seeding.np_random(int(seed))
+            self._seed = int(seed)
+        elif self._seed is None:
+            self._np_random, s = gymnasium.utils.seeding.np_random(None)
+            self._seed = int(s % 2**63)
+        self._scenario_seeded = dataclasses.replace(self.scenario, seed=self._seed)
+        self._next_trial = 0
+        self._batch, self._trial_no = self._trials(self.num_envs)
+        B = self.num_envs
+        self._ref = np.zeros((B, 8))
+        self._start_reference(np.arange(B))
+        self._done = np.zeros(B, dtype=bool)
+        self._stack = np.zeros((B, self.frame_stack, self._obs_size))
+        obs = self._stacked(self._observe(), np.ones(B, dtype=bool))
+        return obs, self._info(np.zeros(B, dtype=bool))
+
+    def step(self, actions):
+        """One control step of every drone (next-step autoreset: a drone whose episode
+        ended in the last call starts a new one now, its action ignored, reward 0).
+        Actions outside [-1, 1] are clipped; a NaN or infinite action is refused
+        (``ValueError``), never flown."""
+        if self._batch is None:
+            raise RuntimeError("step: call reset() first")
+        a = np.asarray(actions, dtype=np.float64)
+        B = self.num_envs
+        if a.shape != (B, 4):
+            raise ValueError(f"step: actions must have shape ({B}, 4), got {a.shape}")
+        starting = self._done
+        bad = ~np.isfinite(a).all(axis=1) & ~starting
+        if bad.any():
+            raise ValueError(f"step: non-finite action for env(s) {np.flatnonzero(bad)[:8].tolist()}"
+                             " (actions must be finite; values outside [-1, 1] are clipped)")
+        if starting.all() and not self.autoreset:
+            raise RuntimeError("step: every episode has ended; call reset()")
+        a = np.clip(np.nan_to_num(a), -1.0, 1.0)
+        batch = self._batch
+        batch.command[:] = self._lo + 0.5 * (a + 1.0) * (self._hi - self._lo)
+        was_running = batch.running.copy()
+        batch.step(1)
+        stepped = was_running
+        self._ref[stepped] = batch.last["ref"][stepped]
+        status = batch.status
+        terminated = stepped & np.isin(status, TERMINAL)
+        truncated = stepped & (status == COMPLETED)
+        rewards = np.where(stepped, self._reward(a, terminated), 0.0)
+        fresh = np.zeros(B, dtype=bool)
+        if self.autoreset and starting.any():
+            rows = np.flatnonzero(starting)
+            self._restart(rows)
+            fresh[rows] = True
+        obs = self._stacked(self._observe(), fresh)
+        ended = terminated | truncated
+        self._done = ended | (starting & ~fresh)
+        return obs, rewards, terminated, truncated, self._info(ended)
+
+    def _reward(self, a, terminated) -> np.ndarray:
+        w = self.reward_weights
+        x = self._batch.state
+        e_p = np.linalg.norm(self._ref[:, 0:3] - x[:, 0:3], axis=1)
+        R22 = 1.0 - 2.0 * (x[:, 7] ** 2 + x[:, 8] ** 2)
+        tilt = np.arccos(np.clip(R22, -1.0, 1.0))
+        rate = np.linalg.norm(x[:, 10:13], axis=1)
+        effort = np.sum(a * a, axis=1)
+        r = self.dt * (w.alive - w.position * e_p - w.tilt * tilt - w.rate * rate
+                       - w.effort * effort)
+        return np.where(terminated, r - w.crash, r)
+
+    def _info(self, ended) -> dict:
+        """Per drone: time, status, reflex and contact now; at an episode's end (``ended``)
+        ``is_success`` -- the paper's criterion, Table 2's: the trial ran its duration without
+        a ground contact -- with its Gymnasium mask ``_is_success``."""
+        b = self._batch
+        status = b.status
+        every = np.ones(self.num_envs, dtype=bool)
+        flags = b.last["flags"]
+        info = {
+            "time": b.time.copy(), "_time": every,
+            "status": _STATUS[status], "_status": every,
+            "reflex_active": b._su.trials.loop["reflex_on"].copy(), "_reflex_active": every,
+            "obstacle_contact": (flags == 1).any(axis=1), "_obstacle_contact": every,
+            "trial": self._trial_no.copy(), "_trial": every,
+        }
+        if ended.any():
+            info["is_success"] = ended & (status == COMPLETED)
+            info["_is_success"] = ended.copy()
+        return info
+
+    def close(self, **kwargs):
+        self._batch = None
+        super().close(**kwargs)
+
+
+class RecoveryEnv(gymnasium.Env):
+    """One drone: :class:`RecoveryVectorEnv` with ``num_envs = 1`` and no autoreset (call
+    :meth:`reset` after an episode ends). Same arguments, observations and rewards."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, scenario="table2-wall", action_mode: str = "rates",
+                 privileged: bool = False, frame_stack: int = 1, reward=None,
+                 overrides: dict | None = None):
+        self._vec = RecoveryVectorEnv(1, scenario, action_mode, privileged, frame_stack, reward,
+                                      overrides, autoreset=False)
+        self.observation_space = self._vec.single_observation_space
+        self.action_space = self._vec.single_action_space
+        self.obs_index = self._vec.obs_index
+        self.scenario = self._vec.scenario
+        self._ended = True
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if seed is None and self._vec._seed is None:  # drawn from Gymnasium's generator
+            seed = int(self.np_random.integers(0, 2**62))
+        if seed is not None:
+            obs, info = self._vec.reset(seed=seed, options=options)
+        else:  # the next trial of the same seed
+            vec = self._vec
+            if options:
+                raise ConfigError(f"reset: options are not used, got {sorted(options)}")
+            vec._restart([0])
+            vec._done[:] = False
+            obs = vec._stacked(vec._observe(), np.ones(1, dtype=bool))
+            info = vec._info(np.zeros(1, dtype=bool))
+        self._ended = False
+        return obs[0], _scalar_info(info)
+
+    def step(self, action):
+        if self._ended:
+            raise RuntimeError("step: the episode has ended (or not begun); call reset()")
+        obs, r, term, trunc, info = self._vec.step(np.asarray(action, dtype=np.float64)[None])
+        self._ended = bool(term[0] or trunc[0])
+        return obs[0], float(r[0]), bool(term[0]), bool(trunc[0]), _scalar_info(info)
+
+    def close(self):
+        self._vec.close()
+
+
+def _scalar_info(info: dict) -> dict:
+    return {k: v[0].item() if hasattr(v[0], "item") else v[0] for k, v in info.items()
+            if not k.startswith("_") and info.get("_" + k, [True])[0]}
+
+
+class ReflexPolicy:
+    """The simulator's own controller as a policy, for ``action_mode = "acceleration"``:
+    the cascade's position loop ``a = wn^2 e_p + 2 zeta wn e_v`` and yaw loop
+    ``wz = e_yaw / yaw_tau`` on the observation's errors to the reference -- which is the
+    reflex's recovery point while the scenario's reflex holds one -- normalised to the
+    action range. With ``reflex.recovery = "paper"`` in the scenario it flies what the
+    simulator flies (one step later: it acts on the last step's observation)."""
+
+    def __init__(self, env):
+        vec = getattr(env, "_vec", env)
+        vec = getattr(vec, "unwrapped", vec)
+        if getattr(vec, "action_mode", None) != "acceleration":
+            raise ConfigError("ReflexPolicy: needs action_mode = \"acceleration\"")
+        c: ControllerParams = vec.scenario.controller
+        self.wn, self.zeta, self.yaw_tau = c.position_wn, c.position_zeta, c.yaw_tau
+        self.lo, self.hi = vec._lo, vec._hi
+        self.ix = vec.obs_index
+        self.offset = vec._obs_size * (vec.frame_stack - 1)  # the newest frame
+
+    def __call__(self, obs) -> np.ndarray:
+        o = np.atleast_2d(np.asarray(obs, dtype=np.float64))[:, self.offset:]
+        ix = self.ix
+        a = np.empty((o.shape[0], 4))
+        a[:, 0:3] = (self.wn ** 2 * o[:, ix["position_error"]]
+                     + 2.0 * self.zeta * self.wn * o[:, ix["velocity_error"]])
+        a[:, 3] = o[:, ix["yaw_error"]][:, 0] / self.yaw_tau
+        act = np.clip(2.0 * (a - self.lo) / (self.hi - self.lo) - 1.0, -1.0, 1.0)
+        return act.astype(np.float32) if np.ndim(obs) > 1 else act[0].astype(np.float32)

@@ -1,0 +1,194 @@
+"""The Gymnasium environments: Gymnasium's own checks, next-step autoreset, seeding, the
+action modes' limits, bad configuration, and that the environment is the simulator."""
+
+import numpy as np
+import pytest
+
+gymnasium = pytest.importorskip("gymnasium")
+
+import tactile_recovery.envs  # noqa: E402,F401  (registers the ids)
+from tactile_recovery.envs import (RecoveryEnv, RecoveryVectorEnv, ReflexPolicy,  # noqa: E402
+                                   action_bounds)
+from tactile_recovery.errors import ConfigError  # noqa: E402
+from tactile_recovery.experiments.scenario import load_scenario  # noqa: E402
+
+SHORT = {"sim.duration": 0.03}  # 15 steps: episodes that end within a test
+
+
+def test_single_env_passes_gymnasiums_checker():
+    from gymnasium.utils.env_checker import check_env
+
+    env = gymnasium.make("tactile_recovery/WallImpact-v0", overrides=SHORT)
+    check_env(env.unwrapped, skip_render_check=True)
+    obs, info = env.reset(seed=1)
+    assert obs.shape == env.observation_space.shape and obs.dtype == np.float32
+    assert info["trial"] == 0
+
+
+def test_make_vec_builds_the_batched_env_and_gymnasiums_vector_wrappers_accept_it():
+    from gymnasium.vector.utils import batch_space
+    from gymnasium.wrappers.vector import NormalizeObservation, RecordEpisodeStatistics
+
+    envs = gymnasium.make_vec("tactile_recovery/WallImpact-v0", num_envs=3, overrides=SHORT)
+    assert isinstance(envs.unwrapped, RecoveryVectorEnv) and envs.num_envs == 3
+    assert envs.observation_space == batch_space(envs.single_observation_space, 3)
+    assert envs.action_space == batch_space(envs.single_action_space, 3)
+    wrapped = RecordEpisodeStatistics(NormalizeObservation(envs))
+    obs, _ = wrapped.reset(seed=0)
+    assert obs in wrapped.observation_space
+    wrapped.action_space.seed(0)
+    episodes = 0
+    for _ in range(40):
+        obs, rew, term, trunc, info = wrapped.step(wrapped.action_space.sample())
+        assert np.isfinite(obs).all() and np.isfinite(rew).all()
+        episodes += int(np.sum(term | trunc))
+    assert episodes >= 3  # every drone ended one 15-step episode at least
+    assert "episode" in info or episodes
+
+
+def test_next_step_autoreset_starts_the_next_trial_of_the_scenario():
+    """An episode ends at step t; at t + 1 its drone returns the first observation of the
+    scenario's next trial (reward 0, neither flag, its action ignored) -- the observation a
+    fresh env shows for that trial."""
+    n = 2
+    env = RecoveryVectorEnv(n, "table2-wall", overrides=SHORT)
+    obs0, info = env.reset(seed=5)
+    np.testing.assert_array_equal(info["trial"], [0, 1])
+    hover = np.zeros((n, 4))
+    hover[:, 0] = 2 * env.scenario.vehicle.hover_thrust() / np.sum(
+        env.scenario.vehicle.thrust_max) - 1  # roughly the hover thrust, normalised
+    for _ in range(15):
+        obs, rew, term, trunc, info = env.step(hover)
+    assert trunc.all() and not term.any()
+    assert info["_is_success"].all() and info["is_success"].all()
+    obs, rew, term, trunc, info = env.step(np.full((n, 4), 0.7))  # ignored
+    np.testing.assert_array_equal(rew, 0.0)
+    assert not (term | trunc).any()
+    np.testing.assert_array_equal(info["trial"], [2, 3])
+    fresh = RecoveryVectorEnv(4, "table2-wall", overrides=SHORT)
+    obs4, _ = fresh.reset(seed=5)
+    np.testing.assert_array_equal(obs, obs4[2:4])
+    np.testing.assert_array_equal(obs0, obs4[0:2])
+
+
+def test_seeded_resets_repeat_and_seeds_differ():
+    env = RecoveryVectorEnv(3, "table2-wall", privileged=True)
+    a, _ = env.reset(seed=11)
+    b, _ = env.reset(seed=11)
+    c, _ = env.reset(seed=12)
+    np.testing.assert_array_equal(a, b)
+    ts = env.obs_index["true_state"]
+    assert not np.allclose(a[:, ts], c[:, ts])  # the start's jitter comes from the seed
+    # a trial is the same whatever the batch: trial 1 alone is row 1 of the batch
+    single = RecoveryEnv("table2-wall", privileged=True)
+    single.reset(seed=11)
+    o1, info = single.reset()  # the next trial of seed 11
+    assert info["trial"] == 1
+    np.testing.assert_array_equal(o1, a[1])
+
+
+def test_frame_stack_keeps_the_last_k_observations_oldest_first():
+    env = RecoveryVectorEnv(2, "table2-wall", frame_stack=3)
+    obs, _ = env.reset(seed=0)
+    D = env.single_observation_space.shape[0] // 3
+    np.testing.assert_array_equal(obs[:, 0:D], obs[:, 2 * D:])  # filled at the reset
+    a = np.zeros((2, 4))
+    o1, *_ = env.step(a)
+    o2, *_ = env.step(a)
+    np.testing.assert_array_equal(o2[:, D:2 * D], o1[:, 2 * D:])
+    np.testing.assert_array_equal(o2[:, 0:D], o1[:, D:2 * D])
+
+
+def test_actions_are_clipped_and_non_finite_ones_refused_before_anything_moves():
+    env = RecoveryVectorEnv(2, "table2-wall", privileged=True)
+    env.reset(seed=0)
+    inside, *_ = env.step(np.array([[1.0, 1.0, -1.0, 0.0]] * 2))
+    env.reset(seed=0)
+    outside, *_ = env.step(np.array([[5.0, 3.0, -9.0, 0.0]] * 2))
+    np.testing.assert_array_equal(inside, outside)
+    before = env._batch.state.copy()
+    with pytest.raises(ValueError, match=r"non-finite action for env\(s\) \[1\]"):
+        env.step(np.array([[0.0] * 4, [np.nan, 0, 0, 0]]))
+    np.testing.assert_array_equal(env._batch.state, before)
+    with pytest.raises(ValueError, match=r"shape \(2, 4\)"):
+        env.step(np.zeros(4))
+
+
+def test_action_bounds_come_from_the_vehicle_and_the_controller():
+    sc = load_scenario("table2-wall")
+    veh, ctl = sc.vehicle, sc.controller
+    lo, hi = action_bounds(sc, "rates")
+    assert lo[0] == pytest.approx(veh.thrust_min.sum()) and hi[0] == pytest.approx(
+        veh.thrust_max.sum())
+    np.testing.assert_allclose(hi[1:], ctl.max_rate)
+    lo, hi = action_bounds(sc, "acceleration")
+    top = veh.thrust_max.sum() / veh.mass
+    assert hi[2] == pytest.approx(top - 9.81, abs=0.01)
+    assert hi[0] == pytest.approx(top * np.sin(np.radians(ctl.max_tilt_deg)))
+    # the rates mode flies the thrust it is given: +1 climbs, -1 falls
+    env = RecoveryVectorEnv(2, "hover", action_mode="rates", privileged=True)
+    env.reset(seed=0)
+    a = np.array([[1.0, 0, 0, 0], [-1.0, 0, 0, 0]])
+    for _ in range(50):
+        obs, *_ = env.step(a)
+    vz = obs[:, env.obs_index["true_state"]][:, 5]
+    assert vz[0] > 0.1 * 0.8 * (top - 9.81) * 0.8 and vz[1] < -0.5
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(action_mode="torques"), r"action_mode: 'torques' is not one of rates, acceleration"),
+    (dict(num_envs=0), r"num_envs: expected an integer >= 1, got 0"),
+    (dict(frame_stack=0), r"frame_stack: expected an integer in \[1, 1000\]"),
+    (dict(overrides={"sim.actuated": False}), r"sim.actuated = false \(a free body\) has no "
+                                                r"reference"),
+    (dict(reward={"speed": 1.0}), r"reward: unknown key 'speed'"),
+    (dict(scenario="no-such-scenario"), r"no-such-scenario: no such scenario file"),
+    (dict(overrides={"sim.dt": -1.0}), r"sim.dt"),
+])
+def test_bad_configuration_is_one_clear_line(kwargs, message):
+    with pytest.raises(ConfigError, match=message) as exc:
+        RecoveryVectorEnv(**{"num_envs": 1, **kwargs})
+    assert "\n" not in str(exc.value)
+
+
+def test_step_before_reset_and_after_the_end_say_what_to_do():
+    env = RecoveryEnv("hover", overrides={"sim.duration": 0.004})
+    with pytest.raises(RuntimeError, match="call reset"):
+        env.step(np.zeros(4))
+    env.reset(seed=0)
+    env.step(np.zeros(4))
+    _, _, term, trunc, info = env.step(np.zeros(4))
+    assert trunc and not term and info["is_success"]
+    with pytest.raises(RuntimeError, match="call reset"):
+        env.step(np.zeros(4))
+
+
+def test_the_reflex_as_a_policy_flies_the_simulators_trajectory():
+    """Acceleration mode with the cascade's own position loop as the policy, the reflex's
+    recovery point as the reference: the simulator's trial with the printed recovery
+    (``reflex.recovery = "paper"``), one step of lag apart -- the same impacts, the same
+    recovery, positions within centimetres."""
+    over = {"initial.speed": 2.0, "reference.speed": 2.0, "reflex.recovery": "paper",
+            "sim.duration": 1.5}
+    n = 4
+    env = RecoveryVectorEnv(n, "table2-wall", action_mode="acceleration", privileged=True,
+                            overrides=over, autoreset=False)
+    policy = ReflexPolicy(env)
+    obs, _ = env.reset(seed=3)
+    reflexed = np.zeros(n, dtype=bool)
+    ended = np.zeros(n, dtype=bool)
+    success = np.zeros(n, dtype=bool)
+    while not ended.all():
+        obs, _, term, trunc, info = env.step(policy(obs))
+        reflexed |= info["reflex_active"]
+        if "is_success" in info:
+            success[info["_is_success"]] = info["is_success"][info["_is_success"]]
+        ended |= term | trunc
+    sc = load_scenario("table2-wall", over)
+    from dataclasses import replace
+
+    log = replace(sc, seed=3).run(n)
+    assert reflexed.all() and (log.n_reflex_events > 0).all()
+    np.testing.assert_array_equal(success, log.status == 1)
+    final = obs[:, env.obs_index["true_state"]][:, 0:3]
+    np.testing.assert_allclose(final, log.final_state[:, 0:3], atol=0.05)
