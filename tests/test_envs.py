@@ -192,3 +192,37 @@ def test_the_reflex_as_a_policy_flies_the_simulators_trajectory():
     np.testing.assert_array_equal(success, log.status == 1)
     final = obs[:, env.obs_index["true_state"]][:, 0:3]
     np.testing.assert_allclose(final, log.final_state[:, 0:3], atol=0.05)
+
+
+def test_the_compiled_observation_is_its_documented_parts():
+    """The kernel's rows against the parts computed here, one by one (obs_index's slices)."""
+    from tactile_recovery.math3d import rotmat
+
+    env = RecoveryVectorEnv(3, "table2-wall", privileged=True, overrides={"initial.speed": 6.0})
+    obs, _ = env.reset(seed=2)
+    for _ in range(260):  # into the wall: contact, the reflex, the jump
+        obs, _, term, trunc, info = env.step(np.zeros((3, 4)))
+    ix, tr = env.obs_index, env._batch._su.trials
+    x, est, ref = tr.x, tr.xe, env._ref
+    R = rotmat(est[:, 6:10])
+    yaw_err = (ref[:, 6] - np.arctan2(R[:, 1, 0], R[:, 0, 0]) + np.pi) % (2 * np.pi) - np.pi
+    expect = {"position_error": ref[:, 0:3] - est[:, 0:3], "velocity": est[:, 3:6],
+              "velocity_error": ref[:, 3:6] - est[:, 3:6], "attitude": R.reshape(-1, 9),
+              "yaw_error": yaw_err[:, None], "rates": tr.gyro, "gyro": tr.gyro,
+              "accel": tr.accel, "tactile": tr.tact_now.astype(float),
+              "reflex": tr.loop["reflex_on"][:, None].astype(float), "true_state": x[:, 0:13]}
+    assert set(expect) == set(ix) and env._obs_size == obs.shape[1]
+    for name, want in expect.items():
+        np.testing.assert_allclose(obs[:, ix[name]], want, rtol=1e-6, atol=1e-6, err_msg=name)
+    assert info["obstacle_contact"].any() or info["reflex_active"].any() or tr.n_events.any()
+
+
+def test_reflex_policy_reaches_through_gymnasiums_wrappers_and_refuses_the_rates_mode():
+    env = gymnasium.make("tactile_recovery/WallImpact-v0", action_mode="acceleration")
+    policy = ReflexPolicy(env)
+    obs, _ = env.reset(seed=0)
+    a = policy(obs)
+    assert a.shape == (4,) and a.dtype == np.float32 and np.all(np.abs(a) <= 1)
+    obs, *_ = env.step(a)
+    with pytest.raises(ConfigError, match="needs action_mode"):
+        ReflexPolicy(RecoveryVectorEnv(1, "table2-wall"))

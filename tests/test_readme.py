@@ -27,7 +27,7 @@ def _section(title: str) -> str:
 def test_readme_python_examples_run(monkeypatch):
     monkeypatch.chdir(ROOT)  # the examples name files as a reader in the checkout would
     blocks = re.findall(r"```python\n(.*?)```", TEXT, flags=re.S)
-    assert len(blocks) == 4
+    assert len(blocks) == 5
     ns = {}  # the blocks build on each other, as a reader would run them
     exec(compile(blocks[0], "README.md", "exec"), ns)
     # one's own loop: one collision with the pole, which becomes a known point, then avoided
@@ -42,7 +42,10 @@ def test_readme_python_examples_run(monkeypatch):
     assert ns["log"].est_velocity.shape[1] == 10
     assert ns["log"].n_reflex_events.max() >= 1  # the tactile reflex fired at the wall
     assert ns["flights"].n_trials == 5
-    exec(compile(blocks[3], "README.md", "exec"), ns)  # the physical limit, both sides
+    exec(compile(blocks[3], "README.md", "exec"), ns)  # Gymnasium
+    assert ns["obs"].shape == (1024, 41) and np.isfinite(ns["obs"]).all()
+    assert ns["env"].reset(seed=0)[0].shape == (41,)
+    exec(compile(blocks[4], "README.md", "exec"), ns)  # the physical limit, both sides
     lim = ns["lim"]
     assert 0.1 < lim.altitude_loss[0] < 0.3 and not lim.unrecoverable[0]
     low = ns["demonstrated_recovery"](ns["x"], ns["veh"])[0]

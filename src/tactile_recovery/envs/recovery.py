@@ -19,11 +19,12 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
+from numba import njit
 
 from ..control.cascade import ControllerParams
 from ..errors import ConfigError
 from ..experiments.scenario import Scenario, load_scenario
-from ..math3d import GRAVITY, rotmat
+from ..math3d import GRAVITY, quat_to_rotmat
 from ..simulation.loop import COMPLETED, GROUND, NON_FINITE, OUT_OF_BOUNDS, STATUS_NAMES
 
 #: What an action commands (``action_mode``): ``"rates"``, a collective thrust and body
@@ -38,6 +39,7 @@ OBS_PARTS = (("position_error", 3), ("velocity", 3), ("velocity_error", 3), ("at
 #: Appended with ``privileged=True``: the true state ``[p, v, q (w, x, y, z), omega]``.
 PRIVILEGED_PART = ("true_state", 13)
 TERMINAL = (GROUND, OUT_OF_BOUNDS, NON_FINITE)
+assert min(TERMINAL) > COMPLETED
 _STATUS = np.array(STATUS_NAMES)
 
 
@@ -84,8 +86,57 @@ def action_bounds(scenario: Scenario, mode: str) -> tuple[np.ndarray, np.ndarray
             np.array([a_h, a_h, a_top - GRAVITY, r]))
 
 
-def _wrap_pi(a):
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
+@njit(cache=True, error_model="numpy")
+def observe(x, est, rates, gyro, accel, tactile, reflex_on, ref, privileged, out):
+    """The observation rows ``out (B, D)`` in :data:`OBS_PARTS` order (docs/envs.md) from the
+    true states ``x``, the estimates ``est`` ``[p, v, q, omega]``, the rates the controller
+    flies on, the IMU, the tactile bits, the reflex flags and the references ``ref`` rows
+    ``[p, v, yaw, ...]``."""
+    R = np.empty((3, 3))
+    V = tactile.shape[1]
+    for b in range(x.shape[0]):
+        e, o = est[b], out[b]
+        for i in range(3):
+            o[i] = ref[b, i] - e[i]
+            o[3 + i] = e[3 + i]
+            o[6 + i] = ref[b, 3 + i] - e[3 + i]
+        quat_to_rotmat(e[6:10], R)
+        for i in range(3):
+            for j in range(3):
+                o[9 + 3 * i + j] = R[i, j]
+        yaw_err = ref[b, 6] - math.atan2(R[1, 0], R[0, 0])
+        o[18] = (yaw_err + math.pi) % (2.0 * math.pi) - math.pi
+        for i in range(3):
+            o[19 + i] = rates[b, i]
+            o[22 + i] = gyro[b, i]
+            o[25 + i] = accel[b, i]
+        for i in range(V):
+            o[28 + i] = 1.0 if tactile[b, i] else 0.0
+        o[28 + V] = 1.0 if reflex_on[b] else 0.0
+        if privileged:
+            for i in range(13):
+                o[29 + V + i] = x[b, i]
+
+
+@njit(cache=True, error_model="numpy")
+def reward(x, ref, a, stepped, terminated, dt, alive, w_pos, w_tilt, w_rate, w_effort, crash,
+           out):
+    """:class:`RewardWeights`' reward of each drone's step into ``out (B,)`` (0 for a
+    drone that did not step)."""
+    for b in range(x.shape[0]):
+        if not stepped[b]:
+            out[b] = 0.0
+            continue
+        xb = x[b]
+        e_p = math.sqrt((ref[b, 0] - xb[0]) ** 2 + (ref[b, 1] - xb[1]) ** 2
+                        + (ref[b, 2] - xb[2]) ** 2)
+        r22 = 1.0 - 2.0 * (xb[7] * xb[7] + xb[8] * xb[8])
+        tilt = math.acos(min(max(r22, -1.0), 1.0))
+        rate = math.sqrt(xb[10] ** 2 + xb[11] ** 2 + xb[12] ** 2)
+        effort = a[b, 0] ** 2 + a[b, 1] ** 2 + a[b, 2] ** 2 + a[b, 3] ** 2
+        out[b] = dt * (alive - w_pos * e_p - w_tilt * tilt - w_rate * rate - w_effort * effort)
+        if terminated[b]:
+            out[b] -= crash
 
 
 def _prepare(scenario, overrides, action_mode: str) -> Scenario:
@@ -186,22 +237,10 @@ class RecoveryVectorEnv(VectorEnv):
         tr = su.trials
         x = tr.x
         est = tr.xe if su.use_estimator else x[:, 0:13]
-        ref = self._ref
-        R = rotmat(est[:, 6:10])
+        rates = tr.gyro if su.use_estimator else x[:, 10:13]
         o = np.empty((x.shape[0], self._obs_size))
-        ix = self.obs_index
-        o[:, ix["position_error"]] = ref[:, 0:3] - est[:, 0:3]
-        o[:, ix["velocity"]] = est[:, 3:6]
-        o[:, ix["velocity_error"]] = ref[:, 3:6] - est[:, 3:6]
-        o[:, ix["attitude"]] = R.reshape(-1, 9)
-        o[:, ix["yaw_error"]] = _wrap_pi(ref[:, 6] - np.arctan2(R[:, 1, 0], R[:, 0, 0]))[:, None]
-        o[:, ix["rates"]] = tr.gyro if su.use_estimator else x[:, 10:13]
-        o[:, ix["gyro"]] = tr.gyro
-        o[:, ix["accel"]] = tr.accel
-        o[:, ix["tactile"]] = self._tactile()
-        o[:, ix["reflex"]] = tr.loop["reflex_on"][:, None]
-        if self.privileged:
-            o[:, ix["true_state"]] = x[:, 0:13]
+        observe(x, est, rates, tr.gyro, tr.accel, self._tactile(), tr.loop["reflex_on"],
+                self._ref, self.privileged, o)
         return o
 
     def _tactile(self) -> np.ndarray:
@@ -306,9 +345,9 @@ class RecoveryVectorEnv(VectorEnv):
         stepped = was_running
         self._ref[stepped] = batch.last["ref"][stepped]
         status = batch.status
-        terminated = stepped & np.isin(status, TERMINAL)
+        terminated = stepped & (status > COMPLETED)  # TERMINAL: the codes above completed
         truncated = stepped & (status == COMPLETED)
-        rewards = np.where(stepped, self._reward(a, terminated), 0.0)
+        rewards = self._reward(a, stepped, terminated)
         fresh = np.zeros(B, dtype=bool)
         if self.autoreset and starting.any():
             rows = np.flatnonzero(starting)
@@ -319,17 +358,12 @@ class RecoveryVectorEnv(VectorEnv):
         self._done = ended | (starting & ~fresh)
         return obs, rewards, terminated, truncated, self._info(ended)
 
-    def _reward(self, a, terminated) -> np.ndarray:
+    def _reward(self, a, stepped, terminated) -> np.ndarray:
         w = self.reward_weights
-        x = self._batch.state
-        e_p = np.linalg.norm(self._ref[:, 0:3] - x[:, 0:3], axis=1)
-        R22 = 1.0 - 2.0 * (x[:, 7] ** 2 + x[:, 8] ** 2)
-        tilt = np.arccos(np.clip(R22, -1.0, 1.0))
-        rate = np.linalg.norm(x[:, 10:13], axis=1)
-        effort = np.sum(a * a, axis=1)
-        r = self.dt * (w.alive - w.position * e_p - w.tilt * tilt - w.rate * rate
-                       - w.effort * effort)
-        return np.where(terminated, r - w.crash, r)
+        out = np.empty(self.num_envs)
+        reward(self._batch.state, self._ref, a, stepped, terminated, self.dt, w.alive,
+               w.position, w.tilt, w.rate, w.effort, w.crash, out)
+        return out
 
     def _info(self, ended) -> dict:
         """Per drone: time, status, reflex and contact now; at an episode's end (``ended``)
@@ -415,8 +449,8 @@ class ReflexPolicy:
     simulator flies (one step later: it acts on the last step's observation)."""
 
     def __init__(self, env):
-        vec = getattr(env, "_vec", env)
-        vec = getattr(vec, "unwrapped", vec)
+        inner = getattr(env, "unwrapped", env)  # through Gymnasium's wrappers
+        vec = getattr(inner, "_vec", inner)  # a single env's vector env
         if getattr(vec, "action_mode", None) != "acceleration":
             raise ConfigError("ReflexPolicy: needs action_mode = \"acceleration\"")
         c: ControllerParams = vec.scenario.controller

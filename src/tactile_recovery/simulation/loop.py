@@ -163,7 +163,9 @@ def _finite(x):
     return True
 
 
-#: Per-trial scratch, allocated once per call of :func:`run_steps` by :func:`make_scratch`.
+#: Scratch of :func:`run_steps` (:func:`make_scratch`): written before it is read in every
+#: step, so one set serves any number of trials in turn -- one per trial in
+#: :func:`simulate_kernel`, one per chunk of trials in :func:`step_kernel`.
 Scratch = namedtuple("Scratch", "ws x_prev Rm Re p_ref v_ref T12 S6 K6 dx12 w_world dw_world "
                      "fstep vfstep flstep no_vertex g1 g2 gm f_act")
 
@@ -204,10 +206,11 @@ def init_trial(b, pr, veh, route, tr):
 
 
 @njit(cache=True, error_model="numpy")
-def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
+def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs, scratch):
     """Control steps ``s0 .. s1 - 1`` of trial ``b``, each the stages in order, logged into
     the rows of their log interval (``one_row``: every step into row 0, for
-    :func:`step_kernel`). A trial still running at ``n_steps`` completes.
+    :func:`step_kernel`), with the scratch arrays ``scratch`` (:func:`make_scratch`). A
+    trial still running at ``n_steps`` completes.
 
     The stages are sections of this one function, each a call of the compiled rules it is
     made of (the ones the Python classes call too). They are not functions of their own
@@ -244,8 +247,7 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs):
     L_jump, L_pfull, L_reflex, L_ref = logs.jump, logs.pfull, logs.reflex, logs.ref
     log_full_p = L_pfull.shape[0] == L_state.shape[0]
     (ws, x_prev, Rm, Re, p_ref, v_ref, T12, S6, K6, dx12, w_world, dw_world, fstep, vfstep,
-     flstep, no_vertex, g1, g2, gm, f_act) = make_scratch(vertices.shape[0], kinds.shape[0],
-                                                          n_groups)
+     flstep, no_vertex, g1, g2, gm, f_act) = scratch
     dt, n_steps, log_every, use_est = sim.dt, sim.n_steps, sim.log_every, sim.use_estimator
     actuated, h = sim.actuated, sim.dt / sim.substeps
     # the fastest turn one free-flight step of dt may take: Heun's rotation error per unit
@@ -567,7 +569,8 @@ def simulate_kernel(pr, veh, world, route, tr, logs):
     """Run every trial of the batch for ``n_steps`` control steps, in place."""
     for b in prange(tr.x.shape[0]):
         init_trial(b, pr, veh, route, tr)
-        run_steps(b, 0, pr.sim[0].n_steps, False, pr, veh, world, route, tr, logs)
+        run_steps(b, 0, pr.sim[0].n_steps, False, pr, veh, world, route, tr, logs,
+                  make_scratch(veh.vertices.shape[0], world.kinds.shape[1], world.n_groups))
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
@@ -578,9 +581,16 @@ def init_kernel(pr, veh, route, tr):
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
-def step_kernel(n, pr, veh, world, route, tr, logs):
+def step_kernel(n, n_chunks, pr, veh, world, route, tr, logs):
     """``n`` control steps of every running trial (up to ``n_steps``), the last logged into
-    row 0 of ``logs``."""
-    for b in prange(tr.x.shape[0]):
-        s0 = tr.loop[b].step
-        run_steps(b, s0, min(s0 + n, pr.sim[0].n_steps), True, pr, veh, world, route, tr, logs)
+    row 0 of ``logs``; the trials in ``n_chunks`` chunks run in parallel, each with one
+    scratch (allocated per trial, it cost a call of one step at 1,024 trials 10.4 ms against
+    7.8 ms so, and 5.6 ms a step in calls of 100 steps)."""
+    B = tr.x.shape[0]
+    n_chunks = max(1, min(B, n_chunks))
+    for c in prange(n_chunks):
+        scratch = make_scratch(veh.vertices.shape[0], world.kinds.shape[1], world.n_groups)
+        for b in range(c * B // n_chunks, (c + 1) * B // n_chunks):
+            s0 = tr.loop[b].step
+            run_steps(b, s0, min(s0 + n, pr.sim[0].n_steps), True, pr, veh, world, route, tr,
+                      logs, scratch)

@@ -7,6 +7,7 @@ import math
 from collections import namedtuple
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from .. import validate as V
@@ -633,7 +634,8 @@ class Batch:
         if n < 1:
             raise ValueError(f"Batch.step: n must be a positive integer, got {n}")
         su = self._su
-        step_kernel(n, su.params, su.vehicle_kernel, su.world, su.route, su.trials, self._logs)
+        step_kernel(n, 4 * numba.get_num_threads(), su.params, su.vehicle_kernel, su.world,
+                    su.route, su.trials, self._logs)
 
     def replace(self, rows, other: "Batch") -> None:
         """Put the trials of ``other`` in place of the trials in ``rows`` (one of ``other``'s
