@@ -45,6 +45,7 @@ name = "slow"
 [sim]
 duration = 10.0
 substeps = 80
+adaptive_substeps = false  # slow for real: 80 substeps in free flight too
 log_rate = 10
 [initial]
 position = [-0.5, 0.3, 0.8]

@@ -226,3 +226,76 @@ def test_reflex_policy_reaches_through_gymnasiums_wrappers_and_refuses_the_rates
     obs, *_ = env.step(a)
     with pytest.raises(ConfigError, match="needs action_mode"):
         ReflexPolicy(RecoveryVectorEnv(1, "table2-wall"))
+
+
+def test_the_tactile_bits_are_what_the_next_step_delivers_to_the_estimator():
+    """With a tactile latency of 2 steps (fig8's 4 ms), the observation's domes after a step
+    are the ones the loop hands the estimator at the next step (``active``)."""
+    env = RecoveryVectorEnv(2, "table2-wall", overrides={"sensors.tactile_latency": 0.004,
+                                                         "initial.speed": 5.0,
+                                                         "reference.speed": 5.0})
+    obs, _ = env.reset(seed=0)
+    tact = env.obs_index["tactile"]
+    seen = 0
+    for _ in range(400):
+        before = obs[:, tact].copy()
+        obs, *_ = env.step(np.zeros((2, 4)))
+        running = env._batch.running
+        np.testing.assert_array_equal(before[running],
+                                      env._batch._su.trials.active[running].astype(np.float32))
+        seen += int(before.sum())
+    assert seen > 0  # the wall was met: the comparison saw touches
+
+
+def test_autoreset_with_a_jitter_range_and_resets_without_a_seed_go_on():
+    """A scenario whose faults draw a latency jitter from a range restarts its drones (the
+    ring is sized for the range, not for one batch's draws); reset() without a seed flies
+    the next trials, reset(seed) trials 0 .. N-1 again."""
+    over = {**SHORT, "faults.mocap_jitter": [0.0, 0.02]}
+    env = RecoveryVectorEnv(2, "table2-wall", overrides=over)
+    env.reset(seed=4)
+    for _ in range(17):
+        _, _, _, _, info = env.step(np.zeros((2, 4)))
+    assert sorted(info["trial"]) == [2, 3]
+    _, info = env.reset()
+    np.testing.assert_array_equal(info["trial"], [4, 5])
+    _, info = env.reset(seed=4)
+    np.testing.assert_array_equal(info["trial"], [0, 1])
+
+
+def test_disabled_autoreset_restarts_the_masked_drones_only():
+    env = RecoveryVectorEnv(3, "table2-wall", autoreset=False, privileged=True,
+                            overrides={"sim.duration": 0.01})
+    from gymnasium.vector import AutoresetMode
+
+    assert env.metadata["autoreset_mode"] == AutoresetMode.DISABLED
+    env.reset(seed=0)
+    for _ in range(5):
+        obs, rew, term, trunc, info = env.step(np.zeros((3, 4)))
+    assert trunc.all()
+    with pytest.raises(RuntimeError, match="call reset"):
+        env.step(np.zeros((3, 4)))
+    obs2, info = env.reset(options={"reset_mask": np.array([True, False, True])})
+    np.testing.assert_array_equal(info["trial"], [3, 1, 4])
+    np.testing.assert_array_equal(obs2[1], obs[1])  # untouched
+    obs3, rew, term, trunc, _ = env.step(np.zeros((3, 4)))
+    assert rew[1] == 0.0 and rew[0] != 0.0
+    with pytest.raises(ConfigError, match="unknown option"):
+        env.reset(options={"mask": 1})
+    with pytest.raises(ConfigError, match="autoreset: expected true or false"):
+        RecoveryVectorEnv(1, autoreset="no")
+
+
+def test_hover_action_hovers_and_costs_no_effort():
+    for mode in ("rates", "acceleration"):
+        env = RecoveryVectorEnv(1, "hover", action_mode=mode, privileged=True,
+                                overrides={"sim.duration": 1.0})
+        obs, _ = env.reset(seed=0)
+        a = np.tile(env.hover_action, (1, 1))
+        for _ in range(250):
+            obs, rew, *_ = env.step(a)
+        ts = obs[0, env.obs_index["true_state"]]
+        assert np.linalg.norm(ts[3:6]) < 0.05, mode  # still (the rates loop holds the attitude)
+        assert rew[0] == pytest.approx(env.dt * (1.0 - np.linalg.norm(
+            env._ref[0, 0:3] - ts[0:3]) - 0.5 * np.arccos(min(1.0, 1 - 2 * (ts[7] ** 2 + ts[8] ** 2)))
+            - 0.02 * np.linalg.norm(ts[10:13])), rel=1e-4, abs=1e-9)

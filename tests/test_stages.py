@@ -165,3 +165,17 @@ def quat_to_rotmat_np(q):
     R = np.empty((3, 3))
     quat_to_rotmat(np.asarray(q, dtype=float), R)
     return R
+
+
+def test_a_stepped_batch_larger_than_its_chunks_equals_simulate():
+    """More trials than step_kernel's chunks (4 per thread): each chunk's one set of
+    scratch arrays serves several trials in turn, and every trial is still simulate's."""
+    import numba
+
+    sc = load_scenario("table2-wall")
+    n = 4 * numba.get_num_threads() + 3
+    log = sc.run(n)
+    batch = sc.batch(n)
+    batch.step(sc.sim.n_steps)
+    np.testing.assert_array_equal(batch.state, log.final_state)
+    np.testing.assert_array_equal(batch.status, log.status)

@@ -46,10 +46,11 @@ _STATUS = np.array(STATUS_NAMES)
 @dataclass(frozen=True)
 class RewardWeights:
     """The default reward, per step of ``dt`` seconds, from the true state:
-    ``dt * (alive - position |p_ref - p| - tilt * tilt - rate * |omega| - effort * |a|^2)``
+    ``dt * (alive - position |p_ref - p| - tilt * tilt - rate * |omega| - effort * |a - a_h|^2)``
     minus ``crash`` once on a termination (ground contact, out of bounds); ``a`` is the
-    normalised action. Units: per second (``position`` per metre, ``tilt`` per radian,
-    ``rate`` per rad/s); ``crash`` is a one-off."""
+    normalised action, ``a_h`` the one that hovers (``env.hover_action``). Units: per
+    second (``position`` per metre, ``tilt`` per radian, ``rate`` per rad/s); ``crash`` is a
+    one-off."""
 
     alive: float = 1.0
     position: float = 1.0
@@ -119,10 +120,10 @@ def observe(x, est, rates, gyro, accel, tactile, reflex_on, ref, privileged, out
 
 
 @njit(cache=True, error_model="numpy")
-def reward(x, ref, a, stepped, terminated, dt, alive, w_pos, w_tilt, w_rate, w_effort, crash,
-           out):
+def reward(x, ref, a, a_hover, stepped, terminated, dt, alive, w_pos, w_tilt, w_rate,
+           w_effort, crash, out):
     """:class:`RewardWeights`' reward of each drone's step into ``out (B,)`` (0 for a
-    drone that did not step)."""
+    drone that did not step); the effort is the action's distance from ``a_hover``."""
     for b in range(x.shape[0]):
         if not stepped[b]:
             out[b] = 0.0
@@ -133,7 +134,9 @@ def reward(x, ref, a, stepped, terminated, dt, alive, w_pos, w_tilt, w_rate, w_e
         r22 = 1.0 - 2.0 * (xb[7] * xb[7] + xb[8] * xb[8])
         tilt = math.acos(min(max(r22, -1.0), 1.0))
         rate = math.sqrt(xb[10] ** 2 + xb[11] ** 2 + xb[12] ** 2)
-        effort = a[b, 0] ** 2 + a[b, 1] ** 2 + a[b, 2] ** 2 + a[b, 3] ** 2
+        effort = 0.0
+        for i in range(4):
+            effort += (a[b, i] - a_hover[i]) ** 2
         out[b] = dt * (alive - w_pos * e_p - w_tilt * tilt - w_rate * rate - w_effort * effort)
         if terminated[b]:
             out[b] -= crash
@@ -154,8 +157,6 @@ def _prepare(scenario, overrides, action_mode: str) -> Scenario:
     if not sc.actuated:
         raise ConfigError(f"scenario {sc.name}: sim.actuated = false (a free body) has no "
                           "reference to fly; the environment needs a flown vehicle")
-    if sc.path is None and sc.reference.get("type") not in ("hover", "line", "turn"):
-        raise ConfigError(f"scenario {sc.name}: has no reference to fly")
     controller = dataclasses.replace(sc.controller, type=action_mode)
     sim = dataclasses.replace(sc.sim, end_on_ground_contact=True)
     return dataclasses.replace(sc, controller=controller, sim=sim)
@@ -171,9 +172,11 @@ class RecoveryVectorEnv(VectorEnv):
     the observation. ``frame_stack``: observations of the last ``k`` steps, oldest first.
     ``reward``: :class:`RewardWeights` (or a dict of them). Episodes end as the scenario's
     trials do (``sim.duration`` truncates; ground contact, leaving ``sim.bounds`` and a
-    non-finite state terminate). Autoreset: Gymnasium's next-step mode. Every episode is
-    a new trial of the scenario (its jitter, noise and fault draws), numbered from 0 after
-    each seeded reset; ``seed`` replaces the scenario's seed.
+    non-finite state terminate). Autoreset: Gymnasium's next-step mode, or with
+    ``autoreset=False`` its disabled mode (``reset(options={"reset_mask": m})`` restarts
+    the drones of ``m``). Every episode is a new trial of the scenario (its jitter, noise
+    and fault draws), numbered from 0 after each seeded reset; ``seed`` replaces the
+    scenario's seed.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
@@ -208,9 +211,18 @@ class RecoveryVectorEnv(VectorEnv):
         self.privileged = privileged
         self.frame_stack = int(frame_stack)
         self.reward_weights = reward
-        self.autoreset = bool(autoreset)
+        if not isinstance(autoreset, bool):
+            raise ConfigError(f"autoreset: expected true or false, got {autoreset!r}")
+        self.autoreset = autoreset
+        if not autoreset:  # Gymnasium's disabled mode: reset(options={"reset_mask": m})
+            self.metadata = {**type(self).metadata, "autoreset_mode": AutoresetMode.DISABLED}
         self.dt = self.scenario.sim.dt
         self._lo, self._hi = action_bounds(self.scenario, action_mode)
+        hover = np.zeros(4)  # the command that hovers: hover thrust (rates) or no acceleration
+        if action_mode == "rates":
+            hover[0] = self.scenario.vehicle.hover_thrust()
+        #: The normalised action that hovers (the effort term's zero; docs/envs.md).
+        self.hover_action = 2.0 * (hover - self._lo) / (self._hi - self._lo) - 1.0
         V = self.scenario.vehicle.n_vertices
         parts = OBS_PARTS + ((PRIVILEGED_PART,) if privileged else ())
         self.obs_index, k = {}, 0
@@ -250,7 +262,7 @@ class RecoveryVectorEnv(VectorEnv):
         d = tr.tact_ring.shape[1] - 1
         if d == 0:
             return tr.tact_now
-        s = tr.loop["step"] + 1 - d  # the step whose reading the next step delivers
+        s = tr.loop["step"] - d  # the next step n delivers the slot written at step n - d
         slot = np.mod(s, d + 1)
         out = tr.tact_ring[np.arange(slot.size), slot]
         out[s < 0] = False
@@ -297,19 +309,36 @@ class RecoveryVectorEnv(VectorEnv):
         """Start ``num_envs`` new episodes: trials ``0 .. num_envs - 1`` of the scenario
         with ``seed`` (an int; default: the last one given, or one drawn at random the
         first time). ``options`` is unused (must be None or empty)."""
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
         if options:
-            raise ConfigError(f"reset: options are not used, got {sorted(options)}")
+            raise ConfigError(f"reset: unknown option(s) {sorted(options)} (known: reset_mask)")
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))
                                  or not 0 <= seed < 2**63):
             raise ConfigError(f"reset: seed must be an integer in [0, 2^63), got {seed!r}")
+        if mask is not None:
+            m = np.asarray(mask)
+            if m.shape != (self.num_envs,) or m.dtype != np.bool_:
+                raise ConfigError(f"reset: reset_mask must be {self.num_envs} booleans")
+            if self._batch is None or seed is not None:
+                raise ConfigError("reset: reset_mask restarts some envs of a running batch "
+                                  "(reset without it first; no seed with it)")
+            rows = np.flatnonzero(m)
+            self._restart(rows)
+            self._done[rows] = False
+            obs = self._stacked(self._observe(), m)
+            return obs, self._info(np.zeros(self.num_envs, dtype=bool), m)
         if seed is not None:
-            self._np_random, _ = gymnasium.utils.seeding.np_random(int(seed))
+            self._np_random, self._np_random_seed = gymnasium.utils.seeding.np_random(int(seed))
             self._seed = int(seed)
+            self._next_trial = 0
         elif self._seed is None:
             self._np_random, s = gymnasium.utils.seeding.np_random(None)
+            self._np_random_seed = s
             self._seed = int(s % 2**63)
+            self._next_trial = 0
+        # without a seed, the next trials of the same one (Gymnasium: the stream goes on)
         self._scenario_seeded = dataclasses.replace(self.scenario, seed=self._seed)
-        self._next_trial = 0
         self._batch, self._trial_no = self._trials(self.num_envs)
         B = self.num_envs
         self._ref = np.zeros((B, 8))
@@ -317,7 +346,7 @@ class RecoveryVectorEnv(VectorEnv):
         self._done = np.zeros(B, dtype=bool)
         self._stack = np.zeros((B, self.frame_stack, self._obs_size))
         obs = self._stacked(self._observe(), np.ones(B, dtype=bool))
-        return obs, self._info(np.zeros(B, dtype=bool))
+        return obs, self._info(np.zeros(B, dtype=bool), np.zeros(B, dtype=bool))
 
     def step(self, actions):
         """One control step of every drone (next-step autoreset: a drone whose episode
@@ -356,19 +385,21 @@ class RecoveryVectorEnv(VectorEnv):
         obs = self._stacked(self._observe(), fresh)
         ended = terminated | truncated
         self._done = ended | (starting & ~fresh)
-        return obs, rewards, terminated, truncated, self._info(ended)
+        return obs, rewards, terminated, truncated, self._info(ended, stepped)
 
     def _reward(self, a, stepped, terminated) -> np.ndarray:
         w = self.reward_weights
         out = np.empty(self.num_envs)
-        reward(self._batch.state, self._ref, a, stepped, terminated, self.dt, w.alive,
+        reward(self._batch.state, self._ref, a, self.hover_action, stepped, terminated,
+               self.dt, w.alive,
                w.position, w.tilt, w.rate, w.effort, w.crash, out)
         return out
 
-    def _info(self, ended) -> dict:
+    def _info(self, ended, stepped) -> dict:
         """Per drone: time, status, reflex and contact now; at an episode's end (``ended``)
         ``is_success`` -- the paper's criterion, Table 2's: the trial ran its duration without
-        a ground contact -- with its Gymnasium mask ``_is_success``."""
+        a ground contact -- with its Gymnasium mask ``_is_success``. ``stepped``: the drones
+        that took a step (the others touched nothing)."""
         b = self._batch
         status = b.status
         every = np.ones(self.num_envs, dtype=bool)
@@ -377,7 +408,7 @@ class RecoveryVectorEnv(VectorEnv):
             "time": b.time.copy(), "_time": every,
             "status": _STATUS[status], "_status": every,
             "reflex_active": b._su.trials.loop["reflex_on"].copy(), "_reflex_active": every,
-            "obstacle_contact": (flags == 1).any(axis=1), "_obstacle_contact": every,
+            "obstacle_contact": stepped & (flags == 1).any(axis=1), "_obstacle_contact": every,
             "trial": self._trial_no.copy(), "_trial": every,
         }
         if ended.any():
@@ -387,6 +418,7 @@ class RecoveryVectorEnv(VectorEnv):
 
     def close(self, **kwargs):
         self._batch = None
+        self._seed = None  # a reset after close starts afresh
         super().close(**kwargs)
 
 
@@ -420,7 +452,7 @@ class RecoveryEnv(gymnasium.Env):
             vec._restart([0])
             vec._done[:] = False
             obs = vec._stacked(vec._observe(), np.ones(1, dtype=bool))
-            info = vec._info(np.zeros(1, dtype=bool))
+            info = vec._info(np.zeros(1, dtype=bool), np.zeros(1, dtype=bool))
         self._ended = False
         return obs[0], _scalar_info(info)
 

@@ -163,8 +163,8 @@ def _kind(values) -> str:
     return "json"
 
 
-def _parse_path(path, where: str) -> list:
-    """``"a.b[2].c"`` -> ``["a", "b", 2, "c"]``."""
+def _parse_path(path, where: str, reserved=RESERVED_PATHS) -> list:
+    """``"a.b[2].c"`` -> ``["a", "b", 2, "c"]`` (``reserved``: top-level keys refused)."""
     if not isinstance(path, str) or not path:
         raise ConfigError(f"{where}: expected a dotted path such as \"contact.stiffness\", got {path!r}")
     out = []
@@ -174,7 +174,7 @@ def _parse_path(path, where: str) -> list:
             raise ConfigError(f"{where}: {path!r} is not a dotted path of keys (and [index])")
         out.append(m.group(1))
         out.extend(int(i) for i in _INDEX.findall(m.group(2)))
-    if out[0] in RESERVED_PATHS:
+    if out[0] in reserved:
         raise ConfigError(f"{where}: the campaign sets the scenario's {out[0]!r}; "
                           f"use the campaign's own {out[0]!r}")
     return out
@@ -202,10 +202,10 @@ def _set_path(doc: dict, keys: list, value, where: str) -> None:
 
 
 def set_dotted(doc: dict, path: str, value, where: str) -> None:
-    """Set ``value`` at the dotted path ``path`` (``"initial.speed"``, ``"obstacles[0].radius"``)
-    of the scenario document ``doc``, as a campaign's grid does; ``ConfigError`` names
-    ``where`` and the path."""
-    _set_path(doc, _parse_path(path, where), value, f"{where}: ")
+    """Set ``value`` at the dotted path ``path`` (``"initial.speed"``, ``"obstacles[0].radius"``,
+    ``"seed"``) of the scenario document ``doc``, as a campaign's grid does; ``ConfigError``
+    names ``where`` and the path."""
+    _set_path(doc, _parse_path(path, where, reserved=()), value, f"{where}: ")
 
 
 def _read_grid(g, where: str) -> list:

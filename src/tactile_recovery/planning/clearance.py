@@ -249,11 +249,10 @@ def bypass(path, tau, known, meta, n_known, fp, h, d1, t, shift, dshift, best, b
 def clearance_direction(path, x, tau, h, d1, known, meta, n_known, fp, out):
     """The clearance field's direction at ``x`` (unit, into ``out``) from the nearest point
     ``h(tau)`` and ``h'``; returns the distance to the bypassed path."""
-    t = np.empty(3)
-    shift = np.empty(3)
-    dshift = np.empty(3)
-    best = np.empty(max(n_known, 1))
-    bestd = np.empty(max(n_known, 1))
+    m = max(n_known, 1)
+    buf = np.empty(9 + 2 * m)  # one allocation for the five vectors (it is every step's)
+    t, shift, dshift = buf[0:3], buf[3:6], buf[6:9]
+    best, bestd = buf[9:9 + m], buf[9 + m:9 + 2 * m]
     bypass(path, tau, known, meta, n_known, fp, h, d1, t, shift, dshift, best, bestd)
     # the bypassed path's point and unit tangent
     r0 = h[0] + shift[0] - x[0]

@@ -159,6 +159,11 @@ class FaultParams:
                 out.extend((f"{name}[{i}]", *x) for i, x in enumerate(v) if isinstance(x, tuple))
         return out
 
+    def max_jitter_steps(self, dt: float) -> int:
+        """The most control steps of ``mocap_jitter`` any trial can draw (its range's top)."""
+        v = self.mocap_jitter
+        return int(np.rint((v[1] if isinstance(v, tuple) else v) / dt))
+
     def draws(self, seed: int, first: int, n: int) -> np.ndarray | None:
         """What trials ``first .. first + n - 1`` of ``seed`` draw for each range (uniform;
         a function of the seed and the trial's index alone, its own stream): ``(n,)``

@@ -584,8 +584,8 @@ def init_kernel(pr, veh, route, tr):
 def step_kernel(n, n_chunks, pr, veh, world, route, tr, logs):
     """``n`` control steps of every running trial (up to ``n_steps``), the last logged into
     row 0 of ``logs``; the trials in ``n_chunks`` chunks run in parallel, each with one
-    scratch (allocated per trial, it cost a call of one step at 1,024 trials 10.4 ms against
-    7.8 ms so, and 5.6 ms a step in calls of 100 steps)."""
+    scratch (allocated per trial instead, a call of one step at 1,024 trials took 10.4 ms
+    against 8.2 ms; 5.8 ms a step in calls of 100 steps)."""
     B = tr.x.shape[0]
     n_chunks = max(1, min(B, n_chunks))
     for c in prange(n_chunks):

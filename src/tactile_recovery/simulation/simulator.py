@@ -325,7 +325,7 @@ def vehicle_kernel(vehicle: VehicleParams, sensors: SensorParams,
 
 
 def trial_arrays(x, xe, P, rng, pr: ParamsKernel, n_vertices: int, known, known_meta,
-                 n_known, hover_thrust: float) -> TrialArrays:
+                 n_known, hover_thrust: float, max_jitter_steps: int = 0) -> TrialArrays:
     """The per-trial arrays a batch carries from step to step, zero state (one row each);
     the outside command (controllers ``"rates"``, ``"acceleration"``) at
     ``[hover_thrust, 0, 0, 0]`` (a hover for ``"rates"`` with the hover thrust given, for
@@ -335,8 +335,10 @@ def trial_arrays(x, xe, P, rng, pr: ParamsKernel, n_vertices: int, known, known_
     command[:, 0] = hover_thrust
     V = n_vertices
     td = int(pr.sensors[0]["tactile_delay_steps"]) + 1
-    # the motion-capture ring: a slot per step a pose can be in flight (latency + jitter)
-    md = int(pr.sensors[0]["mocap_delay_steps"]) + int(pr.faults["jitter_steps"].max()) + 1
+    # the motion-capture ring: a slot per step a pose can be in flight (latency + the most
+    # jitter any trial can draw: the ring is the same for every batch of the scenario)
+    md = int(pr.sensors[0]["mocap_delay_steps"]) + max(
+        int(max_jitter_steps), int(pr.faults["jitter_steps"].max())) + 1
     return TrialArrays(
         x=x, xe=xe, P=P, rng=rng, loop=np.zeros(B, dtype=LOOP_STATE),
         status=np.zeros(B, dtype=np.int8), t_end=np.zeros(B), gyro=np.zeros((B, 3)),
@@ -474,7 +476,8 @@ def _setup(initial_state, reference, vehicle, world, controller, contact, option
     route = RouteKernel(on_path, ref, paths)
     tr = trial_arrays(x, xe, np.repeat(est.initial_covariance()[None], B, axis=0),
                       trial_seeds(seed, first_trial, B), pr, V, known, known_meta, n_known,
-                      vehicle.hover_thrust() if controller.type == "rates" else 0.0)
+                      vehicle.hover_thrust() if controller.type == "rates" else 0.0,
+                      faults.max_jitter_steps(options.dt) if faults is not None else 0)
     return Setup(options, vehicle, pr, veh, wk, route, tr, T, use_est, fault_draws)
 
 
@@ -664,7 +667,9 @@ class Batch:
                  and getattr(a, f).shape[0] == B and f != "bounds"]
         same = same and all(a.shape[1:] == b.shape[1:] and a.dtype == b.dtype for a, b in pairs)
         same = same and su.world.n_groups == so.world.n_groups and (
-            su.route.on_path == so.route.on_path)
+            su.route.on_path == so.route.on_path) and (
+            su.world.ground_group == so.world.ground_group) and np.array_equal(
+            su.world.bounds, so.world.bounds)
         faults_per_trial = su.fault_draws is not None  # ranges drawn: a record per trial
         same = same and (faults_per_trial or np.array_equal(su.params.faults, so.params.faults))
         if not same:
