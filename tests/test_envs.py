@@ -294,7 +294,7 @@ def test_hover_action_hovers_and_costs_no_effort():
         a = np.tile(env.hover_action, (1, 1))
         for _ in range(250):
             obs, rew, *_ = env.step(a)
-        ts = obs[0, env.obs_index["true_state"]]
+        ts = env._batch.state[0]  # (the observation's copy is float32)
         assert np.linalg.norm(ts[3:6]) < 0.05, mode  # still (the rates loop holds the attitude)
         assert rew[0] == pytest.approx(env.dt * (1.0 - np.linalg.norm(
             env._ref[0, 0:3] - ts[0:3]) - 0.5 * np.arccos(min(1.0, 1 - 2 * (ts[7] ** 2 + ts[8] ** 2)))
