@@ -6,11 +6,10 @@ import pytest
 
 gymnasium = pytest.importorskip("gymnasium")
 
-import tactile_recovery.envs  # noqa: E402,F401  (registers the ids)
-from tactile_recovery.envs import (RecoveryEnv, RecoveryVectorEnv, ReflexPolicy,  # noqa: E402
-                                   action_bounds)
-from tactile_recovery.errors import ConfigError  # noqa: E402
-from tactile_recovery.experiments.scenario import load_scenario  # noqa: E402
+import tactile_recovery.envs  # noqa: F401  (registers the ids)
+from tactile_recovery.envs import RecoveryEnv, RecoveryVectorEnv, ReflexPolicy, action_bounds
+from tactile_recovery.errors import ConfigError
+from tactile_recovery.experiments.scenario import load_scenario
 
 SHORT = {"sim.duration": 0.03}  # 15 steps: episodes that end within a test
 

@@ -20,11 +20,26 @@ except ImportError as exc:  # pragma: no cover - the optional extra is missing
     raise ImportError("tactile_recovery.envs needs gymnasium: "
                       "pip install 'tactile-recovery[gym]'") from exc
 
-from .recovery import (ACTION_MODES, OBS_PARTS, RecoveryEnv, RecoveryVectorEnv, ReflexPolicy,
-                       RewardWeights, action_bounds)
+from .recovery import (
+    ACTION_MODES,
+    OBS_PARTS,
+    RecoveryEnv,
+    RecoveryVectorEnv,
+    ReflexPolicy,
+    RewardWeights,
+    action_bounds,
+)
 
-__all__ = ["ACTION_MODES", "OBS_PARTS", "RecoveryEnv", "RecoveryVectorEnv", "ReflexPolicy",
-           "RewardWeights", "action_bounds", "ENV_IDS"]
+__all__ = [
+    "ACTION_MODES",
+    "ENV_IDS",
+    "OBS_PARTS",
+    "RecoveryEnv",
+    "RecoveryVectorEnv",
+    "ReflexPolicy",
+    "RewardWeights",
+    "action_bounds",
+]
 
 #: The registered ids and the scenario each flies by default.
 ENV_IDS = {"tactile_recovery/WallImpact-v0": "table2-wall",

@@ -306,9 +306,11 @@ class RecoveryVectorEnv(VectorEnv):
         self._start_reference(rows)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """Start ``num_envs`` new episodes: trials ``0 .. num_envs - 1`` of the scenario
-        with ``seed`` (an int; default: the last one given, or one drawn at random the
-        first time). ``options`` is unused (must be None or empty)."""
+        """Start ``num_envs`` new episodes: with ``seed`` (an int), trials ``0 .. num_envs - 1``
+        of the scenario with that seed; without, the next ``num_envs`` trials of the last
+        seed (the first time, one drawn at random). ``options={"reset_mask": m}`` (``m``:
+        ``num_envs`` booleans) restarts only the envs of ``m``, on the next trials, and
+        leaves the others as they are (Gymnasium's disabled-autoreset protocol)."""
         options = dict(options or {})
         mask = options.pop("reset_mask", None)
         if options:
@@ -391,8 +393,7 @@ class RecoveryVectorEnv(VectorEnv):
         w = self.reward_weights
         out = np.empty(self.num_envs)
         reward(self._batch.state, self._ref, a, self.hover_action, stepped, terminated,
-               self.dt, w.alive,
-               w.position, w.tilt, w.rate, w.effort, w.crash, out)
+               self.dt, w.alive, w.position, w.tilt, w.rate, w.effort, w.crash, out)
         return out
 
     def _info(self, ended, stepped) -> dict:
