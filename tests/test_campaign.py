@@ -229,18 +229,21 @@ def test_killed_then_resumed_equals_uninterrupted(files):
 
 def test_ctrl_c_stops_the_pool_and_says_how_to_resume(files):
     d, write = files
-    # 24 chunks: enough that the interrupt lands while they run, however long the parent
-    # takes to write its first part (it imports the parquet writer then)
-    path = write("slow-many.toml", 'scenario = "scenarios/slow.toml"\ntrials = 120\nchunk = 5\n')
+    path = d / "slow.toml"
+    if not path.exists():
+        write("slow.toml", 'scenario = "scenarios/slow.toml"\ntrials = 30\nchunk = 5\n')
     out = d / "interrupted"
+    # Ctrl-C as in a terminal: a shell's background job (nohup cmd &) runs with SIGINT
+    # ignored, and an ignored signal stays ignored in every child it starts
     proc = subprocess.Popen(_sweep_cmd(path, out, "--workers", "2"), cwd=d,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     _wait_for_a_part(proc, out)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130
     assert "run the same command again to resume" in err
-    assert len(_parts(out)) < 24
+    assert len(_parts(out)) < 6
 
 
 def test_dask_cluster_gives_the_same_table(files, reference, tmp_path, capsys):
