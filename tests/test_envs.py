@@ -298,3 +298,21 @@ def test_hover_action_hovers_and_costs_no_effort():
         assert rew[0] == pytest.approx(env.dt * (1.0 - np.linalg.norm(
             env._ref[0, 0:3] - ts[0:3]) - 0.5 * np.arccos(min(1.0, 1 - 2 * (ts[7] ** 2 + ts[8] ** 2)))
             - 0.02 * np.linalg.norm(ts[10:13])), rel=1e-4, abs=1e-9)
+
+
+def test_reflex_policy_is_the_cascades_position_and_yaw_loops_normalised():
+    """On random observations: ``a = wn^2 e_p + 2 zeta wn e_v``, ``wz = e_yaw / yaw_tau``
+    within max_rate, mapped onto [-1, 1] by the action bounds (clipped)."""
+    env = RecoveryVectorEnv(1, "table2-wall", action_mode="acceleration", frame_stack=2)
+    c, ix = env.scenario.controller, env.obs_index
+    obs = np.random.default_rng(0).normal(0.0, 2.0, (50, env.single_observation_space.shape[0]))
+    obs = obs.astype(np.float32)
+    new = obs[:, env._obs_size:].astype(float)  # the newest frame
+    wn, zeta = c.position_wn, c.position_zeta
+    cmd = np.column_stack([wn ** 2 * new[:, ix["position_error"]]
+                           + 2 * zeta * wn * new[:, ix["velocity_error"]],
+                           np.clip(new[:, ix["yaw_error"]] / c.yaw_tau, -c.max_rate, c.max_rate)])
+    lo, hi = action_bounds(env.scenario, "acceleration")
+    want = np.clip(2 * (cmd - lo) / (hi - lo) - 1, -1, 1)
+    np.testing.assert_allclose(ReflexPolicy(env)(obs), want, atol=1e-6)
+    assert (np.abs(want) < 1).any() and (np.abs(want) == 1).any()  # inside and clipped

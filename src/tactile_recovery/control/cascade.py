@@ -82,6 +82,7 @@ class ControllerParams:
         return record(kind=CONTROLLERS.index(self.type), position_wn=self.position_wn, position_zeta=self.position_zeta,
                       attitude_tau=self.attitude_tau, yaw_tau=self.yaw_tau,
                       rate_tau=np.array(self.rate_tau), max_tilt=math.radians(self.max_tilt_deg),
+                      tan_max_tilt=math.tan(math.radians(self.max_tilt_deg)),
                       max_rate=self.max_rate, min_vertical_accel=self.min_vertical_accel,
                       torque_lead=float(lead), motor_lag=float(veh.motor_time_constant))
 
@@ -101,16 +102,21 @@ def mix(T, tx, ty, tz, alloc_inv, fmin, fmax, out):
     ``s_y`` the largest yaw scale in [0, 1] left at that ``T'``.
     """
     n = out.shape[0]
-    # roll/pitch scale s: for all motor pairs (i, j), lower_i(s) <= upper_j(s)
+    # roll/pitch scale s: for all motor pairs (i, j), lower_i(s) <= upper_j(s), with each
+    # motor's roll/pitch share and range ends per unit collective computed once (four motors)
+    d = ((alloc_inv[0, 1] * tx + alloc_inv[0, 2] * ty) / alloc_inv[0, 0],
+         (alloc_inv[1, 1] * tx + alloc_inv[1, 2] * ty) / alloc_inv[1, 0],
+         (alloc_inv[2, 1] * tx + alloc_inv[2, 2] * ty) / alloc_inv[2, 0],
+         (alloc_inv[3, 1] * tx + alloc_inv[3, 2] * ty) / alloc_inv[3, 0])
+    lo_end = (fmin[0] / alloc_inv[0, 0], fmin[1] / alloc_inv[1, 0], fmin[2] / alloc_inv[2, 0],
+              fmin[3] / alloc_inv[3, 0])
+    hi_end = (fmax[0] / alloc_inv[0, 0], fmax[1] / alloc_inv[1, 0], fmax[2] / alloc_inv[2, 0],
+              fmax[3] / alloc_inv[3, 0])
     s = 1.0
-    for i in range(n):
-        ai = alloc_inv[i, 0]
-        di = (alloc_inv[i, 1] * tx + alloc_inv[i, 2] * ty) / ai
-        for j in range(n):
-            aj = alloc_inv[j, 0]
-            dj = (alloc_inv[j, 1] * tx + alloc_inv[j, 2] * ty) / aj
-            c = dj - di
-            rhs = fmax[j] / aj - fmin[i] / ai
+    for i in range(4):
+        for j in range(4):
+            c = d[j] - d[i]
+            rhs = hi_end[j] - lo_end[i]
             if c > 1e-15 and s * c > rhs:
                 s = max(0.0, rhs / c)
     lo = -np.inf
@@ -182,11 +188,23 @@ def tilt_rates(angle, ax0, ax1, att_tau, max_rate):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def yaw_error(R, yaw_ref):
+    """3. ``yaw_ref`` less the heading of body x (``atan2(R10, R00)``), wrapped to
+    [-pi, pi) (rad)."""
+    return _wrap_pi(yaw_ref - math.atan2(R[1, 0], R[0, 0]))
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def yaw_rate_for(error, cpar):
+    """3. The yaw rate that closes the yaw ``error`` with time constant ``yaw_tau``, within
+    ``max_rate``."""
+    return min(max(error / cpar.yaw_tau, -cpar.max_rate), cpar.max_rate)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def yaw_rate(R, yaw_ref, cpar):
     """3. The yaw rate toward ``yaw_ref`` with time constant ``yaw_tau``, within ``max_rate``."""
-    yaw = math.atan2(R[1, 0], R[0, 0])
-    r2 = _wrap_pi(yaw_ref - yaw) / cpar.yaw_tau
-    return min(max(r2, -cpar.max_rate), cpar.max_rate)
+    return yaw_rate_for(yaw_error(R, yaw_ref), cpar)
 
 
 @njit(cache=True, error_model="numpy")
@@ -210,20 +228,28 @@ def accel_control(acc_cmd, r2, R, w, cpar, mass, inertia, alloc_inv, fmin, fmax,
     yaw rate ``r2`` (rad/s) -- thrust direction with the tilt limit, collective thrust,
     reduced attitude, rate loop, mixer. Writes ``rate_cmd`` and ``f_cmd``; returns the
     collective thrust."""
-    g = GRAVITY
-    max_tilt, min_vert = cpar.max_tilt, cpar.min_vertical_accel
     # 2. thrust direction with tilt limit
-    t0, t1, t2 = acc_cmd[0], acc_cmd[1], acc_cmd[2] + g
-    t2 = max(t2, min_vert)
+    t0, t1, t2 = acc_cmd[0], acc_cmd[1], acc_cmd[2] + GRAVITY
+    t2 = max(t2, cpar.min_vertical_accel)
     hor = math.sqrt(t0 * t0 + t1 * t1)
-    hmax = t2 * math.tan(max_tilt)
+    hmax = t2 * cpar.tan_max_tilt
     if hor > hmax:
         t0 *= hmax / hor
         t1 *= hmax / hor
+    return thrust_vector_control(t0, t1, t2, r2, R, w, cpar, mass, inertia, alloc_inv, fmin,
+                                 fmax, rate_cmd, f_cmd)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def thrust_vector_control(t0, t1, t2, r2, R, w, cpar, mass, inertia, alloc_inv, fmin, fmax,
+                          rate_cmd, f_cmd):
+    """Steps 2-5 from the thrust vector ``t`` (specific thrust, world, m/s^2; ``t2 > 0``)
+    and the yaw rate ``r2``: the collective thrust the current attitude delivers of it, the
+    reduced attitude onto ``t``'s direction, the rate loop, the mixer. Writes ``rate_cmd``
+    and ``f_cmd``; returns the collective thrust."""
     tn = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
     z0, z1, z2 = t0 / tn, t1 / tn, t2 / tn
-    T = mass * (t0 * R[0, 2] + t1 * R[1, 2] + t2 * R[2, 2])
-    T = clip_collective(T, fmin, fmax)
+    T = clip_collective(mass * (t0 * R[0, 2] + t1 * R[1, 2] + t2 * R[2, 2]), fmin, fmax)
     # 3. reduced attitude: rotate body z (e3) onto the desired direction, in the body frame
     angle, ax0, ax1 = tilt_error(R, z0, z1, z2)
     r0, r1 = tilt_rates(angle, ax0, ax1, cpar.attitude_tau, cpar.max_rate)
@@ -277,7 +303,8 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
       cascade with the barrier. The two tilt thresholds keep it from switching back and
       forth.
 
-    The rate loop and the mixer are the cascade's. Writes ``acc_cmd`` (the acceleration the
+    The thrust vector's attitude, rate loop and mixer are the cascade's
+    (:func:`thrust_vector_control`). Writes ``acc_cmd`` (the acceleration the
     thrust vector asks for), ``rate_cmd``, ``f_cmd``; returns the collective thrust and the
     stage for the next step (:data:`STAGE_NORMAL` at the reflex's start).
     """
@@ -306,22 +333,16 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
     t2 = min(max(acc_cmd[2] + g, cpar.min_vertical_accel), a_top)
     t0, t1 = acc_cmd[0], acc_cmd[1]
     hor = math.sqrt(t0 * t0 + t1 * t1)
-    hmax = min(t2 * math.tan(cpar.max_tilt), math.sqrt(max(a_top * a_top - t2 * t2, 0.0)))
+    hmax = min(t2 * cpar.tan_max_tilt, math.sqrt(max(a_top * a_top - t2 * t2, 0.0)))
     if stage == STAGE_RIGHTING:  # upright first
         hmax = 0.0
     if hor > hmax:
         t0 *= hmax / hor
         t1 *= hmax / hor
     acc_cmd[0], acc_cmd[1], acc_cmd[2] = t0, t1, t2 - g
-    tn = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
-    z0, z1, z2 = t0 / tn, t1 / tn, t2 / tn
-    T = clip_collective(mass * (t0 * R[0, 2] + t1 * R[1, 2] + t2 * R[2, 2]), fmin, fmax)
-    angle, ax0, ax1 = tilt_error(R, z0, z1, z2)
-    r0, r1 = tilt_rates(angle, ax0, ax1, cpar.attitude_tau, cpar.max_rate)
     r2 = 0.0 if stage == STAGE_RIGHTING else yaw_rate(R, yaw_ref, cpar)
-    rate_cmd[0], rate_cmd[1], rate_cmd[2] = r0, r1, r2
-    tx, ty, tz = rate_torque(w, r0, r1, r2, cpar, inertia)
-    mix(T, tx, ty, tz, alloc_inv, fmin, fmax, f_cmd)
+    T = thrust_vector_control(t0, t1, t2, r2, R, w, cpar, mass, inertia, alloc_inv, fmin,
+                              fmax, rate_cmd, f_cmd)
     return T, stage
 
 

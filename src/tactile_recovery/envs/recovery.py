@@ -21,7 +21,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from numba import njit
 
-from ..control.cascade import ControllerParams
+from ..control.cascade import ControllerParams, position_accel, yaw_error, yaw_rate_for
 from ..errors import ConfigError
 from ..experiments.scenario import Scenario, load_scenario
 from ..math3d import GRAVITY, quat_to_rotmat
@@ -38,8 +38,8 @@ OBS_PARTS = (("position_error", 3), ("velocity", 3), ("velocity_error", 3), ("at
              ("reflex", 1))
 #: Appended with ``privileged=True``: the true state ``[p, v, q (w, x, y, z), omega]``.
 PRIVILEGED_PART = ("true_state", 13)
-TERMINAL = (GROUND, OUT_OF_BOUNDS, NON_FINITE)
-assert min(TERMINAL) > COMPLETED
+#: The statuses that terminate an episode (``sim.duration`` truncates: ``COMPLETED``).
+TERMINAL = np.array([GROUND, OUT_OF_BOUNDS, NON_FINITE])
 _STATUS = np.array(STATUS_NAMES)
 
 
@@ -105,8 +105,7 @@ def observe(x, est, rates, gyro, accel, tactile, reflex_on, ref, privileged, out
         for i in range(3):
             for j in range(3):
                 o[9 + 3 * i + j] = R[i, j]
-        yaw_err = ref[b, 6] - math.atan2(R[1, 0], R[0, 0])
-        o[18] = (yaw_err + math.pi) % (2.0 * math.pi) - math.pi
+        o[18] = yaw_error(R, ref[b, 6])
         for i in range(3):
             o[19 + i] = rates[b, i]
             o[22 + i] = gyro[b, i]
@@ -140,6 +139,25 @@ def reward(x, ref, a, a_hover, stepped, terminated, dt, alive, w_pos, w_tilt, w_
         out[b] = dt * (alive - w_pos * e_p - w_tilt * tilt - w_rate * rate - w_effort * effort)
         if terminated[b]:
             out[b] -= crash
+
+
+@njit(cache=True, error_model="numpy")
+def policy_command(obs, at_position, at_velocity, at_yaw, cpar, out):
+    """The cascade's own position and yaw loops (``control.cascade.position_accel``,
+    ``yaw_rate_for``) on observation rows ``obs (B, D)``: from the position and velocity
+    errors to the reference at columns ``at_position`` and ``at_velocity`` (3 each) and the
+    yaw error at ``at_yaw``, the command ``out (B, 4) = [a (m/s^2, world), wz (rad/s)]`` of
+    :class:`ReflexPolicy`."""
+    zero = np.zeros(3)
+    e_p, e_v, a = np.empty(3), np.empty(3), np.empty(3)
+    for b in range(obs.shape[0]):
+        for i in range(3):
+            e_p[i] = obs[b, at_position + i]
+            e_v[i] = obs[b, at_velocity + i]
+        position_accel(zero, zero, e_p, e_v, zero, cpar, a)  # the errors as the reference
+        for i in range(3):
+            out[b, i] = a[i]
+        out[b, 3] = yaw_rate_for(obs[b, at_yaw], cpar)
 
 
 def _prepare(scenario, overrides, action_mode: str) -> Scenario:
@@ -376,7 +394,7 @@ class RecoveryVectorEnv(VectorEnv):
         stepped = was_running
         self._ref[stepped] = batch.last["ref"][stepped]
         status = batch.status
-        terminated = stepped & (status > COMPLETED)  # TERMINAL: the codes above completed
+        terminated = stepped & np.isin(status, TERMINAL)
         truncated = stepped & (status == COMPLETED)
         rewards = self._reward(a, stepped, terminated)
         fresh = np.zeros(B, dtype=bool)
@@ -476,7 +494,8 @@ def _scalar_info(info: dict) -> dict:
 class ReflexPolicy:
     """The simulator's own controller as a policy, for ``action_mode = "acceleration"``:
     the cascade's position loop ``a = wn^2 e_p + 2 zeta wn e_v`` and yaw loop
-    ``wz = e_yaw / yaw_tau`` on the observation's errors to the reference -- which is the
+    ``wz = e_yaw / yaw_tau`` (:func:`policy_command`) on the observation's errors to the
+    reference -- which is the
     reflex's recovery point while the scenario's reflex holds one -- normalised to the
     action range. With ``reflex.recovery = "paper"`` in the scenario it flies what the
     simulator flies (one step later: it acts on the last step's observation)."""
@@ -487,17 +506,15 @@ class ReflexPolicy:
         if getattr(vec, "action_mode", None) != "acceleration":
             raise ConfigError("ReflexPolicy: needs action_mode = \"acceleration\"")
         c: ControllerParams = vec.scenario.controller
-        self.wn, self.zeta, self.yaw_tau = c.position_wn, c.position_zeta, c.yaw_tau
+        self._cpar = c.record()
         self.lo, self.hi = vec._lo, vec._hi
-        self.ix = vec.obs_index
+        ix = vec.obs_index
+        self._at = (ix["position_error"].start, ix["velocity_error"].start, ix["yaw_error"].start)
         self.offset = vec._obs_size * (vec.frame_stack - 1)  # the newest frame
 
     def __call__(self, obs) -> np.ndarray:
-        o = np.atleast_2d(np.asarray(obs, dtype=np.float64))[:, self.offset:]
-        ix = self.ix
+        o = np.ascontiguousarray(np.atleast_2d(np.asarray(obs, dtype=np.float64))[:, self.offset:])
         a = np.empty((o.shape[0], 4))
-        a[:, 0:3] = (self.wn ** 2 * o[:, ix["position_error"]]
-                     + 2.0 * self.zeta * self.wn * o[:, ix["velocity_error"]])
-        a[:, 3] = o[:, ix["yaw_error"]][:, 0] / self.yaw_tau
+        policy_command(o, *self._at, self._cpar, a)
         act = np.clip(2.0 * (a - self.lo) / (self.hi - self.lo) - 1.0, -1.0, 1.0)
         return act.astype(np.float32) if np.ndim(obs) > 1 else act[0].astype(np.float32)
