@@ -334,22 +334,13 @@ def kf_update_pose(xe, P, z, ep, S, K, dx, gate=-1.0):
     quat_mul_exp(q, dx[6], dx[7], dx[8], q)
     # reset: P <- G P G^T, G's attitude block I - [dtheta / 2]x
     h0, h1, h2 = 0.5 * dx[6], 0.5 * dx[7], 0.5 * dx[8]
-    G = np.zeros((3, 3))
-    G[0, 0] = 1.0
-    G[1, 1] = 1.0
-    G[2, 2] = 1.0
-    G[0, 1] = h2
-    G[0, 2] = -h1
-    G[1, 0] = -h2
-    G[1, 2] = h0
-    G[2, 0] = h1
-    G[2, 1] = -h0
+    G = ((1.0, h2, -h1), (-h2, 1.0, h0), (h1, -h0, 1.0))  # (no allocation)
     rows = mat[6:9]
     for a in range(3):
         for j in range(N_ERR):
             s = 0.0
             for b in range(3):
-                s += G[a, b] * P[6 + b, j]
+                s += G[a][b] * P[6 + b, j]
             rows[a, j] = s
     for a in range(3):
         for j in range(N_ERR):
@@ -359,7 +350,7 @@ def kf_update_pose(xe, P, z, ep, S, K, dx, gate=-1.0):
         for a in range(3):
             s = 0.0
             for b in range(3):
-                s += P[i, 6 + b] * G[a, b]
+                s += P[i, 6 + b] * G[a][b]
             cols[a, i] = s
     for i in range(N_ERR):
         for a in range(3):
