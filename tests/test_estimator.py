@@ -198,3 +198,33 @@ def test_the_gate_is_open_while_a_reflex_runs_unless_asked_otherwise():
     assert not outlier_used(False)
     assert outlier_used(True)
     assert not outlier_used(True, in_reflex=True)
+
+
+def test_normal_draws_follow_the_standard_normal_into_the_tails():
+    """sensors.rand_normal (the ziggurat): 4 million draws of two streams against N(0, 1):
+    a chi-square over 200 bins of equal probability, the mass beyond the ziggurat's base
+    edge r (the tail's own sampler) and beyond 4, mean and variance."""
+    from numba import njit
+    from scipy.stats import binomtest, norm
+    from scipy.stats import chi2 as chi2_dist
+
+    from tactile_recovery.sensing.sensors import _ZIG_R, rand_normal
+
+    @njit(cache=False)
+    def draws(n, s):
+        out = np.empty(n)
+        for i in range(n):
+            out[i] = rand_normal(s)
+        return out
+
+    n = 2_000_000
+    z = np.concatenate([draws(n, np.array([s0, s1], dtype=np.uint64))
+                        for s0, s1 in ((1, 2), (0x9E3779B97F4A7C15, 7))])
+    counts = np.bincount(np.minimum((norm.cdf(z) * 200).astype(int), 199), minlength=200)
+    e = z.size / 200
+    stat = ((counts - e) ** 2 / e).sum()
+    assert chi2_dist.sf(stat, 199) > 1e-4
+    for c in (_ZIG_R, 4.0):
+        assert binomtest(int((np.abs(z) > c).sum()), z.size, 2 * norm.sf(c)).pvalue > 1e-4
+    assert abs(z.mean()) < 5 / np.sqrt(z.size)
+    assert abs(z.var() - 1.0) < 5 * np.sqrt(2 / z.size)

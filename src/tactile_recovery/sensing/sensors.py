@@ -1,7 +1,8 @@
 """Sensors: tactile (Hall-effect domes, Eq. 27), motion capture and IMU, batched and seeded.
 
 Randomness is per trial: each trial owns a xoroshiro128+ stream seeded from
-``(seed, trial index)``, so a trial's noise is the same alone or in any batch.
+``(seed, trial index)``, so a trial's noise is the same alone or in any batch. Gaussian
+draws come from it by the ziggurat (:func:`rand_normal`; a quarter of Box-Muller's cost).
 
 * **Tactile** (Eq. 27 with its inequality the right way round; docs/deviations.md): the contact force ``f_i`` on vertex ``i``
   displaces its dome's magnet; the Hall sensor sees the field deviation
@@ -143,23 +144,76 @@ def _rotl(x, k):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def rand_uniform(s):
-    """A float in [0, 1) from the stream ``s`` (uint64[2], updated in place)."""
+def rand_u64(s):
+    """The next 64-bit output of the stream ``s`` (uint64[2], updated in place). Its lowest
+    bits are the weakest (xoroshiro128+): take what is needed from the top."""
     s0 = s[0]
     s1 = s[1]
     result = s0 + s1
     s1 ^= s0
     s[0] = _rotl(s0, 24) ^ s1 ^ (s1 << _U64(16))
     s[1] = _rotl(s1, 37)
-    return (result >> _U64(11)) * (1.0 / 9007199254740992.0)
+    return result
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def rand_uniform(s):
+    """A float in [0, 1) from the stream ``s`` (uint64[2], updated in place)."""
+    return (rand_u64(s) >> _U64(11)) * (1.0 / 9007199254740992.0)
+
+
+def _ziggurat(n: int = 256, r: float = 3.6541528853610088):
+    """The tables of Marsaglia and Tsang's ziggurat for the standard normal (J. Stat.
+    Softw. 5(8), 2000) with ``n`` layers of equal area ``v`` under ``f(x) = exp(-x^2/2)``,
+    the base layer's edge at ``r`` (the value for 256 layers), in 52-bit integer form:
+    edges ``x_1 = r > x_2 > ... > x_{n-1}``, ``x_n = 0``, from ``x_i (f(x_{i+1}) - f(x_i))
+    = v``; the base is ``[0, r] x [0, f(r)]`` with the tail beyond ``r``, of width ``x_0 =
+    v / f(r)``. Layer ``i`` draws ``u`` in [0, 2^52): ``u w_i`` (``w_i = x_i / 2^52``) is
+    accepted at once when ``u < k_i = 2^52 x_{i+1} / x_i`` (inside the curve at every
+    height of the layer); ``f_i = f(x_i)``."""
+    def f(x):
+        return math.exp(-0.5 * x * x)
+
+    v = r * f(r) + math.sqrt(math.pi / 2.0) * math.erfc(r / math.sqrt(2.0))
+    x = np.empty(n + 1)
+    x[0], x[1], x[n] = v / f(r), r, 0.0
+    for i in range(1, n - 1):
+        x[i + 1] = math.sqrt(-2.0 * math.log(f(x[i]) + v / x[i]))
+    scale = 2.0 ** 52
+    k = np.array([int(x[i + 1] / x[i] * scale) for i in range(n)], dtype=np.uint64)
+    k[0] = int(r / x[0] * scale)
+    w = x[:n] / scale
+    fx = np.exp(-0.5 * x * x)
+    return k, w, fx
+
+
+_ZIG_K, _ZIG_W, _ZIG_F = _ziggurat()
+_ZIG_R = 3.6541528853610088
 
 
 @njit(cache=True, error_model="numpy", inline="always")
 def rand_normal(s):
-    """A standard normal draw (Box-Muller, one of the pair)."""
-    u1 = rand_uniform(s)
-    u2 = rand_uniform(s)
-    return math.sqrt(-2.0 * math.log(1.0 - u1)) * math.cos(2.0 * math.pi * u2)
+    """A standard normal draw: the ziggurat (:func:`_ziggurat`; one 64-bit draw and a
+    table lookup in 99 % of draws, no transcendental function), layer index and sign from
+    the top bits of the draw, the 52-bit abscissa below them; beyond the edge ``r`` the
+    tail by Marsaglia's method (1964), in a layer's wedge the exact density."""
+    while True:
+        u = rand_u64(s)
+        i = u >> _U64(56)
+        a = (u >> _U64(3)) & _U64(0xFFFFFFFFFFFFF)
+        sign = -1.0 if (u >> _U64(55)) & _U64(1) else 1.0
+        x = a * _ZIG_W[i]
+        if a < _ZIG_K[i]:
+            return sign * x
+        if i == 0:  # the tail x > r: x = r + e1 / r with 2 e2 > (e1 / r)^2, e exponential
+            while True:
+                xt = -math.log(1.0 - rand_uniform(s)) / _ZIG_R
+                yt = -math.log(1.0 - rand_uniform(s))
+                if 2.0 * yt > xt * xt:
+                    return sign * (_ZIG_R + xt)
+        # the wedge between the layer's rectangle and the curve: the density itself
+        if _ZIG_F[i] + rand_uniform(s) * (_ZIG_F[i + 1] - _ZIG_F[i]) < math.exp(-0.5 * x * x):
+            return sign * x
 
 
 @njit(cache=True, error_model="numpy")
