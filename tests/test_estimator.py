@@ -205,8 +205,7 @@ def test_normal_draws_follow_the_standard_normal_into_the_tails():
     a chi-square over 200 bins of equal probability, the mass beyond the ziggurat's base
     edge r (the tail's own sampler) and beyond 4, mean and variance."""
     from numba import njit
-    from scipy.stats import binomtest, norm
-    from scipy.stats import chi2 as chi2_dist
+    from scipy.stats import norm
 
     from tactile_recovery.sensing.sensors import _ZIG_R, rand_normal
 
@@ -223,7 +222,7 @@ def test_normal_draws_follow_the_standard_normal_into_the_tails():
     counts = np.bincount(np.minimum((norm.cdf(z) * 200).astype(int), 199), minlength=200)
     e = z.size / 200
     stat = ((counts - e) ** 2 / e).sum()
-    assert chi2_dist.sf(stat, 199) > 1e-4
+    assert chi2.sf(stat, 199) > 1e-4
     for c in (_ZIG_R, 4.0):
         assert binomtest(int((np.abs(z) > c).sum()), z.size, 2 * norm.sf(c)).pvalue > 1e-4
     assert abs(z.mean()) < 5 / np.sqrt(z.size)

@@ -243,9 +243,10 @@ def accel_control(acc_cmd, r2, R, w, cpar, mass, inertia, alloc_inv, fmin, fmax,
 @njit(cache=True, error_model="numpy", inline="always")
 def thrust_vector_control(t0, t1, t2, r2, R, w, cpar, mass, inertia, alloc_inv, fmin, fmax,
                           rate_cmd, f_cmd):
-    """Steps 2-5 from the thrust vector ``t`` (specific thrust, world, m/s^2; ``t2 > 0``)
-    and the yaw rate ``r2``: the collective thrust the current attitude delivers of it, the
-    reduced attitude onto ``t``'s direction, the rate loop, the mixer. Writes ``rate_cmd``
+    """The end of step 2 and steps 3-5 from the thrust vector ``t`` (specific thrust,
+    world, m/s^2; ``t2 > 0``, its limits applied) and the yaw rate ``r2``: the collective
+    thrust the current attitude delivers of it, the reduced attitude onto ``t``'s
+    direction, the rate loop, the mixer. Writes ``rate_cmd``
     and ``f_cmd``; returns the collective thrust."""
     tn = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
     z0, z1, z2 = t0 / tn, t1 / tn, t2 / tn

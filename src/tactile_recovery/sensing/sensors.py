@@ -162,10 +162,14 @@ def rand_uniform(s):
     return (rand_u64(s) >> _U64(11)) * (1.0 / 9007199254740992.0)
 
 
-def _ziggurat(n: int = 256, r: float = 3.6541528853610088):
+#: The ziggurat's base edge for 256 layers (Marsaglia and Tsang; :func:`_ziggurat`).
+_ZIG_R = 3.6541528853610088
+
+
+def _ziggurat(n: int = 256, r: float = _ZIG_R):
     """The tables of Marsaglia and Tsang's ziggurat for the standard normal (J. Stat.
     Softw. 5(8), 2000) with ``n`` layers of equal area ``v`` under ``f(x) = exp(-x^2/2)``,
-    the base layer's edge at ``r`` (the value for 256 layers), in 52-bit integer form:
+    the base layer's edge at ``r``, in 52-bit integer form:
     edges ``x_1 = r > x_2 > ... > x_{n-1}``, ``x_n = 0``, from ``x_i (f(x_{i+1}) - f(x_i))
     = v``; the base is ``[0, r] x [0, f(r)]`` with the tail beyond ``r``, of width ``x_0 =
     v / f(r)``. Layer ``i`` draws ``u`` in [0, 2^52): ``u w_i`` (``w_i = x_i / 2^52``) is
@@ -188,7 +192,6 @@ def _ziggurat(n: int = 256, r: float = 3.6541528853610088):
 
 
 _ZIG_K, _ZIG_W, _ZIG_F = _ziggurat()
-_ZIG_R = 3.6541528853610088
 
 
 @njit(cache=True, error_model="numpy", inline="always")
