@@ -179,3 +179,21 @@ def test_a_stepped_batch_larger_than_its_chunks_equals_simulate():
     batch.step(sc.sim.n_steps)
     np.testing.assert_array_equal(batch.state, log.final_state)
     np.testing.assert_array_equal(batch.status, log.status)
+
+
+def test_small_calls_on_the_calling_thread_fly_what_the_parallel_kernel_flies():
+    """Batch.step runs calls of fewer than SERIAL_STEPS drone-steps serially: the same
+    trials stepped one step at a time (serial) and in calls of 100 (parallel) agree bit for
+    bit, impacts, jumps and reflexes included."""
+    from tactile_recovery.simulation.simulator import SERIAL_STEPS
+
+    x0, ref, world, kw = _wall_flight()
+    assert x0.shape[0] * 1 < SERIAL_STEPS <= x0.shape[0] * 100
+    small, large = Batch(x0, ref, VEH, world, **kw), Batch(x0, ref, VEH, world, **kw)
+    for _ in range(3):
+        for _ in range(100):
+            small.step(1)
+        large.step(100)
+        np.testing.assert_array_equal(small.state, large.state)
+        np.testing.assert_array_equal(small.estimate, large.estimate)
+    assert (small.reflex_events["t"][:, 0] > 0).all()  # every trial met the wall by now

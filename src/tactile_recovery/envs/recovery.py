@@ -39,7 +39,8 @@ OBS_PARTS = (("position_error", 3), ("velocity", 3), ("velocity_error", 3), ("at
 #: Appended with ``privileged=True``: the true state ``[p, v, q (w, x, y, z), omega]``.
 PRIVILEGED_PART = ("true_state", 13)
 #: The statuses that terminate an episode (``sim.duration`` truncates: ``COMPLETED``).
-TERMINAL = np.array([GROUND, OUT_OF_BOUNDS, NON_FINITE])
+TERMINAL = (GROUND, OUT_OF_BOUNDS, NON_FINITE)
+_IS_TERMINAL = np.isin(np.arange(len(STATUS_NAMES)), TERMINAL)  # by status code
 _STATUS = np.array(STATUS_NAMES)
 
 
@@ -386,7 +387,8 @@ class RecoveryVectorEnv(VectorEnv):
                              " (actions must be finite; values outside [-1, 1] are clipped)")
         if starting.all() and not self.autoreset:
             raise RuntimeError("step: every episode has ended; call reset()")
-        a = np.clip(np.nan_to_num(a), -1.0, 1.0)
+        a = np.clip(a, -1.0, 1.0)
+        a[starting] = 0.0  # (ignored, and may be anything)
         batch = self._batch
         batch.command[:] = self._lo + 0.5 * (a + 1.0) * (self._hi - self._lo)
         was_running = batch.running.copy()
@@ -394,7 +396,7 @@ class RecoveryVectorEnv(VectorEnv):
         stepped = was_running
         self._ref[stepped] = batch.last["ref"][stepped]
         status = batch.status
-        terminated = stepped & np.isin(status, TERMINAL)
+        terminated = stepped & _IS_TERMINAL[status]
         truncated = stepped & (status == COMPLETED)
         rewards = self._reward(a, stepped, terminated)
         fresh = np.zeros(B, dtype=bool)

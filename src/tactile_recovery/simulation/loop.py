@@ -580,17 +580,31 @@ def init_kernel(pr, veh, route, tr):
         init_trial(b, pr, veh, route, tr)
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def step_chunk(c, n_chunks, n, pr, veh, world, route, tr, logs):
+    """Chunk ``c`` of ``n_chunks`` of the batch's trials through ``n`` control steps (up to
+    ``n_steps``), the last logged into row 0 of ``logs``, with one scratch for the chunk
+    (allocated per trial instead, a call of one step at 1,024 trials took 10.4 ms against
+    8.2 ms; 5.8 ms a step in calls of 100 steps)."""
+    B = tr.x.shape[0]
+    scratch = make_scratch(veh.vertices.shape[0], world.kinds.shape[1], world.n_groups)
+    for b in range(c * B // n_chunks, (c + 1) * B // n_chunks):
+        s0 = tr.loop[b].step
+        run_steps(b, s0, min(s0 + n, pr.sim[0].n_steps), True, pr, veh, world, route, tr,
+                  logs, scratch)
+
+
 @njit(parallel=True, cache=True, error_model="numpy")
 def step_kernel(n, n_chunks, pr, veh, world, route, tr, logs):
-    """``n`` control steps of every running trial (up to ``n_steps``), the last logged into
-    row 0 of ``logs``; the trials in ``n_chunks`` chunks run in parallel, each with one
-    scratch (allocated per trial instead, a call of one step at 1,024 trials took 10.4 ms
-    against 8.2 ms; 5.8 ms a step in calls of 100 steps)."""
-    B = tr.x.shape[0]
-    n_chunks = max(1, min(B, n_chunks))
+    """``n`` control steps of every running trial, the trials in ``n_chunks`` chunks run in
+    parallel (:func:`step_chunk`)."""
+    n_chunks = max(1, min(tr.x.shape[0], n_chunks))
     for c in prange(n_chunks):
-        scratch = make_scratch(veh.vertices.shape[0], world.kinds.shape[1], world.n_groups)
-        for b in range(c * B // n_chunks, (c + 1) * B // n_chunks):
-            s0 = tr.loop[b].step
-            run_steps(b, s0, min(s0 + n, pr.sim[0].n_steps), True, pr, veh, world, route, tr,
-                      logs, scratch)
+        step_chunk(c, n_chunks, n, pr, veh, world, route, tr, logs)
+
+
+@njit(cache=True, error_model="numpy")
+def step_kernel_serial(n, pr, veh, world, route, tr, logs):
+    """:func:`step_kernel` on the calling thread, for calls too small to pay for waking the
+    worker threads (``simulation.Batch.step`` decides)."""
+    step_chunk(0, 1, n, pr, veh, world, route, tr, logs)

@@ -28,10 +28,14 @@ from .faults import (FAULT_EVENT, FAULT_KINDS, MAX_FAULT_EVENTS, FaultParams, em
                      kept_fault_events)
 from .loop import (LOOP_STATE, RUNNING, STATUS_NAMES, LogArrays, ParamsKernel, RouteKernel,
                    TrialArrays, VehicleKernel, WorldKernel, init_kernel, simulate_kernel,
-                   step_kernel)
+                   step_kernel, step_kernel_serial)
 
 #: Largest log :func:`simulate` will allocate.
 MAX_LOG_BYTES = 8 * 2**30
+#: ``Batch.step`` runs a call of fewer drone-steps (trials x steps) than this on the calling
+#: thread: waking the worker threads and waiting for them costs more than such a call's
+#: work (a drone-step takes a few microseconds; benchmarks/bench_env.py measures both).
+SERIAL_STEPS = 64
 
 
 def _bounds(v, where: str) -> np.ndarray:
@@ -637,8 +641,12 @@ class Batch:
         if n < 1:
             raise ValueError(f"Batch.step: n must be a positive integer, got {n}")
         su = self._su
-        step_kernel(n, 4 * numba.get_num_threads(), su.params, su.vehicle_kernel, su.world,
-                    su.route, su.trials, self._logs)
+        if self.n_trials * n < SERIAL_STEPS:
+            step_kernel_serial(n, su.params, su.vehicle_kernel, su.world, su.route, su.trials,
+                               self._logs)
+        else:
+            step_kernel(n, 4 * numba.get_num_threads(), su.params, su.vehicle_kernel,
+                        su.world, su.route, su.trials, self._logs)
 
     def replace(self, rows, other: "Batch") -> None:
         """Put the trials of ``other`` in place of the trials in ``rows`` (one of ``other``'s
