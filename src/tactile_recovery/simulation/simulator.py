@@ -34,7 +34,8 @@ from .loop import (LOOP_STATE, RUNNING, STATUS_NAMES, LogArrays, ParamsKernel, R
 MAX_LOG_BYTES = 8 * 2**30
 #: ``Batch.step`` runs a call of fewer drone-steps (trials x steps) than this on the calling
 #: thread: waking the worker threads and waiting for them costs more than such a call's
-#: work (a drone-step takes a few microseconds; benchmarks/bench_env.py measures both).
+#: work (measured per call, table2-wall on 2 cores: serial 1.07-1.32x faster at 4-32
+#: trials x 1 step and at 1 trial x 16-64 steps, 0.59-0.73x as fast at 64-128 trials).
 SERIAL_STEPS = 64
 
 
