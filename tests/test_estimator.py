@@ -200,6 +200,31 @@ def test_the_gate_is_open_while_a_reflex_runs_unless_asked_otherwise():
     assert not outlier_used(True, in_reflex=True)
 
 
+def test_the_filter_refuses_a_covariance_its_block_kernels_cannot_carry():
+    """CollisionAwareFilter.P may be set, within the filter's block structure (each axis'
+    position with its velocity, the attitude with the rates); an entry coupling two blocks
+    is refused in one line, never flown on silently."""
+    from tactile_recovery.estimation.filter import CollisionAwareFilter
+
+    f = CollisionAwareFilter(VehicleParams())
+    f.reset((0.0, 0.0, 1.0))
+    f.P[0, 3] = f.P[3, 0] = 1e-3  # position x with velocity x: one block
+    f.P[6, 10] = f.P[10, 6] = 1e-3  # roll with pitch rate: the attitude block
+    f.predict(np.zeros(3), np.zeros(3))
+    assert f.update_pose(f.position, f.quaternion)
+    for i, j in ((0, 1), (3, 6), (2, 11)):
+        g = CollisionAwareFilter(VehicleParams())
+        g.P[i, j] = g.P[j, i] = 1e-4
+        with pytest.raises(ValueError, match="blocks"):
+            g.predict(np.zeros(3), np.zeros(3))
+        with pytest.raises(ValueError, match="blocks"):
+            g.update_pose(g.position, g.quaternion)
+    g = CollisionAwareFilter(VehicleParams())
+    g.P = np.eye(12, dtype=np.float32)
+    with pytest.raises(ValueError, match="12 x 12 float"):
+        g.predict(np.zeros(3), np.zeros(3))
+
+
 def test_normal_draws_follow_the_standard_normal_into_the_tails():
     """sensors.rand_normal (the ziggurat): 4 million draws of two streams against N(0, 1):
     a chi-square over 200 bins of equal probability, the mass beyond the ziggurat's base

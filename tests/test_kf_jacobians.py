@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from tactile_recovery.estimation.kf import (EST_SIZE, N_ERR, EstimatorParams, kf_predict,
+from tactile_recovery.estimation.kf import (COVARIANCE_BLOCKS, EST_SIZE, N_ERR,
+                                            EstimatorParams, block_structured, kf_predict,
                                             kf_update_pose)
 from tactile_recovery.sensing.sensors import SensorParams
 
@@ -35,6 +36,14 @@ def _state(rng) -> np.ndarray:
 def _spd(rng, n=N_ERR) -> np.ndarray:
     a = rng.normal(0, 0.1, (n, n))
     return a @ a.T + 0.01 * np.eye(n)
+
+
+def _spd_blocks(rng) -> np.ndarray:
+    """A random covariance of the filter's block structure (kf.COVARIANCE_BLOCKS)."""
+    P = np.zeros((N_ERR, N_ERR))
+    for b in COVARIANCE_BLOCKS:
+        P[np.ix_(b, b)] = _spd(rng, len(b))
+    return P
 
 
 def _skew(w) -> np.ndarray:
@@ -78,7 +87,7 @@ def _F(xe, kappa=False) -> np.ndarray:
 def test_covariance_prediction_is_F_P_Ft_plus_Q(kappa):
     rng = np.random.default_rng(1)
     for _ in range(5):
-        xe, P = _state(rng), _spd(rng)
+        xe, P = _state(rng), _spd_blocks(rng)
         dv, dw = rng.normal(0, 1, 3), rng.normal(0, 1, 3)
         F = _F(xe, kappa)
         Q = np.diag(np.repeat([EP.q_p, EP.q_v, EP.q_theta, EP.q_omega], 3))
@@ -143,7 +152,7 @@ def test_pose_update_is_the_dense_kalman_update_and_reset():
     H[3:6, 6:9] = np.eye(3)
     R = np.diag(np.repeat([EP.r_p, EP.r_theta], 3))
     for _ in range(5):
-        xe, P = _state(rng), _spd(rng)
+        xe, P = _state(rng), _spd_blocks(rng)
         z = np.concatenate([xe[0:3] + rng.normal(0, 0.05, 3),
                             _quat((_rot(xe[6:10]) * Rotation.from_rotvec(rng.normal(0, 0.05, 3)))
                                   .as_rotvec())])
@@ -164,3 +173,76 @@ def test_pose_update_is_the_dense_kalman_update_and_reset():
         np.testing.assert_allclose(x[0:6], x_want[0:6], rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(x[10:13], x_want[10:13], rtol=1e-12, atol=1e-12)
         assert np.abs(_error(x, x_want)[6:9]).max() < 1e-12
+
+
+def test_the_dense_filter_keeps_the_covariance_block_structured():
+    """Why the kernels may compute only the blocks: the dense prediction F P F^T + Q (with a
+    jump's noise) and the dense update (I - K H) P with the reset G P G^T of a covariance
+    of the block structure have it again -- every entry outside the blocks is zero -- and a
+    full covariance (which the kernels do not take) has no such structure to keep."""
+    rng = np.random.default_rng(5)
+    H = np.zeros((6, N_ERR))
+    H[0:3, 0:3] = np.eye(3)
+    H[3:6, 6:9] = np.eye(3)
+    R = np.diag(np.repeat([EP.r_p, EP.r_theta], 3))
+    Q = np.diag(np.repeat([EP.q_p, EP.q_v, EP.q_theta, EP.q_omega], 3))
+    jump = np.diag(np.repeat([0.0, 0.3, 0.0, 2.0], 3))
+    P = EST.initial_covariance()
+    assert block_structured(P)
+    for _ in range(50):
+        xe = _state(rng)
+        F = _F(xe, kappa=bool(rng.integers(2)))
+        P = F @ P @ F.T + Q + jump
+        assert block_structured(P)
+        K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
+        dtheta = rng.normal(0, 0.05, 3)
+        G = np.eye(N_ERR)
+        G[6:9, 6:9] = np.eye(3) - _skew(0.5 * dtheta)
+        P = G @ (np.eye(N_ERR) - K @ H) @ P @ G.T
+        assert block_structured(P)
+    assert not block_structured(_spd(rng))
+
+
+def test_the_block_kernels_compute_what_the_dense_ones_do_on_a_run_of_steps():
+    """Many predictions with contact jumps and pose updates in a row, the kernels against
+    the dense formulas carried alongside: the same covariance and estimate throughout, and
+    the entries outside the blocks never written."""
+    rng = np.random.default_rng(6)
+    H = np.zeros((6, N_ERR))
+    H[0:3, 0:3] = np.eye(3)
+    H[3:6, 6:9] = np.eye(3)
+    R = np.diag(np.repeat([EP.r_p, EP.r_theta], 3))
+    Q = np.diag(np.repeat([EP.q_p, EP.q_v, EP.q_theta, EP.q_omega], 3))
+    jr2 = EP.jump_uncertainty**2 * EP.jump_steps
+    xe = _state(rng)
+    P = EST.initial_covariance()
+    want = P.copy()
+    T = np.full((N_ERR, N_ERR), np.nan)  # scratch: whatever it holds must not matter
+    S, K6, dx = np.full((6, 6), np.nan), np.full((N_ERR, 6), np.nan), np.empty(N_ERR)
+    for k in range(300):
+        kappa = k % 40 < 3
+        dv, dw = rng.normal(0, 1, 3), rng.normal(0, 5, 3)
+        F = _F(xe, kappa)
+        want = F @ want @ F.T + Q
+        if kappa:
+            want[3:6, 3:6] += jr2 * (dv @ dv) * np.eye(3)
+            want[9:12, 9:12] += jr2 * (dw @ dw) * np.eye(3)
+        kf_predict(xe, P, rng.normal(0, 3, 3), rng.normal(0, 3, 3), kappa, dv, dw, EP, DT, T)
+        np.testing.assert_allclose(P, want, rtol=1e-9, atol=1e-14)
+        if k % 5 == 4:  # a pose every fifth step (the default 100 Hz at 500 Hz)
+            z = np.concatenate([xe[0:3] + rng.normal(0, 0.01, 3), _quat(
+                (_rot(xe[6:10]) * Rotation.from_rotvec(rng.normal(0, 0.02, 3))).as_rotvec())])
+            Kd = want @ H.T @ np.linalg.inv(H @ want @ H.T + R)
+            r = np.concatenate([z[0:3] - xe[0:3],
+                                (_rot(xe[6:10]).inv() * _rot(z[3:7])).as_rotvec()])
+            d = Kd @ r
+            G = np.eye(N_ERR)
+            G[6:9, 6:9] = np.eye(3) - _skew(0.5 * d[6:9])
+            want = G @ (np.eye(N_ERR) - Kd @ H) @ want @ G.T
+            want = 0.5 * (want + want.T)
+            x_want = _perturbed(xe, d)
+            assert kf_update_pose(xe, P, z, EP, S, K6, dx, 0.0) > 0.0
+            np.testing.assert_allclose(P, want, rtol=1e-9, atol=1e-14)
+            np.testing.assert_allclose(xe[0:6], x_want[0:6], rtol=1e-12, atol=1e-12)
+        assert block_structured(P)
+        np.testing.assert_allclose(P, P.T, rtol=1e-12, atol=1e-18)

@@ -13,8 +13,8 @@ import numpy as np
 from ..sensing.sensors import SensorParams
 from ..vehicle.dynamics import OMEGA, POS, QUAT, VEL
 from ..vehicle.params import VehicleParams
-from .kf import (EST_SIZE, JUMP_STATE, N_ERR, EstimatorParams, filter_predict, jump_start,
-                 kf_update_pose, pose_gate)
+from .kf import (EST_SIZE, JUMP_STATE, N_ERR, EstimatorParams, block_structured,
+                 filter_predict, jump_start, kf_update_pose, pose_gate)
 
 
 def _vec(x, n: int, name: str) -> np.ndarray:
@@ -37,6 +37,9 @@ class CollisionAwareFilter:
 
     ``params.collision_jump = False`` gives the collision-agnostic filter of the baselines
     (:meth:`contact` then predicts nothing). ``sensors`` sets the motion-capture noise.
+    ``P`` (12 x 12, error state ``[dp, dv, dtheta, domega]``) may be read and set; it keeps
+    the filter's block structure (``kf.COVARIANCE_BLOCKS``: each axis' position with its
+    velocity, the attitude with the rates), and one set outside it is refused.
     """
 
     def __init__(self, vehicle: VehicleParams | None = None, params: EstimatorParams | None = None,
@@ -82,6 +85,7 @@ class CollisionAwareFilter:
     def predict(self, acc_cmd, rate_cmd) -> None:
         """One step of ``dt`` (Eqs. 6-10) on the previous step's commands: the world-frame
         acceleration and the body-rate command; a pending contact jump applies its share."""
+        self._check_covariance()
         filter_predict(self.x, self.P, self._jump[0], _vec(acc_cmd, 3, "acc_cmd"),
                        _vec(rate_cmd, 3, "rate_cmd"), self._ep, self.dt, self._T)
 
@@ -93,12 +97,21 @@ class CollisionAwareFilter:
         ``Reflex.active``; unless ``params.mocap_gate_in_reflex``), a pose is accepted
         whatever its NIS, as in the simulator's loop."""
         z = np.concatenate([_vec(position, 3, "position"), _vec(quaternion, 4, "quaternion")])
+        self._check_covariance()
         gate, _ = pose_gate(self._ep, self._rejected, self._jump.ramp_left[0] > 0,
                             bool(reflex_active))
         nis = float(kf_update_pose(self.x, self.P, z, self._ep, self._S, self._K, self._dx, gate))
         self.last_nis = abs(nis)
         self._rejected = 0 if nis >= 0.0 else self._rejected + 1
         return nis >= 0.0
+
+    def _check_covariance(self) -> None:
+        P = self.P
+        if not (isinstance(P, np.ndarray) and P.dtype == np.float64 and P.flags.c_contiguous
+                and block_structured(P)):
+            raise ValueError("CollisionAwareFilter: P must be a 12 x 12 float array, zero "
+                             "outside the filter's blocks (kf.COVARIANCE_BLOCKS: each axis' "
+                             "position with its velocity, the attitude with the rates)")
 
     def contact(self, touched, latency_steps: int = 0):
         """A contact event: the ``touched`` vertices (bool, one per vertex) started to fire.

@@ -26,6 +26,15 @@ then the reset of [37]: ``R <- R Exp(dtheta)``, ``P <- G P G^T`` with the attitu
 
 The collision-agnostic filter of the baselines is the same filter with ``collision_jump``
 off (``kappa = 0`` always).
+
+**The covariance's block structure.** ``F`` couples each axis' position only with its own
+velocity, and the attitude only with the body rates; ``Q``, the jump's noise, ``H`` (which
+selects ``dp`` and ``dtheta``, so ``S`` is block-diagonal too) and the reset's ``G`` (the
+attitude block) couple nothing else. From the diagonal initial covariance, ``P`` therefore
+stays, exactly, three ``2 x 2`` blocks ``(p_i, v_i)`` and one ``6 x 6`` block ``(theta,
+omega)``; its other 96 entries are zero. The kernels compute only the 48 entries of the
+blocks (:data:`COVARIANCE_BLOCKS`), term for term the dense formulas' non-zero terms, and
+need a covariance of that structure (:func:`block_structured`).
 """
 
 from __future__ import annotations
@@ -40,6 +49,19 @@ from .impulse import IMPULSE_MODELS, predict_impulse
 
 EST_SIZE = 13
 N_ERR = 12
+#: The error state's blocks that the covariance couples (module docstring): each axis'
+#: position and velocity, then the attitude and the body rates.
+COVARIANCE_BLOCKS = ((0, 3), (1, 4), (2, 5), (6, 7, 8, 9, 10, 11))
+_IN_BLOCK = np.zeros((N_ERR, N_ERR), dtype=bool)
+for _b in COVARIANCE_BLOCKS:
+    _IN_BLOCK[np.ix_(_b, _b)] = True
+
+
+def block_structured(P) -> bool:
+    """Whether ``P`` (12 x 12) has the filter's block structure: zero outside
+    :data:`COVARIANCE_BLOCKS` (every covariance the filter itself makes has it)."""
+    P = np.asarray(P)
+    return P.shape == (N_ERR, N_ERR) and not np.any(P[~_IN_BLOCK])
 
 
 @block("estimator")
@@ -131,9 +153,13 @@ JUMP_STATE = np.dtype([
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _symmetrize(P):
-    n = P.shape[0]
-    for i in range(n):
-        for j in range(i + 1, n):
+    """Average the blocks' mirrored entries (the entries outside them are zero)."""
+    for i in range(3):
+        m = 0.5 * (P[i, 3 + i] + P[3 + i, i])
+        P[i, 3 + i] = m
+        P[3 + i, i] = m
+    for i in range(6, N_ERR):
+        for j in range(i + 1, N_ERR):
             m = 0.5 * (P[i, j] + P[j, i])
             P[i, j] = m
             P[j, i] = m
@@ -178,24 +204,28 @@ def kf_predict(xe, P, a_cmd, w_cmd, kappa, dv, dw_body, ep, dt, T):
             xe[10 + i] = a * xe[10 + i] + (1.0 - a) * w_cmd[i]  # Eq. 9
     # P <- F P F^T with the error-state Jacobian's block structure
     #   F = [[I, dt I, 0, 0], [0, I, 0, 0], [0, 0, A, dt I], [0, 0, 0, d I]],
-    #   A = I - [w dt]x, d = a (decay) or 1 on a contact step.  T = F P, then T F^T.
+    #   A = I - [w dt]x, d = a (decay) or 1 on a contact step, on P's blocks:
+    #   (p_i, v_i) with F_i = [[1, dt], [0, 1]]; (theta, omega) through T = F P, then T F^T
+    for i in range(3):
+        ppi, pvi, vpi, vvi = P[i, i], P[i, 3 + i], P[3 + i, i], P[3 + i, 3 + i]
+        t_pp, t_pv = ppi + dt * vpi, pvi + dt * vvi
+        P[i, i] = t_pp + dt * t_pv
+        P[i, 3 + i] = t_pv
+        P[3 + i, i] = vpi + dt * vvi
+        P[3 + i, 3 + i] = vvi
     d = 1.0 if kappa else a
     A00, A01, A02 = 1.0, w2 * dt, -w1 * dt
     A10, A11, A12 = -w2 * dt, 1.0, w0 * dt
     A20, A21, A22 = w1 * dt, -w0 * dt, 1.0
-    for j in range(N_ERR):
+    for j in range(6, N_ERR):
         for i in range(3):
-            T[i, j] = P[i, j] + dt * P[3 + i, j]
-            T[3 + i, j] = P[3 + i, j]
             T[9 + i, j] = d * P[9 + i, j]
         t0, t1, t2 = P[6, j], P[7, j], P[8, j]
         T[6, j] = A00 * t0 + A01 * t1 + A02 * t2 + dt * P[9, j]
         T[7, j] = A10 * t0 + A11 * t1 + A12 * t2 + dt * P[10, j]
         T[8, j] = A20 * t0 + A21 * t1 + A22 * t2 + dt * P[11, j]
-    for i in range(N_ERR):
+    for i in range(6, N_ERR):
         for j in range(3):
-            P[i, j] = T[i, j] + dt * T[i, 3 + j]
-            P[i, 3 + j] = T[i, 3 + j]
             P[i, 9 + j] = d * T[i, 9 + j]
         t0, t1, t2 = T[i, 6], T[i, 7], T[i, 8]
         P[i, 6] = A00 * t0 + A01 * t1 + A02 * t2 + dt * T[i, 9]
@@ -265,64 +295,79 @@ def kf_update_pose(xe, P, z, ep, S, K, dx, gate=-1.0):
     else:
         s = 2.0
     r[3], r[4], r[5] = s * e1, s * e2, s * e3
-    sel = (0, 1, 2, 6, 7, 8)
-    for a in range(6):
-        for b in range(6):
-            S[a, b] = P[sel[a], sel[b]]
-        S[a, a] += ep.r_p if a < 3 else ep.r_theta
-    # Cholesky of S (in place, lower), then K^T = S^-1 P[sel, :]
-    for j in range(6):
+    # S = H P H^T + R is block-diagonal: the positions' variances, then the attitude's 3 x 3.
+    # Its Cholesky factor L (in S, lower): sqrt of the first, a 3 x 3 factor of the second
+    for i in range(3):
+        S[i, i] = math.sqrt(P[i, i] + ep.r_p)
+        for j in range(3):
+            S[3 + i, 3 + j] = P[6 + i, 6 + j]
+        S[3 + i, 3 + i] += ep.r_theta
+    for j in range(3, 6):
         d = S[j, j]
-        for k in range(j):
+        for k in range(3, j):
             d -= S[j, k] * S[j, k]
         d = math.sqrt(d)
         S[j, j] = d
         for i in range(j + 1, 6):
             s = S[i, j]
-            for k in range(j):
+            for k in range(3, j):
                 s -= S[i, k] * S[j, k]
             S[i, j] = s / d
-    for c in range(N_ERR):  # column c of P[sel, :] -> row c of K
-        for i in range(6):
-            s = P[sel[i], c]
-            for k in range(i):
+    # K = P H^T S^-1 on the blocks: K[c, i] for (p_i, v_i)'s columns c and position i; for
+    # the attitude block's columns c = 6..11 and the attitude's rows of S
+    for i in range(3):
+        for c in (i, 3 + i):
+            K[c, i] = P[i, c] / S[i, i] / S[i, i]
+    for c in range(6, N_ERR):
+        for i in range(3, 6):
+            s = P[3 + i, c]
+            for k in range(3, i):
                 s -= S[i, k] * y6[k]
             y6[i] = s / S[i, i]
-        for i in range(5, -1, -1):
+        for i in range(5, 2, -1):
             s = y6[i]
             for k in range(i + 1, 6):
                 s -= S[k, i] * K[c, k]
             K[c, i] = s / S[i, i]
     # normalised innovation squared r^T S^-1 r (via the same factor)
     nis = 0.0
-    nis_p = 0.0
-    for i in range(6):
+    for i in range(3):
+        u[i] = r[i] / S[i, i]
+        nis += u[i] * u[i]
+    nis_p = nis  # the position block comes first
+    for i in range(3, 6):
         s = r[i]
-        for k in range(i):
+        for k in range(3, i):
             s -= S[i, k] * u[k]
         u[i] = s / S[i, i]
         nis += u[i] * u[i]
-        if i == 2:
-            nis_p = nis  # the position block comes first in the Cholesky order
     if gate < 0.0:
         gate = ep.mocap_gate
     if gate > 0.0 and nis_p > gate:
         return -nis  # a position outlier: rejected (the pose is not used)
-    for i in range(N_ERR):
+    for i in range(3):
+        dx[i] = K[i, i] * r[i]
+        dx[3 + i] = K[3 + i, i] * r[i]
+    for i in range(6, N_ERR):
         s = 0.0
-        for a in range(6):
+        for a in range(3, 6):
             s += K[i, a] * r[a]
         dx[i] = s
-    # P <- P - K P[sel, :]
-    Psel = mat[0:6]
-    for a in range(6):
-        for j in range(N_ERR):
-            Psel[a, j] = P[sel[a], j]
-    for i in range(N_ERR):
-        for j in range(N_ERR):
+    # P <- P - K H P on the blocks (H P: the position's and the attitude's rows)
+    for i in range(3):
+        hp_p, hp_v = P[i, i], P[i, 3 + i]
+        for c in (i, 3 + i):
+            P[c, i] -= K[c, i] * hp_p
+            P[c, 3 + i] -= K[c, i] * hp_v
+    Psel = mat[0:3]
+    for a in range(3):
+        for j in range(6, N_ERR):
+            Psel[a, j] = P[6 + a, j]
+    for i in range(6, N_ERR):
+        for j in range(6, N_ERR):
             s = 0.0
-            for a in range(6):
-                s += K[i, a] * Psel[a, j]
+            for a in range(3):
+                s += K[i, 3 + a] * Psel[a, j]
             P[i, j] -= s
     _symmetrize(P)
     # inject the error into the nominal state
@@ -332,27 +377,27 @@ def kf_update_pose(xe, P, z, ep, S, K, dx, gate=-1.0):
         xe[10 + i] += dx[9 + i]
     q = xe[6:10]
     quat_mul_exp(q, dx[6], dx[7], dx[8], q)
-    # reset: P <- G P G^T, G's attitude block I - [dtheta / 2]x
+    # reset: P <- G P G^T, G's attitude block I - [dtheta / 2]x (on the attitude block)
     h0, h1, h2 = 0.5 * dx[6], 0.5 * dx[7], 0.5 * dx[8]
     G = ((1.0, h2, -h1), (-h2, 1.0, h0), (h1, -h0, 1.0))  # (no allocation)
     rows = mat[6:9]
     for a in range(3):
-        for j in range(N_ERR):
+        for j in range(6, N_ERR):
             s = 0.0
             for b in range(3):
                 s += G[a][b] * P[6 + b, j]
             rows[a, j] = s
     for a in range(3):
-        for j in range(N_ERR):
+        for j in range(6, N_ERR):
             P[6 + a, j] = rows[a, j]
     cols = mat[9:12]  # cols[a, i]: column a of the product
-    for i in range(N_ERR):
+    for i in range(6, N_ERR):
         for a in range(3):
             s = 0.0
             for b in range(3):
                 s += P[i, 6 + b] * G[a][b]
             cols[a, i] = s
-    for i in range(N_ERR):
+    for i in range(6, N_ERR):
         for a in range(3):
             P[i, 6 + a] = cols[a, i]
     return nis
