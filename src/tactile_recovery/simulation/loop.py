@@ -206,10 +206,11 @@ def init_trial(b, pr, veh, route, tr):
 
 
 @njit(cache=True, error_model="numpy")
-def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs, scratch):
-    """Control steps ``s0 .. s1 - 1`` of trial ``b``, each the stages in order, logged into
-    the rows of their log interval (``one_row``: every step into row 0, for
-    :func:`step_kernel`), with the scratch arrays ``scratch`` (:func:`make_scratch`). A
+def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch):
+    """Trials ``b0 .. b1 - 1`` through up to ``n_more`` control steps each, from the step
+    each has reached (``tr.loop[b].step``) to at most ``n_steps``, each step the stages in
+    order, logged into the rows of their log interval (``one_row``: every step into row 0,
+    for :func:`step_kernel`), with the scratch arrays ``scratch`` (:func:`make_scratch`). A
     trial still running at ``n_steps`` completes.
 
     The stages are sections of this one function, each a call of the compiled rules it is
@@ -217,29 +218,17 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs, scratch):
     because of what that measured: numba counts references to every array a function is
     handed, and a stage handed its arrays every step made the loop 20 % (one core) to 3x
     (two cores, one shared count per array) slower; here each array is taken out of its
-    tuple and viewed once per trial.
+    tuple and viewed once per trial. For the same reason the loop over trials is in here:
+    handed its ~110 arrays once per trial, a call of one step at 1,024 trials spent about
+    2 us a trial counting their references (measured with perf).
     """
     sim, cpr, ctl, sp, ep = pr.sim[0], pr.contact[0], pr.controller[0], pr.sensors[0], pr.estimator[0]
     rp, fp, vrec = pr.reflex[0], pr.field[0], veh.rec[0]
-    fr = pr.faults[b % pr.faults.shape[0]]  # one record per trial when ranges were drawn
-    faults_on, stuck, dead = fr.on, veh.stuck, veh.dead
-    f_events, n_f_events, f_counts = tr.fault_events[b], tr.n_fault_events, tr.fault_counts[b]
-    tact_on_steps, tact_dropped, touch_set = tr.tact_on_steps[b], tr.tact_dropped[b], tr.touch_set[b]
     mass, shell_radius = vrec.mass, vrec.shell_radius
     inertia, inertia_inv, alloc, alloc_inv = veh.inertia, veh.inertia_inv, veh.alloc, veh.alloc_inv
     thrust_min, thrust_max, vertices, rod_dirs = veh.thrust_min, veh.thrust_max, veh.vertices, veh.rod_dirs
     instrumented = veh.instrumented
-    kinds, groups, prims = world.kinds[b], world.groups[b], world.prims[b]
     n_groups, ground_group, bounds = world.n_groups, world.ground_group, world.bounds
-    on_path, ref, path = route.on_path, route.ref[b], route.paths[b]
-    st, x, xe, P, rng = tr.loop[b], tr.x[b], tr.xe[b], tr.P[b], tr.rng[b]
-    x_p, x_v, x_q, x_w = x[0:3], x[3:6], x[6:10], x[10:13]
-    xe_p, xe_v, xe_q = xe[0:3], xe[3:6], xe[6:10]
-    gyro, accel, command = tr.gyro[b], tr.accel[b], tr.command[b]
-    tact_now, tact_ring, active = tr.tact_now[b], tr.tact_ring[b], tr.active[b]
-    mocap_ring, mocap_due = tr.mocap_ring[b], tr.mocap_due[b]
-    vforce_sum, flags_max, events, known = tr.vforce_sum[b], tr.flags_max[b], tr.events[b], tr.known[b]
-    known_meta = tr.known_meta[b]
     status, t_end, n_events, n_known = tr.status, tr.t_end, tr.n_events, tr.n_known
     L_state, L_acc, L_rate, L_thrust, L_fcmd = logs.state, logs.acc, logs.rate, logs.thrust, logs.fcmd
     L_flags, L_vforce, L_force, L_status, L_est = logs.flags, logs.vforce, logs.force, logs.status, logs.est
@@ -255,321 +244,338 @@ def run_steps(b, s0, s1, one_row, pr, veh, world, route, tr, logs, scratch):
     free_rate2 = (ctl.max_rate / sim.substeps ** (2.0 / 3.0)) ** 2
     V = vertices.shape[0]
     tact_delay, mocap_delay = sp.tactile_delay_steps, sp.mocap_delay_steps
-    n_mocap_slots = mocap_ring.shape[0]
-    max_ev = events.shape[0]
-    # the lowest the recovery controller lets the centre fall: the shell on the ground
-    floor = prims[0, 2] + shell_radius if ground_group == 0 else -np.inf
-    for s in range(s0, s1):
-        k = 0 if one_row else s // log_every
-        new_row = one_row or s % log_every == 0
-        if new_row:
-            # a new log row: the state at its start; the row's aggregates restart
-            for i in range(STATE_SIZE):
-                L_state[k, b, i] = x[i]
-            L_status[k, b] = status[b]
-            for i in range(6):
-                L_jump[k, b, i] = 0.0  # (a fresh row is zero already; a reused one is not)
-            for i in range(3):
-                st.force_sum[i] = 0.0
-            for i in range(V):
-                L_tact[k, b, i] = 0
-                flags_max[i] = 0
-                for j in range(3):
-                    vforce_sum[i, j] = 0.0
-            st.steps_in_row = 0
-            st.events_in_row = 0
-        if status[b] != RUNNING:
-            continue
-        t = s * dt
-
-        # 1. sense: the tactile signal and a motion-capture pose through their delay lines
-        slot = s % (tact_delay + 1)
-        for i in range(V):
-            tact_ring[slot, i] = tact_now[i]  # read at the end of the previous step
-        delivered = (s - tact_delay) % (tact_delay + 1)
-        any_on = False
-        if s >= tact_delay:
-            for i in range(V):
-                active[i] = tact_ring[delivered, i]
-            # touch conditioning (sensing.touch): stuck domes dropped from the signal
-            if ep.stuck_steps > 0 and drop_stuck(active, tact_on_steps, tact_dropped,
-                                                 ep.stuck_steps) >= 0:
-                for i in range(V):
-                    if tact_dropped[i] and tact_on_steps[i] == ep.stuck_steps + 1:
-                        log_fault(f_events, n_f_events, b, t, STUCK_DETECTED, i, 0.0, f_counts)
-            for i in range(V):
-                any_on = any_on or active[i]
-        # ... and a touch confirmed by the accelerometer (``touched``: its domes)
-        touched = active
-        event = any_on and not st.tact_seen
-        st.tact_seen = any_on
-        if ep.confirm_steps > 0:
-            touched = touch_set
-            if event:
-                st.touch_pending = ep.confirm_steps
-                for i in range(V):
-                    touch_set[i] = False
-            event = False
-            if st.touch_pending > 0:
-                for i in range(V):
-                    touch_set[i] = touch_set[i] or active[i]
-                if touch_confirmed(accel, st.thrust_cmd / mass, ep.confirm_accel):
-                    event = True
-                    st.touch_pending = 0
-                else:
-                    st.touch_pending -= 1
-                    if st.touch_pending == 0:
-                        log_fault(f_events, n_f_events, b, t, TOUCH_REJECTED, -1, 0.0, f_counts)
-        # a pose sampled at mocap_rate goes into the ring at the step it arrives
-        # (mocap_delay later, and up to jitter_steps more, never before the last pose sent);
-        # the pose due at this step is read from its slot, which is then freed
-        if np.floor(s * sp.mocap_per_step) != np.floor((s - 1) * sp.mocap_per_step) and (
-                not faults_on or mocap_available(t, fr, st, f_events, n_f_events, b, f_counts)):
-            arrive = s + mocap_delay
-            if faults_on and fr.jitter_steps > 0:
-                arrive += min(int(rand_uniform(rng) * (fr.jitter_steps + 1)), fr.jitter_steps)
-                arrive = max(arrive, st.mocap_last + 1)
-                st.mocap_last = arrive
-            wslot = arrive % n_mocap_slots
-            mocap_read(x, sp, rng, mocap_ring[wslot])
-            if faults_on:
-                mocap_faults(t, fr, rng, st, mocap_ring[wslot], f_events, n_f_events, b, f_counts)
-            mocap_due[wslot] = True
-        mdel = s % n_mocap_slots
-        have_mocap = mocap_due[mdel]
-        mocap_due[mdel] = False
-        # the speed the controller believed before this step's news (Eq. 11's |v|)
-        if use_est:
-            speed_before = np.sqrt(xe_v[0] ** 2 + xe_v[1] ** 2 + xe_v[2] ** 2)
-        else:
-            speed_before = np.sqrt(x_v[0] ** 2 + x_v[1] ** 2 + x_v[2] ** 2)
-
-        # 2. estimate: the collision jump on a contact event (Eq. 5), the prediction
-        # (Eqs. 6-10) with its share, the motion-capture update
-        if use_est:
-            if event and ep.collision_jump:
-                jump_start(st, xe, touched, vertices, rod_dirs, mass, inertia_inv, ep, tact_delay,
-                           Re, w_world, dw_world)
+    for b in range(b0, b1):
+        fr = pr.faults[b % pr.faults.shape[0]]  # one record per trial when ranges were drawn
+        faults_on, stuck, dead = fr.on, veh.stuck, veh.dead
+        f_events, n_f_events, f_counts = tr.fault_events[b], tr.n_fault_events, tr.fault_counts[b]
+        tact_on_steps, tact_dropped, touch_set = tr.tact_on_steps[b], tr.tact_dropped[b], tr.touch_set[b]
+        kinds, groups, prims = world.kinds[b], world.groups[b], world.prims[b]
+        on_path, ref, path = route.on_path, route.ref[b], route.paths[b]
+        st, x, xe, P, rng = tr.loop[b], tr.x[b], tr.xe[b], tr.P[b], tr.rng[b]
+        x_p, x_v, x_q, x_w = x[0:3], x[3:6], x[6:10], x[10:13]
+        xe_p, xe_v, xe_q = xe[0:3], xe[3:6], xe[6:10]
+        gyro, accel, command = tr.gyro[b], tr.accel[b], tr.command[b]
+        tact_now, tact_ring, active = tr.tact_now[b], tr.tact_ring[b], tr.active[b]
+        mocap_ring, mocap_due = tr.mocap_ring[b], tr.mocap_due[b]
+        vforce_sum, flags_max, events, known = tr.vforce_sum[b], tr.flags_max[b], tr.events[b], tr.known[b]
+        known_meta = tr.known_meta[b]
+        n_mocap_slots = mocap_ring.shape[0]
+        max_ev = events.shape[0]
+        # the lowest the recovery controller lets the centre fall: the shell on the ground
+        floor = prims[0, 2] + shell_radius if ground_group == 0 else -np.inf
+        s0 = st.step
+        s1 = min(s0 + n_more, n_steps)
+        for s in range(s0, s1):
+            k = 0 if one_row else s // log_every
+            new_row = one_row or s % log_every == 0
+            if new_row:
+                # a new log row: the state at its start; the row's aggregates restart
+                for i in range(STATE_SIZE):
+                    L_state[k, b, i] = x[i]
+                L_status[k, b] = status[b]
+                for i in range(6):
+                    L_jump[k, b, i] = 0.0  # (a fresh row is zero already; a reused one is not)
                 for i in range(3):
-                    L_jump[k, b, i] += st.dv[i]
-                    L_jump[k, b, 3 + i] += st.dw_body[i]
-            if s > 0:
-                filter_predict(xe, P, st, st.acc, st.rate, ep, dt, T12)
-            if have_mocap:
-                # the gate, open while a jump is under way or a reflex runs (kf.pose_gate)
-                gate, forced = pose_gate(ep, st.rejected, st.ramp_left > 0, st.reflex_on)
-                nis = kf_update_pose(xe, P, mocap_ring[mdel], ep, S6, K6, dx12, gate)
-                if nis >= 0.0:
-                    if forced:
-                        log_fault(f_events, n_f_events, b, t, POSE_RESET, -1, nis, f_counts)
-                    st.rejected = 0
-                else:
-                    if st.rejected == 0:  # a run of rejections begins (its first NIS)
-                        log_fault(f_events, n_f_events, b, t, POSE_REJECTED, -1, -nis, f_counts)
-                    st.rejected += 1
-        if event:
-            st.events_in_row += 1
-        if new_row:  # the estimate at the row's time, after this step's update
-            for i in range(EST_SIZE):
-                L_est[k, b, i] = xe[i]
-            for i in range(N_ERR):
-                L_pdiag[k, b, i] = P[i, i]
-                if log_full_p:
-                    for j in range(N_ERR):
-                        L_pfull[k, b, i, j] = P[i, j]
-        # the controller's view of the vehicle: the estimate, or the truth without a filter
-        if use_est:
-            quat_to_rotmat(xe_q, Re)
-            pc, vc, wc = xe_p, xe_v, gyro
-        else:
-            quat_to_rotmat(x_q, Re)
-            pc, vc, wc = x_p, x_v, x_w
+                    st.force_sum[i] = 0.0
+                for i in range(V):
+                    L_tact[k, b, i] = 0
+                    flags_max[i] = 0
+                    for j in range(3):
+                        vforce_sum[i, j] = 0.0
+                st.steps_in_row = 0
+                st.events_in_row = 0
+            if status[b] != RUNNING:
+                continue
+            t = s * dt
 
-        # 3. reflex (Eq. 11): trigger, hold until settled; a settled one's contact location
-        # joins the field (section 4.2.2) and on a path the reference restarts here, at rest
-        if rp.trigger != 0 and actuated and reflex_trigger(
-                st, rp, rp.trigger, event, touched, Re, rod_dirs, accel, st.thrust_cmd / mass,
-                pc, speed_before, floor):
-            st.recovery_stage = 0
-            st.yaw_hold = ref[6] + ref[7] * t  # a turn's yaw stops turning while held
-            e = n_events[b]
-            if e < max_ev:
-                ev = events[e]
-                ev.t = t
-                bits = 0
-                for j in range(V):
-                    if touched[j] and rp.trigger == 1:
-                        bits += 1 << j
-                ev.vertices = bits
-                for i in range(3):
-                    ev.n_c[i] = st.n_c[i]
-                    ev.p_rec[i] = st.p_rec[i]
-                # the touched vertices locate the contact (the accelerometer knows none)
-                contact_location(pc, Re, vertices, touched if rp.trigger == 1 else no_vertex,
-                                 shell_radius, st.n_c, ev.location)
-                ev.t_end = np.nan
-                ev.outcome = 0.0
-            n_events[b] = e + 1
-        outcome = reflex_progress(st, rp, vc, Re)
-        if outcome != REFLEX_RUNNING:
-            e = n_events[b] - 1
-            if e < max_ev:
-                ev = events[e]
-                ev.t_end = t
-                ev.outcome = outcome
-            if on_path:
-                n = n_known[b]
-                if outcome == REFLEX_SETTLED and e < max_ev and n < known.shape[0]:
-                    n_known[b] = learn_point(path, known, known_meta, n, events[e].location, fp)
-                for i in range(3):
-                    st.p_des[i] = pc[i]
-                    st.v_des[i] = 0.0
-                st.speed_cap = 0.0
-                if rp.resume:  # the restart searches the whole path for the nearest point
-                    st.yaw_tau[1] = -1.0
-
-        # 4. reference: the held recovery point, the path's vector field (Eqs. 16-18), the
-        # line ref = [p0, velocity, yaw, 0] or the turn [p0, velocity, yaw, turn rate]
-        if st.reflex_on or st.holding:
-            for i in range(3):
-                p_ref[i] = st.p_rec[i]
-                v_ref[i] = 0.0
-                st.a_ff[i] = 0.0
-        elif on_path:
-            st.speed_cap = reference_step(path, known, known_meta, n_known[b], fp, dt, st.p_des,
-                                          st.v_des,
-                                          st.yaw_tau, st.speed_cap, st.a_ff, g1, g2, gm)
-            for i in range(3):
-                p_ref[i] = st.p_des[i]
-                v_ref[i] = st.v_des[i]
-        elif ref[7] == 0.0:
-            for i in range(3):
-                p_ref[i] = ref[i] + ref[3 + i] * t
-                v_ref[i] = ref[3 + i]
-        else:
-            turn_reference(ref, t, p_ref, v_ref, st.a_ff)
-        if on_path:
-            yaw_ref = st.yaw_tau[0]
-        elif st.reflex_on or st.holding:
-            yaw_ref = st.yaw_hold
-        else:
-            yaw_ref = ref[6] + ref[7] * t
-
-        # 5. control: controller.type (the contract: docs/extending.md) on the controller's
-        # view; writes the motor commands and the acc and rate commands the filter predicts
-        # with (Eqs. 6-9); returns the collective thrust
-        thrust = 0.0
-        if actuated:
-            if ctl.kind == CONTROLLER_RATES:
-                thrust = rates_control(command, Re, wc, ctl, mass, inertia, alloc_inv,
-                                       thrust_min, thrust_max, st.acc, st.rate, st.f_cmd)
-            elif ctl.kind == CONTROLLER_ACCELERATION:
-                thrust = acceleration_control(command, Re, wc, ctl, mass, inertia, alloc_inv,
-                                              thrust_min, thrust_max, st.acc, st.rate, st.f_cmd)
-            elif st.reflex_on and rp.recovery == RECOVERY_UPRIGHT:
-                thrust, st.recovery_stage = recovery_control(
-                    pc, vc, Re, wc, p_ref, v_ref, st.a_ff, yaw_ref, ctl, mass, inertia,
-                    alloc_inv, thrust_min, thrust_max, floor, st.recovery_stage, st.acc,
-                    st.rate, st.f_cmd)
+            # 1. sense: the tactile signal and a motion-capture pose through their delay lines
+            slot = s % (tact_delay + 1)
+            for i in range(V):
+                tact_ring[slot, i] = tact_now[i]  # read at the end of the previous step
+            delivered = (s - tact_delay) % (tact_delay + 1)
+            any_on = False
+            if s >= tact_delay:
+                for i in range(V):
+                    active[i] = tact_ring[delivered, i]
+                # touch conditioning (sensing.touch): stuck domes dropped from the signal
+                if ep.stuck_steps > 0 and drop_stuck(active, tact_on_steps, tact_dropped,
+                                                     ep.stuck_steps) >= 0:
+                    for i in range(V):
+                        if tact_dropped[i] and tact_on_steps[i] == ep.stuck_steps + 1:
+                            log_fault(f_events, n_f_events, b, t, STUCK_DETECTED, i, 0.0, f_counts)
+                for i in range(V):
+                    any_on = any_on or active[i]
+            # ... and a touch confirmed by the accelerometer (``touched``: its domes)
+            touched = active
+            event = any_on and not st.tact_seen
+            st.tact_seen = any_on
+            if ep.confirm_steps > 0:
+                touched = touch_set
+                if event:
+                    st.touch_pending = ep.confirm_steps
+                    for i in range(V):
+                        touch_set[i] = False
+                event = False
+                if st.touch_pending > 0:
+                    for i in range(V):
+                        touch_set[i] = touch_set[i] or active[i]
+                    if touch_confirmed(accel, st.thrust_cmd / mass, ep.confirm_accel):
+                        event = True
+                        st.touch_pending = 0
+                    else:
+                        st.touch_pending -= 1
+                        if st.touch_pending == 0:
+                            log_fault(f_events, n_f_events, b, t, TOUCH_REJECTED, -1, 0.0, f_counts)
+            # a pose sampled at mocap_rate goes into the ring at the step it arrives
+            # (mocap_delay later, and up to jitter_steps more, never before the last pose sent);
+            # the pose due at this step is read from its slot, which is then freed
+            if np.floor(s * sp.mocap_per_step) != np.floor((s - 1) * sp.mocap_per_step) and (
+                    not faults_on or mocap_available(t, fr, st, f_events, n_f_events, b, f_counts)):
+                arrive = s + mocap_delay
+                if faults_on and fr.jitter_steps > 0:
+                    arrive += min(int(rand_uniform(rng) * (fr.jitter_steps + 1)), fr.jitter_steps)
+                    arrive = max(arrive, st.mocap_last + 1)
+                    st.mocap_last = arrive
+                wslot = arrive % n_mocap_slots
+                mocap_read(x, sp, rng, mocap_ring[wslot])
+                if faults_on:
+                    mocap_faults(t, fr, rng, st, mocap_ring[wslot], f_events, n_f_events, b, f_counts)
+                mocap_due[wslot] = True
+            mdel = s % n_mocap_slots
+            have_mocap = mocap_due[mdel]
+            mocap_due[mdel] = False
+            # the speed the controller believed before this step's news (Eq. 11's |v|)
+            if use_est:
+                speed_before = np.sqrt(xe_v[0] ** 2 + xe_v[1] ** 2 + xe_v[2] ** 2)
             else:
-                thrust = cascade_control(pc, vc, Re, wc, p_ref, v_ref, st.a_ff, yaw_ref, ctl,
-                                         mass, inertia, alloc_inv, thrust_min, thrust_max,
-                                         st.acc, st.rate, st.f_cmd)
-        st.thrust_cmd = thrust
-        if new_row:  # the reflex flag, the reference and the commands issued at the row's start
-            L_reflex[k, b] = 1 if st.reflex_on else 0
-            for i in range(3):
-                L_ref[k, b, i] = p_ref[i]
-                L_ref[k, b, 3 + i] = v_ref[i]
-                L_acc[k, b, i] = st.acc[i]
-                L_rate[k, b, i] = st.rate[i]
-                L_gyro[k, b, i] = gyro[i]
-                L_accel[k, b, i] = accel[i]
-            L_ref[k, b, 6] = yaw_ref
-            L_ref[k, b, 7] = st.yaw_tau[1]
-            L_thrust[k, b] = thrust
-            for i in range(4):
-                L_fcmd[k, b, i] = st.f_cmd[i]
+                speed_before = np.sqrt(x_v[0] ** 2 + x_v[1] ** 2 + x_v[2] ** 2)
 
-        # 6. physics: a disturbance kick when asked for, substeps Heun steps with the motor
-        # command held; the tactile domes and the IMU read what the step did; the trial's end
-        if sim.kick_v > 0.0 or sim.kick_w > 0.0:
-            for i in range(3):
-                x[3 + i] += sim.kick_v * _normal(rng)
-                x[10 + i] += sim.kick_w * _normal(rng)
-        x_prev[:] = x
-        ground = False
-        fstep[:] = 0.0
-        vfstep[:, :] = 0.0
-        flstep[:] = 0
-        if faults_on:  # what the motors can give of the command
-            motor_faults(t, fr, thrust_min, thrust_max, st.f_cmd, f_act)
-        else:
-            f_act[:] = st.f_cmd
-        # contact-adaptive: one Heun step of the same integrator for a step in which no
-        # contact is possible and the body turns slowly enough, the substeps otherwise
-        n_sub, h_sub = sim.substeps, h
-        if sim.adaptive and n_sub > 1 and (
-                x_w[0] * x_w[0] + x_w[1] * x_w[1] + x_w[2] * x_w[2] <= free_rate2) and not (
-                contact_possible(x_p, x_v, dt, vrec.max_accel, shell_radius, kinds, prims)):
-            n_sub, h_sub = 1, dt
-        for _ in range(n_sub):
-            if heun_step(x, h_sub, f_act, vrec, inertia, inertia_inv, alloc, vertices, kinds,
-                         groups, prims, n_groups, cpr, ground_group, ws, fstep, vfstep, flstep):
-                ground = True
-        st.steps_in_row += 1
-        for i in range(3):
-            st.force_sum[i] += fstep[i]
-            fstep[i] /= dt  # the step's mean contact force
-        for i in range(V):
-            flags_max[i] = max(flags_max[i], flstep[i])
-            for j in range(3):
-                vforce_sum[i, j] += vfstep[i, j]
-                vfstep[i, j] /= dt
-        tactile_read(vfstep, sp, instrumented, rng, tact_now)
-        quat_to_rotmat(x_q, Rm)
-        imu_read(x, Rm, mass, fstep, sp, rng, gyro, accel)
-        if faults_on:  # what the faulty sensors deliver of the step that just ended
-            tactile_faults(t + dt, fr, instrumented, stuck, dead, rng, st, tact_now, f_events,
-                           n_f_events, b, f_counts)
-            imu_faults(t + dt, fr, st, gyro, accel, f_events, n_f_events, b, f_counts)
-        for i in range(V):
-            if tact_now[i]:
-                L_tact[k, b, i] = 1
-        if not _finite(x):
-            x[:] = x_prev
-            status[b] = NON_FINITE
-        elif ground and sim.end_on_ground:
-            status[b] = GROUND
-        else:
-            for i in range(3):
-                if x[i] < bounds[0, i] or x[i] > bounds[1, i]:
-                    status[b] = OUT_OF_BOUNDS
-        if status[b] != RUNNING:
-            t_end[b] = (s + 1) * dt
+            # 2. estimate: the collision jump on a contact event (Eq. 5), the prediction
+            # (Eqs. 6-10) with its share, the motion-capture update
+            if use_est:
+                if event and ep.collision_jump:
+                    jump_start(st, xe, touched, vertices, rod_dirs, mass, inertia_inv, ep, tact_delay,
+                               Re, w_world, dw_world)
+                    for i in range(3):
+                        L_jump[k, b, i] += st.dv[i]
+                        L_jump[k, b, 3 + i] += st.dw_body[i]
+                if s > 0:
+                    filter_predict(xe, P, st, st.acc, st.rate, ep, dt, T12)
+                if have_mocap:
+                    # the gate, open while a jump is under way or a reflex runs (kf.pose_gate)
+                    gate, forced = pose_gate(ep, st.rejected, st.ramp_left > 0, st.reflex_on)
+                    nis = kf_update_pose(xe, P, mocap_ring[mdel], ep, S6, K6, dx12, gate)
+                    if nis >= 0.0:
+                        if forced:
+                            log_fault(f_events, n_f_events, b, t, POSE_RESET, -1, nis, f_counts)
+                        st.rejected = 0
+                    else:
+                        if st.rejected == 0:  # a run of rejections begins (its first NIS)
+                            log_fault(f_events, n_f_events, b, t, POSE_REJECTED, -1, -nis, f_counts)
+                        st.rejected += 1
+            if event:
+                st.events_in_row += 1
+            if new_row:  # the estimate at the row's time, after this step's update
+                for i in range(EST_SIZE):
+                    L_est[k, b, i] = xe[i]
+                for i in range(N_ERR):
+                    L_pdiag[k, b, i] = P[i, i]
+                    if log_full_p:
+                        for j in range(N_ERR):
+                            L_pfull[k, b, i, j] = P[i, j]
+            # the controller's view of the vehicle: the estimate, or the truth without a filter
+            if use_est:
+                quat_to_rotmat(xe_q, Re)
+                pc, vc, wc = xe_p, xe_v, gyro
+            else:
+                quat_to_rotmat(x_q, Re)
+                pc, vc, wc = x_p, x_v, x_w
 
-        # 7. log: the row's aggregates -- mean contact forces, contact flags, contact events
-        if status[b] != RUNNING or one_row or s % log_every == log_every - 1 or s == n_steps - 1:
-            inv = 1.0 / (st.steps_in_row * dt)
+            # 3. reflex (Eq. 11): trigger, hold until settled; a settled one's contact location
+            # joins the field (section 4.2.2) and on a path the reference restarts here, at rest
+            if rp.trigger != 0 and actuated and reflex_trigger(
+                    st, rp, rp.trigger, event, touched, Re, rod_dirs, accel, st.thrust_cmd / mass,
+                    pc, speed_before, floor):
+                st.recovery_stage = 0
+                st.yaw_hold = ref[6] + ref[7] * t  # a turn's yaw stops turning while held
+                e = n_events[b]
+                if e < max_ev:
+                    ev = events[e]
+                    ev.t = t
+                    bits = 0
+                    for j in range(V):
+                        if touched[j] and rp.trigger == 1:
+                            bits += 1 << j
+                    ev.vertices = bits
+                    for i in range(3):
+                        ev.n_c[i] = st.n_c[i]
+                        ev.p_rec[i] = st.p_rec[i]
+                    # the touched vertices locate the contact (the accelerometer knows none)
+                    contact_location(pc, Re, vertices, touched if rp.trigger == 1 else no_vertex,
+                                     shell_radius, st.n_c, ev.location)
+                    ev.t_end = np.nan
+                    ev.outcome = 0.0
+                n_events[b] = e + 1
+            outcome = reflex_progress(st, rp, vc, Re)
+            if outcome != REFLEX_RUNNING:
+                e = n_events[b] - 1
+                if e < max_ev:
+                    ev = events[e]
+                    ev.t_end = t
+                    ev.outcome = outcome
+                if on_path:
+                    n = n_known[b]
+                    if outcome == REFLEX_SETTLED and e < max_ev and n < known.shape[0]:
+                        n_known[b] = learn_point(path, known, known_meta, n, events[e].location, fp)
+                    for i in range(3):
+                        st.p_des[i] = pc[i]
+                        st.v_des[i] = 0.0
+                    st.speed_cap = 0.0
+                    if rp.resume:  # the restart searches the whole path for the nearest point
+                        st.yaw_tau[1] = -1.0
+
+            # 4. reference: the held recovery point, the path's vector field (Eqs. 16-18), the
+            # line ref = [p0, velocity, yaw, 0] or the turn [p0, velocity, yaw, turn rate]
+            if st.reflex_on or st.holding:
+                for i in range(3):
+                    p_ref[i] = st.p_rec[i]
+                    v_ref[i] = 0.0
+                    st.a_ff[i] = 0.0
+            elif on_path:
+                st.speed_cap = reference_step(path, known, known_meta, n_known[b], fp, dt, st.p_des,
+                                              st.v_des,
+                                              st.yaw_tau, st.speed_cap, st.a_ff, g1, g2, gm)
+                for i in range(3):
+                    p_ref[i] = st.p_des[i]
+                    v_ref[i] = st.v_des[i]
+            elif ref[7] == 0.0:
+                for i in range(3):
+                    p_ref[i] = ref[i] + ref[3 + i] * t
+                    v_ref[i] = ref[3 + i]
+            else:
+                turn_reference(ref, t, p_ref, v_ref, st.a_ff)
+            if on_path:
+                yaw_ref = st.yaw_tau[0]
+            elif st.reflex_on or st.holding:
+                yaw_ref = st.yaw_hold
+            else:
+                yaw_ref = ref[6] + ref[7] * t
+
+            # 5. control: controller.type (the contract: docs/extending.md) on the controller's
+            # view; writes the motor commands and the acc and rate commands the filter predicts
+            # with (Eqs. 6-9); returns the collective thrust
+            thrust = 0.0
+            if actuated:
+                if ctl.kind == CONTROLLER_RATES:
+                    thrust = rates_control(command, Re, wc, ctl, mass, inertia, alloc_inv,
+                                           thrust_min, thrust_max, st.acc, st.rate, st.f_cmd)
+                elif ctl.kind == CONTROLLER_ACCELERATION:
+                    thrust = acceleration_control(command, Re, wc, ctl, mass, inertia, alloc_inv,
+                                                  thrust_min, thrust_max, st.acc, st.rate, st.f_cmd)
+                elif st.reflex_on and rp.recovery == RECOVERY_UPRIGHT:
+                    thrust, st.recovery_stage = recovery_control(
+                        pc, vc, Re, wc, p_ref, v_ref, st.a_ff, yaw_ref, ctl, mass, inertia,
+                        alloc_inv, thrust_min, thrust_max, floor, st.recovery_stage, st.acc,
+                        st.rate, st.f_cmd)
+                else:
+                    thrust = cascade_control(pc, vc, Re, wc, p_ref, v_ref, st.a_ff, yaw_ref, ctl,
+                                             mass, inertia, alloc_inv, thrust_min, thrust_max,
+                                             st.acc, st.rate, st.f_cmd)
+            st.thrust_cmd = thrust
+            if new_row:  # the reflex flag, the reference and the commands issued at the row's start
+                L_reflex[k, b] = 1 if st.reflex_on else 0
+                for i in range(3):
+                    L_ref[k, b, i] = p_ref[i]
+                    L_ref[k, b, 3 + i] = v_ref[i]
+                    L_acc[k, b, i] = st.acc[i]
+                    L_rate[k, b, i] = st.rate[i]
+                    L_gyro[k, b, i] = gyro[i]
+                    L_accel[k, b, i] = accel[i]
+                L_ref[k, b, 6] = yaw_ref
+                L_ref[k, b, 7] = st.yaw_tau[1]
+                L_thrust[k, b] = thrust
+                for i in range(4):
+                    L_fcmd[k, b, i] = st.f_cmd[i]
+
+            # 6. physics: a disturbance kick when asked for, substeps Heun steps with the motor
+            # command held; the tactile domes and the IMU read what the step did; the trial's end
+            if sim.kick_v > 0.0 or sim.kick_w > 0.0:
+                for i in range(3):
+                    x[3 + i] += sim.kick_v * _normal(rng)
+                    x[10 + i] += sim.kick_w * _normal(rng)
+            x_prev[:] = x
+            ground = False
+            fstep[:] = 0.0
+            vfstep[:, :] = 0.0
+            flstep[:] = 0
+            if faults_on:  # what the motors can give of the command
+                motor_faults(t, fr, thrust_min, thrust_max, st.f_cmd, f_act)
+            else:
+                f_act[:] = st.f_cmd
+            # contact-adaptive: one Heun step of the same integrator for a step in which no
+            # contact is possible and the body turns slowly enough, the substeps otherwise
+            n_sub, h_sub = sim.substeps, h
+            if sim.adaptive and n_sub > 1 and (
+                    x_w[0] * x_w[0] + x_w[1] * x_w[1] + x_w[2] * x_w[2] <= free_rate2) and not (
+                    contact_possible(x_p, x_v, dt, vrec.max_accel, shell_radius, kinds, prims)):
+                n_sub, h_sub = 1, dt
+            for _ in range(n_sub):
+                if heun_step(x, h_sub, f_act, vrec, inertia, inertia_inv, alloc, vertices, kinds,
+                             groups, prims, n_groups, cpr, ground_group, ws, fstep, vfstep, flstep):
+                    ground = True
+            st.steps_in_row += 1
             for i in range(3):
-                L_force[k, b, i] = st.force_sum[i] * inv
+                st.force_sum[i] += fstep[i]
+                fstep[i] /= dt  # the step's mean contact force
             for i in range(V):
-                L_flags[k, b, i] = flags_max[i]
+                flags_max[i] = max(flags_max[i], flstep[i])
                 for j in range(3):
-                    L_vforce[k, b, i, j] = vforce_sum[i, j] * inv
-            L_events[k, b] = st.events_in_row
-        st.step = s + 1
-    if status[b] == RUNNING and s1 >= n_steps:
-        status[b] = COMPLETED
-        t_end[b] = n_steps * dt
+                    vforce_sum[i, j] += vfstep[i, j]
+                    vfstep[i, j] /= dt
+            tactile_read(vfstep, sp, instrumented, rng, tact_now)
+            quat_to_rotmat(x_q, Rm)
+            imu_read(x, Rm, mass, fstep, sp, rng, gyro, accel)
+            if faults_on:  # what the faulty sensors deliver of the step that just ended
+                tactile_faults(t + dt, fr, instrumented, stuck, dead, rng, st, tact_now, f_events,
+                               n_f_events, b, f_counts)
+                imu_faults(t + dt, fr, st, gyro, accel, f_events, n_f_events, b, f_counts)
+            for i in range(V):
+                if tact_now[i]:
+                    L_tact[k, b, i] = 1
+            if not _finite(x):
+                x[:] = x_prev
+                status[b] = NON_FINITE
+            elif ground and sim.end_on_ground:
+                status[b] = GROUND
+            else:
+                for i in range(3):
+                    if x[i] < bounds[0, i] or x[i] > bounds[1, i]:
+                        status[b] = OUT_OF_BOUNDS
+            if status[b] != RUNNING:
+                t_end[b] = (s + 1) * dt
+
+            # 7. log: the row's aggregates -- mean contact forces, contact flags, contact events
+            if status[b] != RUNNING or one_row or s % log_every == log_every - 1 or s == n_steps - 1:
+                inv = 1.0 / (st.steps_in_row * dt)
+                for i in range(3):
+                    L_force[k, b, i] = st.force_sum[i] * inv
+                for i in range(V):
+                    L_flags[k, b, i] = flags_max[i]
+                    for j in range(3):
+                        L_vforce[k, b, i, j] = vforce_sum[i, j] * inv
+                L_events[k, b] = st.events_in_row
+            st.step = s + 1
+        if status[b] == RUNNING and s1 >= n_steps:
+            status[b] = COMPLETED
+            t_end[b] = n_steps * dt
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
 def simulate_kernel(pr, veh, world, route, tr, logs):
     """Run every trial of the batch for ``n_steps`` control steps, in place."""
     for b in prange(tr.x.shape[0]):
-        init_trial(b, pr, veh, route, tr)
-        run_steps(b, 0, pr.sim[0].n_steps, False, pr, veh, world, route, tr, logs,
+        init_trial(b, pr, veh, route, tr)  # (its loop state at step 0)
+        run_steps(b, b + 1, pr.sim[0].n_steps, False, pr, veh, world, route, tr, logs,
                   make_scratch(veh.vertices.shape[0], world.kinds.shape[1], world.n_groups))
 
 
@@ -588,10 +594,8 @@ def step_chunk(c, n_chunks, n, pr, veh, world, route, tr, logs):
     8.2 ms; 5.8 ms a step in calls of 100 steps)."""
     B = tr.x.shape[0]
     scratch = make_scratch(veh.vertices.shape[0], world.kinds.shape[1], world.n_groups)
-    for b in range(c * B // n_chunks, (c + 1) * B // n_chunks):
-        s0 = tr.loop[b].step
-        run_steps(b, s0, min(s0 + n, pr.sim[0].n_steps), True, pr, veh, world, route, tr,
-                  logs, scratch)
+    run_steps(c * B // n_chunks, (c + 1) * B // n_chunks, n, True, pr, veh, world, route, tr,
+              logs, scratch)
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
