@@ -143,6 +143,48 @@ def reward(x, ref, a, a_hover, stepped, terminated, dt, alive, w_pos, w_tilt, w_
 
 
 @njit(cache=True, error_model="numpy")
+def apply_actions(actions, ignored, lo, hi, clipped, command):
+    """The normalised ``actions (B, 4)`` into the batch's ``command``: each clipped to
+    [-1, 1] (into ``clipped``; 0 where ``ignored``) and mapped to ``[lo, hi]``. Returns the
+    number of drones whose action is not finite (and not ignored); if any, nothing is
+    written."""
+    bad = 0
+    for b in range(actions.shape[0]):
+        if not ignored[b]:
+            for i in range(4):
+                if not math.isfinite(actions[b, i]):
+                    bad += 1
+                    break
+    if bad:
+        return bad
+    for b in range(actions.shape[0]):
+        for i in range(4):
+            a = 0.0 if ignored[b] else min(max(actions[b, i], -1.0), 1.0)
+            clipped[b, i] = a
+            command[b, i] = lo[i] + 0.5 * (a + 1.0) * (hi[i] - lo[i])
+    return 0
+
+
+@njit(cache=True, error_model="numpy")
+def step_results(status, stepped, is_terminal, ref_logged, flags, ref, terminated, truncated,
+                 contact):
+    """After a step of the drones that ``stepped``: their references (what the step logged,
+    ``ref_logged``), whether their episode terminated (a status of ``is_terminal``) or was
+    truncated (``COMPLETED``: the scenario's duration), and whether an obstacle touched
+    them (a vertex's contact flag 1)."""
+    for b in range(status.shape[0]):
+        terminated[b] = stepped[b] and is_terminal[status[b]]
+        truncated[b] = stepped[b] and status[b] == COMPLETED
+        touched = False
+        if stepped[b]:
+            for i in range(ref.shape[1]):
+                ref[b, i] = ref_logged[b, i]
+            for i in range(flags.shape[1]):
+                touched = touched or flags[b, i] == 1
+        contact[b] = touched
+
+
+@njit(cache=True, error_model="numpy")
 def policy_command(obs, at_position, at_velocity, at_yaw, cpar, out):
     """The cascade's own position and yaw loops (``control.cascade.position_accel``,
     ``yaw_rate_for``) on observation rows ``obs (B, D)``: from the position and velocity
@@ -262,17 +304,24 @@ class RecoveryVectorEnv(VectorEnv):
         self._np_random = None
 
     # --- the observation ----------------------------------------------------------------
-    def _observe(self) -> np.ndarray:
-        """``(B, obs)`` of the current step, float64 (the frame stack is kept apart)."""
+    def _observe(self, dtype=np.float64) -> np.ndarray:
+        """``(B, obs)`` of the current step (the frame stack is kept apart)."""
         su = self._batch._su
         tr = su.trials
         x = tr.x
         est = tr.xe if su.use_estimator else x[:, 0:13]
         rates = tr.gyro if su.use_estimator else x[:, 10:13]
-        o = np.empty((x.shape[0], self._obs_size))
+        o = np.empty((x.shape[0], self._obs_size), dtype=dtype)
         observe(x, est, rates, tr.gyro, tr.accel, self._tactile(), tr.loop["reflex_on"],
                 self._ref, self.privileged, o)
         return o
+
+    def _observation(self, fresh) -> np.ndarray:
+        """The observation returned (float32): this step's, or the frame stack with it
+        pushed in (``fresh`` rows: filled with it)."""
+        if self.frame_stack == 1:
+            return self._observe(np.float32)
+        return self._stacked(self._observe(), fresh)
 
     def _tactile(self) -> np.ndarray:
         """``(B, V)`` the domes' bits as the next step delivers them to the estimator (after
@@ -347,8 +396,8 @@ class RecoveryVectorEnv(VectorEnv):
             rows = np.flatnonzero(m)
             self._restart(rows)
             self._done[rows] = False
-            obs = self._stacked(self._observe(), m)
-            return obs, self._info(np.zeros(self.num_envs, dtype=bool), m)
+            obs = self._observation(m)
+            return obs, self._info(*(np.zeros(self.num_envs, dtype=bool),) * 2)
         if seed is not None:
             self._np_random, self._np_random_seed = gymnasium.utils.seeding.np_random(int(seed))
             self._seed = int(seed)
@@ -366,7 +415,7 @@ class RecoveryVectorEnv(VectorEnv):
         self._start_reference(np.arange(B))
         self._done = np.zeros(B, dtype=bool)
         self._stack = np.zeros((B, self.frame_stack, self._obs_size))
-        obs = self._stacked(self._observe(), np.ones(B, dtype=bool))
+        obs = self._observation(np.ones(B, dtype=bool))
         return obs, self._info(np.zeros(B, dtype=bool), np.zeros(B, dtype=bool))
 
     def step(self, actions):
@@ -376,38 +425,37 @@ class RecoveryVectorEnv(VectorEnv):
         (``ValueError``), never flown."""
         if self._batch is None:
             raise RuntimeError("step: call reset() first")
-        a = np.asarray(actions, dtype=np.float64)
+        a = np.ascontiguousarray(actions, dtype=np.float64)
         B = self.num_envs
         if a.shape != (B, 4):
             raise ValueError(f"step: actions must have shape ({B}, 4), got {a.shape}")
         starting = self._done
-        bad = ~np.isfinite(a).all(axis=1) & ~starting
-        if bad.any():
-            raise ValueError(f"step: non-finite action for env(s) {np.flatnonzero(bad)[:8].tolist()}"
-                             " (actions must be finite; values outside [-1, 1] are clipped)")
         if starting.all() and not self.autoreset:
             raise RuntimeError("step: every episode has ended; call reset()")
-        a = np.clip(a, -1.0, 1.0)
-        a[starting] = 0.0  # (ignored, and may be anything)
         batch = self._batch
-        batch.command[:] = self._lo + 0.5 * (a + 1.0) * (self._hi - self._lo)
-        was_running = batch.running.copy()
+        a_used = np.empty((B, 4))  # (ignored actions, of envs starting anew: 0)
+        if apply_actions(a, starting, self._lo, self._hi, a_used, batch.command):
+            bad = ~np.isfinite(a).all(axis=1) & ~starting
+            raise ValueError(f"step: non-finite action for env(s) {np.flatnonzero(bad)[:8].tolist()}"
+                             " (actions must be finite; values outside [-1, 1] are clipped)")
+        stepped = batch.running  # (a new array)
         batch.step(1)
-        stepped = was_running
-        self._ref[stepped] = batch.last["ref"][stepped]
         status = batch.status
-        terminated = stepped & _IS_TERMINAL[status]
-        truncated = stepped & (status == COMPLETED)
-        rewards = self._reward(a, stepped, terminated)
+        terminated, truncated = np.empty(B, dtype=bool), np.empty(B, dtype=bool)
+        contact = np.empty(B, dtype=bool)
+        logs = batch._logs
+        step_results(status, stepped, _IS_TERMINAL, logs.ref[0], logs.flags[0], self._ref,
+                     terminated, truncated, contact)
+        rewards = self._reward(a_used, stepped, terminated)
         fresh = np.zeros(B, dtype=bool)
         if self.autoreset and starting.any():
             rows = np.flatnonzero(starting)
             self._restart(rows)
             fresh[rows] = True
-        obs = self._stacked(self._observe(), fresh)
+        obs = self._observation(fresh)
         ended = terminated | truncated
         self._done = ended | (starting & ~fresh)
-        return obs, rewards, terminated, truncated, self._info(ended, stepped)
+        return obs, rewards, terminated, truncated, self._info(ended, contact)
 
     def _reward(self, a, stepped, terminated) -> np.ndarray:
         w = self.reward_weights
@@ -416,20 +464,19 @@ class RecoveryVectorEnv(VectorEnv):
                self.dt, w.alive, w.position, w.tilt, w.rate, w.effort, w.crash, out)
         return out
 
-    def _info(self, ended, stepped) -> dict:
-        """Per drone: time, status, reflex and contact now; at an episode's end (``ended``)
-        ``is_success`` -- the paper's criterion, Table 2's: the trial ran its duration without
-        a ground contact -- with its Gymnasium mask ``_is_success``. ``stepped``: the drones
-        that took a step (the others touched nothing)."""
+    def _info(self, ended, contact) -> dict:
+        """Per drone: time, status, reflex and contact now (``contact``: an obstacle touched it
+        in the step it took); at an episode's end (``ended``) ``is_success`` -- the paper's
+        criterion, Table 2's: the trial ran its duration without a ground contact -- with its
+        Gymnasium mask ``_is_success``."""
         b = self._batch
         status = b.status
         every = np.ones(self.num_envs, dtype=bool)
-        flags = b.last["flags"]
         info = {
-            "time": b.time.copy(), "_time": every,
+            "time": b.time, "_time": every,
             "status": _STATUS[status], "_status": every,
             "reflex_active": b._su.trials.loop["reflex_on"].copy(), "_reflex_active": every,
-            "obstacle_contact": stepped & (flags == 1).any(axis=1), "_obstacle_contact": every,
+            "obstacle_contact": contact, "_obstacle_contact": every,
             "trial": self._trial_no.copy(), "_trial": every,
         }
         if ended.any():
@@ -472,7 +519,7 @@ class RecoveryEnv(gymnasium.Env):
                 raise ConfigError(f"reset: options are not used, got {sorted(options)}")
             vec._restart([0])
             vec._done[:] = False
-            obs = vec._stacked(vec._observe(), np.ones(1, dtype=bool))
+            obs = vec._observation(np.ones(1, dtype=bool))
             info = vec._info(np.zeros(1, dtype=bool), np.zeros(1, dtype=bool))
         self._ended = False
         return obs[0], _scalar_info(info)
