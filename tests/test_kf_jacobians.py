@@ -13,6 +13,12 @@ from tactile_recovery.sensing.sensors import SensorParams
 DT = 0.002
 EST = EstimatorParams()
 EP = EST.record(DT, SensorParams())
+#: The dense update's and prediction's matrices: H selects dp and dtheta; R, Q diagonal.
+H = np.zeros((6, N_ERR))
+H[0:3, 0:3] = np.eye(3)
+H[3:6, 6:9] = np.eye(3)
+R = np.diag(np.repeat([EP.r_p, EP.r_theta], 3))
+Q = np.diag(np.repeat([EP.q_p, EP.q_v, EP.q_theta, EP.q_omega], 3))
 
 
 def _quat(rotvec) -> np.ndarray:
@@ -90,7 +96,6 @@ def test_covariance_prediction_is_F_P_Ft_plus_Q(kappa):
         xe, P = _state(rng), _spd_blocks(rng)
         dv, dw = rng.normal(0, 1, 3), rng.normal(0, 1, 3)
         F = _F(xe, kappa)
-        Q = np.diag(np.repeat([EP.q_p, EP.q_v, EP.q_theta, EP.q_omega], 3))
         want = F @ P @ F.T + Q
         if kappa:
             jr2 = EP.jump_uncertainty**2 * EP.jump_steps
@@ -126,9 +131,6 @@ def test_pose_residual_jacobian_is_the_selection_H():
     of dp and dtheta (what kf_update_pose uses implicitly)."""
     rng = np.random.default_rng(3)
     h = 1e-6
-    H = np.zeros((6, N_ERR))
-    H[0:3, 0:3] = np.eye(3)
-    H[3:6, 6:9] = np.eye(3)
     for _ in range(5):
         xe = _state(rng)
         z = np.concatenate([xe[0:3], xe[6:10]])  # the pose itself: zero residual
@@ -147,10 +149,6 @@ def test_pose_residual_jacobian_is_the_selection_H():
 
 def test_pose_update_is_the_dense_kalman_update_and_reset():
     rng = np.random.default_rng(4)
-    H = np.zeros((6, N_ERR))
-    H[0:3, 0:3] = np.eye(3)
-    H[3:6, 6:9] = np.eye(3)
-    R = np.diag(np.repeat([EP.r_p, EP.r_theta], 3))
     for _ in range(5):
         xe, P = _state(rng), _spd_blocks(rng)
         z = np.concatenate([xe[0:3] + rng.normal(0, 0.05, 3),
@@ -181,11 +179,6 @@ def test_the_dense_filter_keeps_the_covariance_block_structured():
     of the block structure have it again -- every entry outside the blocks is zero -- and a
     full covariance (which the kernels do not take) has no such structure to keep."""
     rng = np.random.default_rng(5)
-    H = np.zeros((6, N_ERR))
-    H[0:3, 0:3] = np.eye(3)
-    H[3:6, 6:9] = np.eye(3)
-    R = np.diag(np.repeat([EP.r_p, EP.r_theta], 3))
-    Q = np.diag(np.repeat([EP.q_p, EP.q_v, EP.q_theta, EP.q_omega], 3))
     jump = np.diag(np.repeat([0.0, 0.3, 0.0, 2.0], 3))
     P = EST.initial_covariance()
     assert block_structured(P)
@@ -208,11 +201,6 @@ def test_the_block_kernels_compute_what_the_dense_ones_do_on_a_run_of_steps():
     the dense formulas carried alongside: the same covariance and estimate throughout, and
     the entries outside the blocks never written."""
     rng = np.random.default_rng(6)
-    H = np.zeros((6, N_ERR))
-    H[0:3, 0:3] = np.eye(3)
-    H[3:6, 6:9] = np.eye(3)
-    R = np.diag(np.repeat([EP.r_p, EP.r_theta], 3))
-    Q = np.diag(np.repeat([EP.q_p, EP.q_v, EP.q_theta, EP.q_omega], 3))
     jr2 = EP.jump_uncertainty**2 * EP.jump_steps
     xe = _state(rng)
     P = EST.initial_covariance()
