@@ -227,8 +227,10 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
     mass, shell_radius = vrec.mass, vrec.shell_radius
     inertia, inertia_inv, alloc, alloc_inv = veh.inertia, veh.inertia_inv, veh.alloc, veh.alloc_inv
     thrust_min, thrust_max, vertices, rod_dirs = veh.thrust_min, veh.thrust_max, veh.vertices, veh.rod_dirs
-    instrumented = veh.instrumented
+    instrumented, stuck, dead = veh.instrumented, veh.stuck, veh.dead
     n_groups, ground_group, bounds = world.n_groups, world.ground_group, world.bounds
+    on_path = route.on_path
+    n_mocap_slots, max_ev = tr.mocap_ring.shape[1], tr.events.shape[1]
     status, t_end, n_events, n_known = tr.status, tr.t_end, tr.n_events, tr.n_known
     L_state, L_acc, L_rate, L_thrust, L_fcmd = logs.state, logs.acc, logs.rate, logs.thrust, logs.fcmd
     L_flags, L_vforce, L_force, L_status, L_est = logs.flags, logs.vforce, logs.force, logs.status, logs.est
@@ -246,11 +248,11 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
     tact_delay, mocap_delay = sp.tactile_delay_steps, sp.mocap_delay_steps
     for b in range(b0, b1):
         fr = pr.faults[b % pr.faults.shape[0]]  # one record per trial when ranges were drawn
-        faults_on, stuck, dead = fr.on, veh.stuck, veh.dead
+        faults_on = fr.on
         f_events, n_f_events, f_counts = tr.fault_events[b], tr.n_fault_events, tr.fault_counts[b]
         tact_on_steps, tact_dropped, touch_set = tr.tact_on_steps[b], tr.tact_dropped[b], tr.touch_set[b]
         kinds, groups, prims = world.kinds[b], world.groups[b], world.prims[b]
-        on_path, ref, path = route.on_path, route.ref[b], route.paths[b]
+        ref, path = route.ref[b], route.paths[b]
         st, x, xe, P, rng = tr.loop[b], tr.x[b], tr.xe[b], tr.P[b], tr.rng[b]
         x_p, x_v, x_q, x_w = x[0:3], x[3:6], x[6:10], x[10:13]
         xe_p, xe_v, xe_q = xe[0:3], xe[3:6], xe[6:10]
@@ -259,8 +261,6 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
         mocap_ring, mocap_due = tr.mocap_ring[b], tr.mocap_due[b]
         vforce_sum, flags_max, events, known = tr.vforce_sum[b], tr.flags_max[b], tr.events[b], tr.known[b]
         known_meta = tr.known_meta[b]
-        n_mocap_slots = mocap_ring.shape[0]
-        max_ev = events.shape[0]
         # the lowest the recovery controller lets the centre fall: the shell on the ground
         floor = prims[0, 2] + shell_radius if ground_group == 0 else -np.inf
         s0 = st.step
