@@ -52,16 +52,16 @@ N_ERR = 12
 #: The error state's blocks that the covariance couples (module docstring): each axis'
 #: position and velocity, then the attitude and the body rates.
 COVARIANCE_BLOCKS = ((0, 3), (1, 4), (2, 5), (6, 7, 8, 9, 10, 11))
-_IN_BLOCK = np.zeros((N_ERR, N_ERR), dtype=bool)
+_OFF_BLOCK = np.ones((N_ERR, N_ERR), dtype=bool)  # the entries that stay zero
 for _b in COVARIANCE_BLOCKS:
-    _IN_BLOCK[np.ix_(_b, _b)] = True
+    _OFF_BLOCK[np.ix_(_b, _b)] = False
 
 
 def block_structured(P) -> bool:
     """Whether ``P`` (12 x 12) has the filter's block structure: zero outside
     :data:`COVARIANCE_BLOCKS` (every covariance the filter itself makes has it)."""
     P = np.asarray(P)
-    return P.shape == (N_ERR, N_ERR) and not np.any(P[~_IN_BLOCK])
+    return P.shape == (N_ERR, N_ERR) and not np.any(P[_OFF_BLOCK])
 
 
 @block("estimator")
