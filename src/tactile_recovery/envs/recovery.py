@@ -88,6 +88,12 @@ def action_bounds(scenario: Scenario, mode: str) -> tuple[np.ndarray, np.ndarray
             np.array([a_h, a_h, a_top - GRAVITY, r]))
 
 
+def normalised_action(command, lo, hi):
+    """The normalised action (-1 at ``lo``, +1 at ``hi``) of a physical command: the inverse
+    of :func:`apply_actions`' map, unclipped."""
+    return 2.0 * (command - lo) / (hi - lo) - 1.0
+
+
 @njit(cache=True, error_model="numpy")
 def observe(x, est, rates, gyro, accel, tactile, reflex_on, ref, privileged, out):
     """The observation rows ``out (B, D)`` in :data:`OBS_PARTS` order (docs/envs.md) from the
@@ -283,7 +289,7 @@ class RecoveryVectorEnv(VectorEnv):
         if action_mode == "rates":
             hover[0] = self.scenario.vehicle.hover_thrust()
         #: The normalised action that hovers (the effort term's zero; docs/envs.md).
-        self.hover_action = 2.0 * (hover - self._lo) / (self._hi - self._lo) - 1.0
+        self.hover_action = normalised_action(hover, self._lo, self._hi)
         V = self.scenario.vehicle.n_vertices
         parts = OBS_PARTS + ((PRIVILEGED_PART,) if privileged else ())
         self.obs_index, k = {}, 0
@@ -338,8 +344,6 @@ class RecoveryVectorEnv(VectorEnv):
 
     def _stacked(self, obs: np.ndarray, fresh) -> np.ndarray:
         """Push ``obs`` into the frame stack (``fresh`` rows: filled with it)."""
-        if self.frame_stack == 1:
-            return obs.astype(np.float32)
         st = self._stack
         st[:, :-1] = st[:, 1:]
         st[:, -1] = obs
@@ -397,7 +401,7 @@ class RecoveryVectorEnv(VectorEnv):
             self._restart(rows)
             self._done[rows] = False
             obs = self._observation(m)
-            return obs, self._info(*(np.zeros(self.num_envs, dtype=bool),) * 2)
+            return obs, self._info()
         if seed is not None:
             self._np_random, self._np_random_seed = gymnasium.utils.seeding.np_random(int(seed))
             self._seed = int(seed)
@@ -416,7 +420,7 @@ class RecoveryVectorEnv(VectorEnv):
         self._done = np.zeros(B, dtype=bool)
         self._stack = np.zeros((B, self.frame_stack, self._obs_size))
         obs = self._observation(np.ones(B, dtype=bool))
-        return obs, self._info(np.zeros(B, dtype=bool), np.zeros(B, dtype=bool))
+        return obs, self._info()
 
     def step(self, actions):
         """One control step of every drone (next-step autoreset: a drone whose episode
@@ -464,14 +468,16 @@ class RecoveryVectorEnv(VectorEnv):
                self.dt, w.alive, w.position, w.tilt, w.rate, w.effort, w.crash, out)
         return out
 
-    def _info(self, ended, contact) -> dict:
+    def _info(self, ended=None, contact=None) -> dict:
         """Per drone: time, status, reflex and contact now (``contact``: an obstacle touched it
         in the step it took); at an episode's end (``ended``) ``is_success`` -- the paper's
         criterion, Table 2's: the trial ran its duration without a ground contact -- with its
-        Gymnasium mask ``_is_success``."""
+        Gymnasium mask ``_is_success``. Without them (a reset): no episode ended, no contact."""
         b = self._batch
         status = b.status
         every = np.ones(self.num_envs, dtype=bool)
+        if ended is None:
+            ended, contact = np.zeros(self.num_envs, dtype=bool), np.zeros(self.num_envs, dtype=bool)
         info = {
             "time": b.time, "_time": every,
             "status": _STATUS[status], "_status": every,
@@ -520,7 +526,7 @@ class RecoveryEnv(gymnasium.Env):
             vec._restart([0])
             vec._done[:] = False
             obs = vec._observation(np.ones(1, dtype=bool))
-            info = vec._info(np.zeros(1, dtype=bool), np.zeros(1, dtype=bool))
+            info = vec._info()
         self._ended = False
         return obs[0], _scalar_info(info)
 
@@ -565,5 +571,5 @@ class ReflexPolicy:
         o = np.ascontiguousarray(np.atleast_2d(np.asarray(obs, dtype=np.float64))[:, self.offset:])
         a = np.empty((o.shape[0], 4))
         policy_command(o, *self._at, self._cpar, a)
-        act = np.clip(2.0 * (a - self.lo) / (self.hi - self.lo) - 1.0, -1.0, 1.0)
+        act = np.clip(normalised_action(a, self.lo, self.hi), -1.0, 1.0)
         return act.astype(np.float32) if np.ndim(obs) > 1 else act[0].astype(np.float32)
