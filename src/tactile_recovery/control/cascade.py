@@ -246,8 +246,8 @@ def thrust_vector_control(t0, t1, t2, r2, R, w, cpar, mass, inertia, alloc_inv, 
     """The end of step 2 and steps 3-5 from the thrust vector ``t`` (specific thrust,
     world, m/s^2; ``t2 > 0``, its limits applied) and the yaw rate ``r2``: the collective
     thrust the current attitude delivers of it, the reduced attitude onto ``t``'s
-    direction, the rate loop, the mixer. Writes ``rate_cmd``
-    and ``f_cmd``; returns the collective thrust."""
+    direction, the rate loop, the mixer. Writes ``rate_cmd`` and ``f_cmd``; returns the
+    collective thrust."""
     tn = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
     z0, z1, z2 = t0 / tn, t1 / tn, t2 / tn
     T = clip_collective(mass * (t0 * R[0, 2] + t1 * R[1, 2] + t2 * R[2, 2]), fmin, fmax)
