@@ -10,7 +10,8 @@ import pytest
 
 from tactile_recovery.cli import main
 from tactile_recovery.contact.model import ContactParams
-from tactile_recovery.control.cascade import ControllerParams, recovery_control
+from tactile_recovery.control.cascade import (ControllerParams, motor_model_step,
+                                              recovery_control)
 from tactile_recovery.errors import ConfigError
 from tactile_recovery.experiments.envelope import OUTCOMES, obstacle_label, turn_radius
 from tactile_recovery.experiments.scenario import scenario_from_dict, turn_start
@@ -138,12 +139,13 @@ def test_labels_and_turn_radius():
 
 
 # --- the recovery controller, in its own loop on the simulator's dynamics ---------------------
-def _fly_recovery(x0, duration=3.0, dt=0.002, substeps=4):
-    """Fly the recovery controller on the true state from ``x0`` (rows), no contact, no
-    ground: hold the start position. Returns the states (steps, B, 17) and every motor
-    command."""
+def _fly_recovery(x0, duration=3.0, dt=0.002, substeps=4, controller=None):
+    """Fly the recovery controller (``controller``, default ControllerParams()) on the true
+    state from ``x0`` (rows), no contact, no ground: hold the start position. Returns the
+    states (steps, B, 17) and every motor command."""
     arr = VehicleArrays(VEH)
-    cpar = as_array(ControllerParams().record(VEH.motor_time_constant + dt / 2, VEH))[0]
+    cpar = as_array((controller or ControllerParams()).record(VEH.motor_time_constant + dt / 2,
+                                                              VEH, dt))[0]
     scal = as_array(arr.record())[0]
     cp = as_array(ContactParams().record())[0]
     world = pack(World([], ground=False))
@@ -155,6 +157,7 @@ def _fly_recovery(x0, duration=3.0, dt=0.002, substeps=4):
     out, cmds = [], []
     for x in np.array(x0, dtype=float):
         p_ref = x[0:3].copy()
+        f_model = x[13:17].copy()  # the controller's model of its motors
         traj = []
         stage = 0
         for _ in range(round(duration / dt)):
@@ -162,7 +165,8 @@ def _fly_recovery(x0, duration=3.0, dt=0.002, substeps=4):
             _, stage = recovery_control(
                 x[0:3], x[3:6], R, x[10:13], p_ref, np.zeros(3), np.zeros(3), 0.0, cpar,
                 VEH.mass, arr.inertia, arr.alloc_inv, arr.thrust_min, arr.thrust_max, -np.inf,
-                stage, acc, rate, f)
+                stage, f_model, acc, rate, f)
+            motor_model_step(f_model, f, cpar["motor_decay"])
             cmds.append(f.copy())
             for _ in range(substeps):
                 heun_step(x, dt / substeps, f, scal, arr.inertia, arr.inertia_inv, arr.alloc,
@@ -201,6 +205,96 @@ def test_recovery_controller_rights_an_inverted_vehicle_without_nan():
     traj, cmds = _fly_recovery([x, y], duration=3.0)
     assert np.isfinite(traj).all() and np.isfinite(cmds).all()
     assert np.all(rotmat(traj[-1][:, 6:10])[:, 2, 2] > math.cos(math.radians(3)))
+
+
+def _tumbles(n, seed):
+    """States like those an impact leaves (docs/envelope.md): 60-100 deg of tilt, turning
+    at 30-60 rad/s about a random axis, falling up to 1 m/s, motors anywhere in range."""
+    rng = np.random.default_rng(seed)
+    x0 = []
+    for _ in range(n):
+        x = hover_state(VEH, [0.0, 0.0, 20.0])
+        tilt, az = math.radians(rng.uniform(60, 100)), rng.uniform(0, 2 * math.pi)
+        x[6:10] = quat_from_euler(tilt * math.cos(az), tilt * math.sin(az), rng.uniform(-3, 3))
+        d = rng.normal(size=3)
+        x[10:13] = d / np.linalg.norm(d) * rng.uniform(30, 60)
+        x[5] = rng.uniform(-1, 0)
+        x[13:17] = rng.uniform(VEH.thrust_min, VEH.thrust_max)
+        x0.append(x)
+    return np.array(x0)
+
+
+def test_the_braked_righting_loses_less_height_from_fast_tumbles_than_the_cascades_loops():
+    """The default righting (controller.righting = "braked", the time-optimal turn upright)
+    against the cascade's attitude and rate loops with the thrust vertical ("cascade", the
+    law before it), from the same fast tumbles (yaw spins up to 60 rad/s among them): less
+    altitude lost on average and in the worst tumble, the motors within their limits, and
+    the braked law back at hover, level, where it started, from every tumble whose yaw rate
+    is within the rate limit. (Faster yaw spins can leave either law coning for seconds:
+    docs/envelope.md.)"""
+    x0 = _tumbles(24, seed=21)
+    lost = {}
+    for law in ("braked", "cascade"):
+        traj, cmds = _fly_recovery(x0, duration=8.0, controller=ControllerParams(righting=law))
+        assert np.isfinite(traj).all()
+        assert np.all(cmds >= VEH.thrust_min - 1e-12) and np.all(cmds <= VEH.thrust_max + 1e-12)
+        lost[law] = x0[:, 2] - traj[:, :, 2].min(axis=0)
+        if law == "braked":
+            slow = np.abs(x0[:, 12]) <= ControllerParams().max_rate
+            end = traj[-1][slow]
+            assert slow.sum() >= 8
+            assert np.all(rotmat(end[:, 6:10])[:, 2, 2] > math.cos(math.radians(3)))
+            assert np.all(np.linalg.norm(end[:, 3:6], axis=1) < 0.1)
+            assert np.all(np.linalg.norm(end[:, 0:3] - x0[slow, 0:3], axis=1) < 0.1)
+    assert lost["braked"].mean() < lost["cascade"].mean()
+    assert lost["braked"].max() < lost["cascade"].max()
+
+
+def test_the_braked_rightings_defaults_come_from_the_vehicle():
+    """righting_accel: two thirds of the smallest roll or pitch acceleration the motors'
+    range gives either way (checked on the 16 corners of the thrust box); righting_lead:
+    twice the motor time constant; both may be set."""
+    import itertools
+
+    rec = ControllerParams().record(vehicle=VEH)
+    M = np.linalg.solve(VEH.inertia, VEH.allocation_matrix()[1:4])
+    corners = np.array(list(itertools.product(*zip(VEH.thrust_min, VEH.thrust_max))))
+    acc = corners @ M[:2].T  # (16, 2): roll and pitch accelerations
+    authority = min(acc.max(axis=0).min(), -acc.min(axis=0).max())
+    assert math.isclose(rec.righting_accel, 2 / 3 * authority, rel_tol=1e-12)
+    assert math.isclose(rec.righting_lead, 2 * VEH.motor_time_constant)
+    heavy = VehicleParams(inertia=2 * VEH.inertia)
+    assert math.isclose(ControllerParams().record(vehicle=heavy).righting_accel,
+                        rec.righting_accel / 2, rel_tol=1e-12)
+    own = ControllerParams(righting_accel=120.0, righting_lead=0.01).record(vehicle=VEH)
+    assert (own.righting_accel, own.righting_lead) == (120.0, 0.01)
+    with pytest.raises(ConfigError, match="righting"):
+        scenario_from_dict({"controller": {"righting": "sideways"}})
+
+
+def test_the_controllers_motor_model_follows_the_motors_lag():
+    """motor_model_step (the controller's model of its motors) against the dynamics' own
+    first-order lag, integrated by heun_step over bang-bang commands: within a part in
+    10^4 of the thrust range after 40 control steps."""
+    arr = VehicleArrays(VEH)
+    dt, substeps = 0.002, 4
+    cpar = ControllerParams().record(vehicle=VEH, dt=dt)
+    scal = as_array(arr.record())[0]
+    cp = as_array(ContactParams().record())[0]
+    world = pack(World([], ground=False))
+    kinds, groups, prims = (a[0] for a in world.broadcast(1))
+    ws = make_workspace(12, kinds.shape[0], world.n_groups)
+    fa, va, fl = np.zeros(3), np.zeros((12, 3)), np.zeros(12, dtype=np.int8)
+    x = hover_state(VEH, [0.0, 0.0, 20.0])
+    f_model = x[13:17].copy()
+    rng = np.random.default_rng(2)
+    for _ in range(40):
+        f = np.where(rng.random(4) < 0.5, VEH.thrust_min, VEH.thrust_max)
+        for _ in range(substeps):
+            heun_step(x, dt / substeps, f, scal, arr.inertia, arr.inertia_inv, arr.alloc,
+                      arr.vertices, kinds, groups, prims, world.n_groups, cp, -1, ws, fa, va, fl)
+        motor_model_step(f_model, f, cpar["motor_decay"])
+    assert np.allclose(f_model, x[13:17], atol=1e-4 * (VEH.thrust_max - VEH.thrust_min).max())
 
 
 # --- the oracle's two sides ---------------------------------------------------------------

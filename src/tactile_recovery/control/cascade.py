@@ -34,10 +34,14 @@ from numba import njit
 
 from ..math3d import GRAVITY
 from ..parameters import block, param, record
+from ..vehicle.limits import rate_per_thrust, upright_command
 
 
 #: The controllers ``controller.type`` selects (the contract: docs/extending.md).
 CONTROLLERS = ("cascade", "rates", "acceleration")
+#: How the recovery controller rights a tumbled vehicle (``controller.righting``).
+RIGHTING_LAWS = ("braked", "cascade")
+RIGHTING_BRAKED, RIGHTING_CASCADE = 0, 1
 
 
 @block("controller")
@@ -70,21 +74,58 @@ class ControllerParams:
     torque_lead: float | None = param(None, "s", "how far the roll/pitch torque is led in a "
                                       "yaw spin (default: the motor time constant + dt/2; 0: "
                                       "off)", lo=0, hi=1, optional=True)
+    righting: str = param("braked", "", "how the recovery controller (reflex.recovery = "
+                          "\"upright\") rights a vehicle tipped beyond max_tilt_deg: "
+                          "\"braked\", a time-optimal turn upright (bang-bang motors toward "
+                          "the braked tilt rate sqrt(2 righting_accel tilt), aimed "
+                          "righting_lead ahead; the demonstration policies' law, "
+                          "docs/envelope.md); \"cascade\": the cascade's attitude and rate "
+                          "loops with the thrust vertical (the recovery controller before "
+                          "2026-12-20, bit-identical)",
+                          kind="choice", choices=RIGHTING_LAWS)
+    righting_accel: float | None = param(None, "rad/s^2", "the braked turn's deceleration "
+                                         "(default: two thirds of the smallest roll/pitch "
+                                         "angular acceleration the motors' range gives)",
+                                         lo=0, hi=1e5, lo_open=True, optional=True)
+    righting_lead: float | None = param(None, "s", "how far ahead the braked turn aims "
+                                        "(default: twice the motor time constant)",
+                                        lo=0, hi=1, optional=True)
 
-    def record(self, default_lead: float = 0.0, vehicle=None) -> np.record:
+    def record(self, default_lead: float = 0.0, vehicle=None, dt: float = 0.002) -> np.record:
         """What :func:`cascade_control` and :func:`recovery_control` read (``default_lead``
         when ``torque_lead`` is None); the tilt limit in radians; from ``vehicle`` (default
-        the prototype) its motor lag."""
+        the prototype) its motor lag, what the braked righting knows of it (the angular
+        acceleration per newton of each motor, ``I^-1``) and the motor model's decay over
+        the control step ``dt``."""
         from ..vehicle.params import VehicleParams
 
         veh = vehicle or VehicleParams()
         lead = default_lead if self.torque_lead is None else self.torque_lead
+        tau_m = float(veh.motor_time_constant)
+        M = rate_per_thrust(veh)
+        fmin, fmax = np.asarray(veh.thrust_min, float), np.asarray(veh.thrust_max, float)
+        # the roll and pitch acceleration the motors' box gives either way (linear in f:
+        # its extremes at the box's corners, motor by motor), the smaller of the four
+        authority = min(min(float(np.maximum(M[r] * fmin, M[r] * fmax).sum()),
+                            -float(np.minimum(M[r] * fmin, M[r] * fmax).sum()))
+                        for r in (0, 1))
+        accel = (2.0 / 3.0 * authority if self.righting_accel is None
+                 else float(self.righting_accel))
+        r_lead = 2.0 * tau_m if self.righting_lead is None else float(self.righting_lead)
+        max_tilt = math.radians(self.max_tilt_deg)
         return record(kind=CONTROLLERS.index(self.type), position_wn=self.position_wn, position_zeta=self.position_zeta,
                       attitude_tau=self.attitude_tau, yaw_tau=self.yaw_tau,
-                      rate_tau=np.array(self.rate_tau), max_tilt=math.radians(self.max_tilt_deg),
-                      tan_max_tilt=math.tan(math.radians(self.max_tilt_deg)),
+                      rate_tau=np.array(self.rate_tau), max_tilt=max_tilt,
+                      tan_max_tilt=math.tan(max_tilt),
                       max_rate=self.max_rate, min_vertical_accel=self.min_vertical_accel,
-                      torque_lead=float(lead), motor_lag=float(veh.motor_time_constant))
+                      torque_lead=float(lead), motor_lag=tau_m,
+                      motor_decay=math.exp(-dt / tau_m) if tau_m > 0 else 0.0,
+                      tilt_authority=authority,
+                      righting=RIGHTING_LAWS.index(self.righting), righting_accel=accel,
+                      righting_lead=r_lead,
+                      righting_exit_rate=0.5 * max_tilt / self.attitude_tau,
+                      rate_per_thrust=np.ascontiguousarray(M),
+                      inertia_inv=np.linalg.inv(np.asarray(veh.inertia, float)))
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -236,24 +277,24 @@ def accel_control(acc_cmd, r2, R, w, cpar, mass, inertia, alloc_inv, fmin, fmax,
     if hor > hmax:
         t0 *= hmax / hor
         t1 *= hmax / hor
-    return thrust_vector_control(t0, t1, t2, r2, R, w, cpar, mass, inertia, alloc_inv, fmin,
-                                 fmax, rate_cmd, f_cmd)
+    return thrust_vector_control(t0, t1, t2, r2, cpar.max_rate, R, w, cpar, mass, inertia,
+                                 alloc_inv, fmin, fmax, rate_cmd, f_cmd)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def thrust_vector_control(t0, t1, t2, r2, R, w, cpar, mass, inertia, alloc_inv, fmin, fmax,
-                          rate_cmd, f_cmd):
+def thrust_vector_control(t0, t1, t2, r2, max_tilt_rate, R, w, cpar, mass, inertia, alloc_inv,
+                          fmin, fmax, rate_cmd, f_cmd):
     """The end of step 2 and steps 3-5 from the thrust vector ``t`` (specific thrust,
     world, m/s^2; ``t2 > 0``, its limits applied) and the yaw rate ``r2``: the collective
     thrust the current attitude delivers of it, the reduced attitude onto ``t``'s
-    direction, the rate loop, the mixer. Writes ``rate_cmd`` and ``f_cmd``; returns the
-    collective thrust."""
+    direction (its tilt rate at most ``max_tilt_rate``), the rate loop, the mixer. Writes
+    ``rate_cmd`` and ``f_cmd``; returns the collective thrust."""
     tn = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
     z0, z1, z2 = t0 / tn, t1 / tn, t2 / tn
     T = clip_collective(mass * (t0 * R[0, 2] + t1 * R[1, 2] + t2 * R[2, 2]), fmin, fmax)
     # 3. reduced attitude: rotate body z (e3) onto the desired direction, in the body frame
     angle, ax0, ax1 = tilt_error(R, z0, z1, z2)
-    r0, r1 = tilt_rates(angle, ax0, ax1, cpar.attitude_tau, cpar.max_rate)
+    r0, r1 = tilt_rates(angle, ax0, ax1, cpar.attitude_tau, max_tilt_rate)
     r2 = min(max(r2, -cpar.max_rate), cpar.max_rate)
     rate_cmd[0], rate_cmd[1], rate_cmd[2] = r0, r1, r2
     # 4. rate loop, 5. mixer
@@ -276,13 +317,16 @@ def acceleration_control(command, R, w, cpar, mass, inertia, alloc_inv, fmin, fm
 
 
 #: The recovery controller's stages (:func:`recovery_control`).
-STAGE_NORMAL, STAGE_RIGHTING, STAGE_ARRESTING = 0, 1, 2
+STAGE_NORMAL, STAGE_RIGHTING, STAGE_ARRESTING, STAGE_BRAKING = 0, 1, 2, 3
+#: A fall slower than this (m/s) counts as arrested (``righting = "braked"``): the fall left
+#: would cost under a centimetre at the arrest's rate (``v_z t_lag``, ``t_lag`` ~0.1 s).
+ARREST_DONE = 0.1
 
 
 @njit(cache=True, error_model="numpy")
 def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inertia, alloc_inv,
-                     fmin, fmax, floor, stage, acc_cmd, rate_cmd, f_cmd):
-    """The recovery controller (``reflex.recovery = "upright"``): the cascade with three
+                     fmin, fmax, floor, stage, f_model, acc_cmd, rate_cmd, f_cmd):
+    """The recovery controller (``reflex.recovery = "upright"``): the cascade with these
     changes for a vehicle an impact has tumbled, each from the vehicle's own limits.
 
     * Ground first: a barrier on ``b = h + v_z t_lag - v_z^2 / (2 a_brake)`` (a control
@@ -303,8 +347,26 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
       it no longer falls: the vertical acceleration is at least ``-v_z / t_lag``. Then the
       cascade with the barrier. The two tilt thresholds keep it from switching back and
       forth.
+    * Braking a tumble (``cpar.righting = "braked"``, the default): tipped beyond the tilt
+      limit *and* turning faster than the rate limit (beyond both of the cascade's limits:
+      the impact did it), it is *braking* until within half the tilt limit with a tilt rate
+      no faster than the attitude loop asks for there (``righting_exit_rate``), then
+      arresting. It flies the demonstration policies' time-optimal turn upright
+      (:func:`~tactile_recovery.vehicle.limits.upright_command`: bang-bang motors toward
+      the tilt rate ``sqrt(2 a theta)`` that stops at upright, ``a`` ``righting_accel``,
+      aimed ``righting_lead`` ahead, the motors' thrusts taken from ``f_model``, the
+      controller's model of them). The law commands motors, not rates: ``rate_cmd`` is
+      ``w``, so the filter's rate model (Eq. 9) follows the body. A slow tip is righted as
+      above. Two more rules come with it: in a yaw spin the tilt rate asked of the
+      attitude loop is at most what half the motors' roll/pitch authority can hold in the
+      world (``0.5 tilt_authority / |w_z|``: a world-fixed tilt rate ``r`` needs
+      ``|w_z| r`` of body acceleration; asking more saturates the rate loop, the mixer
+      then holds the collective mid-range and the vehicle climbs away coning), and the
+      fall counts as arrested at ``-ARREST_DONE`` (the arrest only approaches 0).
+      ``righting = "cascade"`` is the recovery controller as it was before these
+      (bit-identical).
 
-    The thrust vector's attitude, rate loop and mixer are the cascade's
+    Otherwise the thrust vector's attitude, rate loop and mixer are the cascade's
     (:func:`thrust_vector_control`). Writes ``acc_cmd`` (the acceleration the
     thrust vector asks for), ``rate_cmd``, ``f_cmd``; returns the collective thrust and the
     stage for the next step (:data:`STAGE_NORMAL` at the reflex's start).
@@ -317,11 +379,32 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
     a_top /= mass  # the largest specific thrust
     vz = v[2]
     lag = cpar.motor_lag + cpar.attitude_tau
-    if R[2, 2] < math.cos(cpar.max_tilt):  # tipped beyond what the cascade asks for
+    braked = cpar.righting == RIGHTING_BRAKED
+    tipped = R[2, 2] < math.cos(cpar.max_tilt)  # beyond what the cascade asks for
+    tilt_rate = math.hypot(w[0], w[1])
+    if tipped and braked and tilt_rate > cpar.max_rate:
+        stage = STAGE_BRAKING  # and turning faster than it asks for: the impact did it
+    elif tipped and stage != STAGE_BRAKING:
         stage = STAGE_RIGHTING
-    elif stage == STAGE_RIGHTING and R[2, 2] > math.cos(0.5 * cpar.max_tilt):
+    elif R[2, 2] > math.cos(0.5 * cpar.max_tilt) and (
+            stage == STAGE_RIGHTING
+            or (stage == STAGE_BRAKING and tilt_rate <= cpar.righting_exit_rate)):
         stage = STAGE_ARRESTING
-    if stage == STAGE_ARRESTING and vz >= 0.0:
+    if stage == STAGE_BRAKING:  # the time-optimal turn upright
+        upright_command(R[2, 0], R[2, 1], R[2, 2], w, f_model, cpar.righting_lead,
+                        cpar.righting_accel, 0.5 * cpar.max_tilt, 1.0, cpar.rate_per_thrust,
+                        inertia, cpar.inertia_inv, fmin, fmax, f_cmd)
+        T = 0.0
+        for i in range(f_cmd.shape[0]):
+            T += f_cmd[i]
+        for i in range(3):
+            acc_cmd[i] = R[i, 2] * T / mass
+            rate_cmd[i] = w[i]
+        acc_cmd[2] -= GRAVITY
+        return T, stage
+    # arrested: no longer falling (braked: to within ARREST_DONE, what the arrest itself
+    # approaches only asymptotically -- it held some trials hovering above their point)
+    if stage == STAGE_ARRESTING and vz >= (-ARREST_DONE if braked else 0.0):
         stage = STAGE_NORMAL
     if vz < 0.0:
         if stage != STAGE_NORMAL:  # arrest the fall at the lag's rate
@@ -342,9 +425,25 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
         t1 *= hmax / hor
     acc_cmd[0], acc_cmd[1], acc_cmd[2] = t0, t1, t2 - g
     r2 = 0.0 if stage == STAGE_RIGHTING else yaw_rate(R, yaw_ref, cpar)
-    T = thrust_vector_control(t0, t1, t2, r2, R, w, cpar, mass, inertia, alloc_inv, fmin,
-                              fmax, rate_cmd, f_cmd)
+    # a tilt rate held in the world needs |w_z| times it of body acceleration in a yaw spin
+    # (the rate loop's -w x w_des): after a braked turn ask only for what half the motors'
+    # authority can follow (more saturates the rate loop, and the mixer then holds the
+    # collective mid-range: the vehicle climbs away coning)
+    spin = abs(w[2])
+    max_tilt_rate = cpar.max_rate
+    if braked and spin * cpar.max_rate > 0.5 * cpar.tilt_authority:
+        max_tilt_rate = 0.5 * cpar.tilt_authority / spin
+    T = thrust_vector_control(t0, t1, t2, r2, max_tilt_rate, R, w, cpar, mass, inertia,
+                              alloc_inv, fmin, fmax, rate_cmd, f_cmd)
     return T, stage
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def motor_model_step(f_model, f_cmd, decay):
+    """The controller's model of its motors over one control step: each thrust's
+    first-order lag toward the command held (``decay = exp(-dt / tau_m)``), in place."""
+    for i in range(f_model.shape[0]):
+        f_model[i] = f_cmd[i] + (f_model[i] - f_cmd[i]) * decay
 
 
 @njit(cache=True, error_model="numpy", inline="always")

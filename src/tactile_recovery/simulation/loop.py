@@ -62,8 +62,8 @@ import numpy as np
 from numba import njit, prange
 
 from ..contact.model import contact_possible
-from ..control.cascade import (CONTROLLERS, acceleration_control, cascade_control, rates_control,
-                               recovery_control)
+from ..control.cascade import (CONTROLLERS, acceleration_control, cascade_control,
+                               motor_model_step, rates_control, recovery_control)
 from ..control.reflex import (RECOVERIES, REFLEX_RUNNING, REFLEX_SETTLED, REFLEX_STATE,
                               contact_location, reflex_progress, reflex_trigger)
 from ..estimation.kf import (EST_SIZE, JUMP_STATE, N_ERR, filter_predict, jump_start,
@@ -95,6 +95,7 @@ LOOP_STATE = np.dtype([("step", np.int64)] + JUMP_STATE.descr + REFLEX_STATE.des
     ("speed_cap", np.float64),  # the reference's speed ramp
     ("a_ff", np.float64, 3),  # its acceleration, fed forward
     ("acc", np.float64, 3), ("rate", np.float64, 3), ("f_cmd", np.float64, 4),  # commands
+    ("f_model", np.float64, 4),  # the controller's model of the motors' thrusts
     ("thrust_cmd", np.float64),  # the last collective thrust command, N
     ("recovery_stage", np.int64),  # the recovery controller's stage (control.cascade)
     ("yaw_hold", np.float64),  # a line's or turn's yaw at the last reflex's trigger
@@ -188,6 +189,8 @@ def init_trial(b, pr, veh, route, tr):
     x = tr.x[b]
     st.yaw_tau[0] = route.ref[b, 6]
     st.mocap_last = -1  # no pose sent yet
+    for i in range(4):  # the motors start at the thrusts the trial starts them at
+        st.f_model[i] = x[13 + i]
     if route.on_path:
         st.yaw_tau[1] = -1.0  # the first step searches the whole path for the nearest point
     R = np.empty((3, 3))
@@ -475,13 +478,14 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
                 elif st.reflex_on and rp.recovery == RECOVERY_UPRIGHT:
                     thrust, st.recovery_stage = recovery_control(
                         pc, vc, Re, wc, p_ref, v_ref, st.a_ff, yaw_ref, ctl, mass, inertia,
-                        alloc_inv, thrust_min, thrust_max, floor, st.recovery_stage, st.acc,
-                        st.rate, st.f_cmd)
+                        alloc_inv, thrust_min, thrust_max, floor, st.recovery_stage,
+                        st.f_model, st.acc, st.rate, st.f_cmd)
                 else:
                     thrust = cascade_control(pc, vc, Re, wc, p_ref, v_ref, st.a_ff, yaw_ref, ctl,
                                              mass, inertia, alloc_inv, thrust_min, thrust_max,
                                              st.acc, st.rate, st.f_cmd)
             st.thrust_cmd = thrust
+            motor_model_step(st.f_model, st.f_cmd, ctl.motor_decay)
             if new_row:  # the reflex flag, the reference and the commands issued at the row's start
                 L_reflex[k, b] = 1 if st.reflex_on else 0
                 for i in range(3):

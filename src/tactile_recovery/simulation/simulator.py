@@ -309,7 +309,7 @@ def kernel_params(options, vehicle, controller, contact, sensors, estimator, ref
     return ParamsKernel(
         sim=as_array(options.record(actuated, use_estimator)), contact=as_array(contact.record()),
         controller=as_array(controller.record(vehicle.motor_time_constant + options.dt / 2,
-                                              vehicle)),
+                                              vehicle, options.dt)),
         sensors=as_array(sensors.record(options.dt)),
         estimator=as_array(estimator.record(options.dt, sensors)),
         reflex=as_array(reflex.record(options.dt)), field=as_array(field.record(vehicle,

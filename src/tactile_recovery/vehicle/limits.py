@@ -93,7 +93,7 @@ def support_depth(vertices) -> float:
     return depth
 
 
-def _rate_per_thrust(vehicle) -> np.ndarray:
+def rate_per_thrust(vehicle) -> np.ndarray:
     """``I^-1`` times the allocation's torque rows: the body's angular acceleration per
     newton of each motor's thrust, ``(3, 4)``."""
     return np.ascontiguousarray(np.linalg.solve(vehicle.inertia, vehicle.allocation_matrix()[1:4]))
@@ -214,7 +214,7 @@ def impact_limits(states, vehicle, ground_height=0.0, horizon=3.0, step=2e-4) ->
     R = rotmat(q)
     sdot0 = R[:, 2, 0] * x[:, 11] - R[:, 2, 1] * x[:, 10]  # d(cos theta)/dt = e3 . R (w x e3)
     I = np.asarray(vehicle.inertia, dtype=float)
-    M = _rate_per_thrust(vehicle)
+    M = rate_per_thrust(vehicle)
     if np.count_nonzero(I - np.diag(np.diag(I))) == 0:  # principal body axes: step 2's k's
         Ix, Iy, Iz = np.diag(I)
         a1, b1, a2, b2 = abs((Iy - Iz) / Ix + (Iz - Ix) / Iy) / 2, abs(Ix - Iy) / (2 * Iz), 0.0, 0.0
@@ -256,7 +256,9 @@ def upright_command(g0, g1, g2, w, f, lead, gain, soft, top, M, inertia, inertia
     body frame (``R^T e3``), ``w`` the body rates, ``f`` the motor thrusts, ``M = I^-1`` times
     the allocation's torque rows. Within ``soft`` rad of upright the motors not pushing the
     turn stay at 60 % of their range; beyond 90 deg the ones pushing it go to ``top`` of it
-    (their thrust points down there). Every motor full once upright and still."""
+    (their thrust points down there). Every motor full once upright and still. The recovery
+    controller's braked righting flies it too (control.cascade.recovery_control), on the
+    estimate and its model of the motors."""
     w0, w1, w2 = w[0], w[1], w[2]
     if g2 > math.cos(0.05) and math.hypot(w0, w1) < 1.0:
         for i in range(4):
@@ -346,7 +348,7 @@ def demonstrated_recovery(states, vehicle, ground_height=0.0, duration=2.0, step
     world = pack(World([], ground=False))
     kinds, groups, prims = world.broadcast(1)
     I = arr.inertia
-    M = _rate_per_thrust(vehicle)
+    M = rate_per_thrust(vehicle)
     leads, gains, softs, tops = (np.ascontiguousarray(c) for c in np.array(DEMO_POLICIES).T)
     lowest = np.empty(len(x))
     _demo_kernel(np.ascontiguousarray(x), leads, gains, softs, tops, as_array(arr.record())[0], I,
