@@ -139,6 +139,23 @@ def test_labels_and_turn_radius():
 
 
 # --- the recovery controller, in its own loop on the simulator's dynamics ---------------------
+def _free_flight():
+    """``step(x, f, h)``: one heun_step of the prototype's state ``x`` with motor commands
+    ``f``, no obstacle, no ground."""
+    arr = VehicleArrays(VEH)
+    scal = as_array(arr.record())[0]
+    cp = as_array(ContactParams().record())[0]
+    world = pack(World([], ground=False))
+    kinds, groups, prims = (a[0] for a in world.broadcast(1))
+    ws = make_workspace(12, kinds.shape[0], world.n_groups)
+    fa, va, fl = np.zeros(3), np.zeros((12, 3)), np.zeros(12, dtype=np.int8)
+
+    def step(x, f, h):
+        heun_step(x, h, f, scal, arr.inertia, arr.inertia_inv, arr.alloc, arr.vertices, kinds,
+                  groups, prims, world.n_groups, cp, -1, ws, fa, va, fl)
+    return step
+
+
 def _fly_recovery(x0, duration=3.0, dt=0.002, substeps=4, controller=None):
     """Fly the recovery controller (``controller``, default ControllerParams()) on the true
     state from ``x0`` (rows), no contact, no ground: hold the start position. Returns the
@@ -146,12 +163,7 @@ def _fly_recovery(x0, duration=3.0, dt=0.002, substeps=4, controller=None):
     arr = VehicleArrays(VEH)
     cpar = as_array((controller or ControllerParams()).record(VEH.motor_time_constant + dt / 2,
                                                               VEH, dt))[0]
-    scal = as_array(arr.record())[0]
-    cp = as_array(ContactParams().record())[0]
-    world = pack(World([], ground=False))
-    kinds, groups, prims = (a[0] for a in world.broadcast(1))
-    ws = make_workspace(12, kinds.shape[0], world.n_groups)
-    fa, va, fl = np.zeros(3), np.zeros((12, 3)), np.zeros(12, dtype=np.int8)
+    step = _free_flight()
     R = np.empty((3, 3))
     acc, rate, f = np.zeros(3), np.zeros(3), np.zeros(4)
     out, cmds = [], []
@@ -169,9 +181,7 @@ def _fly_recovery(x0, duration=3.0, dt=0.002, substeps=4, controller=None):
             motor_model_step(f_model, f, cpar["motor_decay"])
             cmds.append(f.copy())
             for _ in range(substeps):
-                heun_step(x, dt / substeps, f, scal, arr.inertia, arr.inertia_inv, arr.alloc,
-                          arr.vertices, kinds, groups, prims, world.n_groups, cp, -1, ws, fa, va,
-                          fl)
+                step(x, f, dt / substeps)
             traj.append(x.copy())
         out.append(traj)
     return np.array(out).transpose(1, 0, 2), np.array(cmds)
@@ -276,23 +286,16 @@ def test_the_controllers_motor_model_follows_the_motors_lag():
     """motor_model_step (the controller's model of its motors) against the dynamics' own
     first-order lag, integrated by heun_step over bang-bang commands: within a part in
     10^4 of the thrust range after 40 control steps."""
-    arr = VehicleArrays(VEH)
     dt, substeps = 0.002, 4
     cpar = ControllerParams().record(vehicle=VEH, dt=dt)
-    scal = as_array(arr.record())[0]
-    cp = as_array(ContactParams().record())[0]
-    world = pack(World([], ground=False))
-    kinds, groups, prims = (a[0] for a in world.broadcast(1))
-    ws = make_workspace(12, kinds.shape[0], world.n_groups)
-    fa, va, fl = np.zeros(3), np.zeros((12, 3)), np.zeros(12, dtype=np.int8)
+    step = _free_flight()
     x = hover_state(VEH, [0.0, 0.0, 20.0])
     f_model = x[13:17].copy()
     rng = np.random.default_rng(2)
     for _ in range(40):
         f = np.where(rng.random(4) < 0.5, VEH.thrust_min, VEH.thrust_max)
         for _ in range(substeps):
-            heun_step(x, dt / substeps, f, scal, arr.inertia, arr.inertia_inv, arr.alloc,
-                      arr.vertices, kinds, groups, prims, world.n_groups, cp, -1, ws, fa, va, fl)
+            step(x, f, dt / substeps)
         motor_model_step(f_model, f, cpar["motor_decay"])
     assert np.allclose(f_model, x[13:17], atol=1e-4 * (VEH.thrust_max - VEH.thrust_min).max())
 
