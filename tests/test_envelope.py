@@ -212,7 +212,9 @@ def test_recovery_controller_rights_an_inverted_vehicle_without_nan():
     x[6:10] = [0.0, 1.0, 0.0, 0.0]  # exactly 180 deg, no rate: the reduced attitude's edge
     y = x.copy()
     y[6:10] = [0.0, 0.0, 1.0, 0.0]
-    traj, cmds = _fly_recovery([x, y], duration=3.0)
+    z = x.copy()  # exactly inverted and tumbling on at 40 rad/s: the braked turn's edge
+    z[10] = 40.0
+    traj, cmds = _fly_recovery([x, y, z], duration=3.0)
     assert np.isfinite(traj).all() and np.isfinite(cmds).all()
     assert np.all(rotmat(traj[-1][:, 6:10])[:, 2, 2] > math.cos(math.radians(3)))
 
