@@ -268,12 +268,15 @@ def upright_command(g0, g1, g2, w, f, lead, gain, soft, top, M, inertia, inertia
     h1 = inertia[1, 0] * w0 + inertia[1, 1] * w1 + inertia[1, 2] * w2
     h2 = inertia[2, 0] * w0 + inertia[2, 1] * w1 + inertia[2, 2] * w2
     c0, c1, c2 = w1 * h2 - w2 * h1, w2 * h0 - w0 * h2, w0 * h1 - w1 * h0  # w x I w
-    dw = np.zeros(3)
-    for r in range(3):
-        dw[r] = -(inertia_inv[r, 0] * c0 + inertia_inv[r, 1] * c1 + inertia_inv[r, 2] * c2)
-        for i in range(4):
-            dw[r] += M[r, i] * f[i]
-    p0, p1 = w0 + lead * dw[0], w1 + lead * dw[1]  # the rates lead s ahead
+    # the body's angular acceleration now, roll and pitch (scalars: no array per call, as
+    # the recovery controller calls this every control step of a braked turn)
+    dw0 = -(inertia_inv[0, 0] * c0 + inertia_inv[0, 1] * c1 + inertia_inv[0, 2] * c2)
+    dw1 = -(inertia_inv[1, 0] * c0 + inertia_inv[1, 1] * c1 + inertia_inv[1, 2] * c2)
+    for i in range(4):
+        dw0 += M[0, i] * f[i]
+    for i in range(4):
+        dw1 += M[1, i] * f[i]
+    p0, p1 = w0 + lead * dw0, w1 + lead * dw1  # the rates lead s ahead
     q0 = g0 - lead * (w1 * g2 - w2 * g1)  # and world z seen from the body then
     q1 = g1 - lead * (w2 * g0 - w0 * g2)
     q2 = g2 - lead * (w0 * g1 - w1 * g0)
