@@ -11,7 +11,7 @@ import pytest
 from tactile_recovery.cli import main
 from tactile_recovery.contact.model import ContactParams
 from tactile_recovery.control.cascade import (ControllerParams, motor_model_step,
-                                              recovery_control)
+                                              predict_righting, recovery_control)
 from tactile_recovery.errors import ConfigError
 from tactile_recovery.experiments.envelope import OUTCOMES, obstacle_label, turn_radius
 from tactile_recovery.experiments.scenario import scenario_from_dict, turn_start
@@ -20,7 +20,8 @@ from tactile_recovery.parameters import as_array
 from tactile_recovery.simulation.loop import turn_reference
 from tactile_recovery.simulation.simulator import hover_state
 from tactile_recovery.vehicle.dynamics import VehicleArrays, heun_step, make_workspace
-from tactile_recovery.vehicle.limits import demonstrated_recovery, impact_limits, support_depth
+from tactile_recovery.vehicle.limits import (DEMO_POLICIES, demonstrated_recovery, impact_limits,
+                                             rate_per_thrust, support_depth, upright_rollout)
 from tactile_recovery.vehicle.params import VehicleParams
 from tactile_recovery.world.obstacles import World, pack
 
@@ -177,7 +178,7 @@ def _fly_recovery(x0, duration=3.0, dt=0.002, substeps=4, controller=None):
             _, stage = recovery_control(
                 x[0:3], x[3:6], R, x[10:13], p_ref, np.zeros(3), np.zeros(3), 0.0, cpar,
                 VEH.mass, arr.inertia, arr.alloc_inv, arr.thrust_min, arr.thrust_max, -np.inf,
-                stage, f_model, acc, rate, f)
+                stage, f_model, cpar["righting_policies"][0], acc, rate, f)
             motor_model_step(f_model, f, cpar["motor_decay"])
             cmds.append(f.copy())
             for _ in range(substeps):
@@ -282,6 +283,90 @@ def test_the_braked_rightings_defaults_come_from_the_vehicle():
     assert (own.righting_accel, own.righting_lead) == (120.0, 0.01)
     with pytest.raises(ConfigError, match="righting"):
         scenario_from_dict({"controller": {"righting": "sideways"}})
+
+
+def test_the_predicted_rightings_rows_and_check_period_come_from_the_controller():
+    """Row 0 of the rows the predicted righting chooses among is the braked turn's own
+    (righting_lead, righting_accel, half the tilt limit, full top), the others the
+    demonstration family; it checks its choice every motor time constant unless told."""
+    rec = ControllerParams().record(vehicle=VEH, dt=0.002)
+    rows = rec.righting_policies
+    assert np.array_equal(rows[0], [rec.righting_lead, rec.righting_accel, rec.max_tilt / 2, 1])
+    assert np.array_equal(rows[1:], np.array(DEMO_POLICIES))
+    assert rec.righting_replan == round(VEH.motor_time_constant / 0.002)
+    assert ControllerParams(righting_check=0.006).record(vehicle=VEH, dt=0.002).righting_replan == 3
+    with pytest.raises(ConfigError, match="righting_margin"):
+        scenario_from_dict({"controller": {"righting_margin": -0.1}})
+
+
+def _rollout_args():
+    arr = VehicleArrays(VEH)
+    V = arr.vertices.shape[0]
+    empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 15)))
+    return (as_array(arr.record())[0], arr.inertia, arr.inertia_inv, arr.alloc, arr.vertices,
+            *empty, as_array(ContactParams().record())[0], arr.thrust_min, arr.thrust_max,
+            make_workspace(V, 0, 0), np.empty(17), np.empty((3, 3)), np.empty(4), np.zeros(3),
+            np.zeros((V, 3)), np.zeros(V, dtype=np.int8))
+
+
+def test_the_predicted_righting_keeps_its_row_where_it_clears_and_else_takes_the_best():
+    """predict_righting against a brute-force flight of every row (upright_rollout, the
+    demonstration policies' own flight): from tumbles high above the ground the current row
+    is kept; from tumbles close to it, where the braked turn's own row is predicted to come
+    within the margin, the row chosen is the one whose flight keeps the shell highest (and
+    above the ground), or the current one when no row keeps it off."""
+    cpar = as_array(ControllerParams().record(vehicle=VEH, dt=0.002))[0]
+    args = _rollout_args()
+    scal, inertia, inertia_inv, alloc, vertices, kinds, groups, prims, cp, fmin, fmax = args[:11]
+    M = rate_per_thrust(VEH)
+    rows = cpar["righting_policies"]
+
+    def low(x, j):
+        y = x.copy()
+        return upright_rollout(y, *rows[j], 0.002, 500, 0.0, scal, inertia, inertia_inv, alloc,
+                               M, vertices, kinds, groups, prims, 0, cp, fmin, fmax,
+                               *args[11:12], *args[13:])
+
+    high = _tumbles(6, seed=3)
+    for x in high:
+        assert predict_righting(x, 0, cpar, 0.0, 0.002, *args) == 0
+        assert predict_righting(x, 17, cpar, 0.0, 0.002, *args) == 17
+    near = _tumbles(80, seed=4)
+    near[:, 2] = np.random.default_rng(4).uniform(0.3, 1.2, len(near))
+    switched = 0
+    for x in near:
+        lows = np.array([low(x, j) for j in range(len(rows))])
+        j = predict_righting(x, 0, cpar, 0.0, 0.002, *args)
+        if lows[0] >= cpar["righting_margin"]:
+            assert j == 0
+        elif lows.max() > max(lows[0], 0.0):
+            assert lows[j] == lows.max()
+            switched += 1
+        else:
+            assert j == 0
+    assert switched >= 5  # the test reaches the rule it is about
+
+
+def test_the_predicted_righting_fails_less_than_the_braked_turn_on_a_hard_cell():
+    """The envelope's thin pole at 7 m/s and 45 deg of bank, 100 impacts flown on the
+    estimate by either righting (same draws): choosing among the demonstration family by
+    prediction leaves fewer controller failures (docs/envelope.md) and recovers at least as
+    many."""
+    from tactile_recovery.experiments.envelope import envelope_records
+    from tactile_recovery.experiments.scenario import load_scenario
+
+    pole = {"type": "cylinder", "center": [0.05, 0.0, 1.5], "radius": 0.05, "length": 3.0}
+    out = {}
+    for law in ("braked", "predicted"):
+        sc = load_scenario("impact-envelope", {"reference.speed": 7.0, "reference.bank_deg": 45.0,
+                                               "obstacles[0]": pole, "seed": 7,
+                                               "controller.righting": law})
+        rows = envelope_records(sc.run(100), sc)
+        out[law] = [r["outcome"] for r in rows]
+    n = {law: {k: o.count(k) for k in OUTCOMES} for law, o in out.items()}
+    assert n["braked"]["controller failure"] > 0
+    assert n["predicted"]["controller failure"] < n["braked"]["controller failure"]
+    assert n["predicted"]["recovered"] >= n["braked"]["recovered"]
 
 
 def test_the_controllers_motor_model_follows_the_motors_lag():

@@ -34,14 +34,17 @@ from numba import njit
 
 from ..math3d import GRAVITY
 from ..parameters import block, param, record
-from ..vehicle.limits import rate_per_thrust, upright_command
+from ..vehicle.limits import DEMO_POLICIES, rate_per_thrust, upright_command, upright_rollout
 
 
 #: The controllers ``controller.type`` selects (the contract: docs/extending.md).
 CONTROLLERS = ("cascade", "rates", "acceleration")
 #: How the recovery controller rights a tumbled vehicle (``controller.righting``).
-RIGHTING_LAWS = ("braked", "cascade")
-RIGHTING_BRAKED, RIGHTING_CASCADE = 0, 1
+RIGHTING_LAWS = ("predicted", "braked", "cascade")
+RIGHTING_PREDICTED, RIGHTING_BRAKED, RIGHTING_CASCADE = 0, 1, 2
+#: The predicted righting's predictions are flown for at most this long (s; a fall from the
+#: envelope's 1.4 m at the motors' full thrust is decided well within it).
+PREDICT_HORIZON = 1.0
 
 
 @block("controller")
@@ -74,8 +77,12 @@ class ControllerParams:
     torque_lead: float | None = param(None, "s", "how far the roll/pitch torque is led in a "
                                       "yaw spin (default: the motor time constant + dt/2; 0: "
                                       "off)", lo=0, hi=1, optional=True)
-    righting: str = param("braked", "", "how the recovery controller (reflex.recovery = "
+    righting: str = param("predicted", "", "how the recovery controller (reflex.recovery = "
                           "\"upright\") rights a vehicle tipped beyond max_tilt_deg: "
+                          "\"predicted\", the braked turn, its constants replaced by the best "
+                          "of the demonstration family wherever a forward prediction from the "
+                          "estimate (every righting_check) says it would bring a vertex "
+                          "within righting_margin of the ground; "
                           "\"braked\", a time-optimal turn upright (bang-bang motors toward "
                           "the braked tilt rate sqrt(2 righting_accel tilt), aimed "
                           "righting_lead ahead; the demonstration policies' law, "
@@ -90,6 +97,16 @@ class ControllerParams:
     righting_lead: float | None = param(None, "s", "how far ahead the braked turn aims "
                                         "(default: twice the motor time constant)",
                                         lo=0, hi=1, optional=True)
+    righting_margin: float = param(0.05, "m", "the predicted righting keeps the braked "
+                                   "turn while it is predicted to keep the shell this far "
+                                   "off the ground, else flies the best of the demonstration "
+                                   "family (the estimate's height is good to ~1 cm, its "
+                                   "attitude to a few deg: ~1 cm more at the shell's radius)",
+                                   lo=0, hi=10)
+    righting_check: float | None = param(None, "s", "how often the predicted righting checks "
+                                         "its choice while braking (default: the motor time "
+                                         "constant, the time a new command takes to act)",
+                                         lo=0, hi=1, lo_open=True, optional=True)
 
     def record(self, default_lead: float = 0.0, vehicle=None, dt: float = 0.002) -> np.record:
         """What :func:`cascade_control` and :func:`recovery_control` read (``default_lead``
@@ -113,6 +130,9 @@ class ControllerParams:
                  else float(self.righting_accel))
         r_lead = 2.0 * tau_m if self.righting_lead is None else float(self.righting_lead)
         max_tilt = math.radians(self.max_tilt_deg)
+        # the braked turn's own constants first, then the demonstration family (the predicted
+        # righting chooses among them): (lead, gain, soft, top)
+        policies = np.array([(r_lead, accel, 0.5 * max_tilt, 1.0)] + list(DEMO_POLICIES))
         return record(kind=CONTROLLERS.index(self.type), position_wn=self.position_wn, position_zeta=self.position_zeta,
                       attitude_tau=self.attitude_tau, yaw_tau=self.yaw_tau,
                       rate_tau=np.array(self.rate_tau), max_tilt=max_tilt,
@@ -124,6 +144,10 @@ class ControllerParams:
                       righting=RIGHTING_LAWS.index(self.righting), righting_accel=accel,
                       righting_lead=r_lead,
                       righting_exit_rate=0.5 * max_tilt / self.attitude_tau,
+                      righting_policies=np.ascontiguousarray(policies),
+                      righting_margin=float(self.righting_margin),
+                      righting_replan=max(1, round((tau_m if self.righting_check is None
+                                                    else float(self.righting_check)) / dt)),
                       rate_per_thrust=np.ascontiguousarray(M),
                       inertia_inv=np.linalg.inv(np.asarray(veh.inertia, float)))
 
@@ -325,7 +349,7 @@ ARREST_DONE = 0.1
 
 @njit(cache=True, error_model="numpy")
 def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inertia, alloc_inv,
-                     fmin, fmax, floor, stage, f_model, acc_cmd, rate_cmd, f_cmd):
+                     fmin, fmax, floor, stage, f_model, law, acc_cmd, rate_cmd, f_cmd):
     """The recovery controller (``reflex.recovery = "upright"``): the cascade with these
     changes for a vehicle an impact has tumbled, each from the vehicle's own limits.
 
@@ -347,15 +371,17 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
       it no longer falls: the vertical acceleration is at least ``-v_z / t_lag``. Then the
       cascade with the barrier. The two tilt thresholds keep it from switching back and
       forth.
-    * Braking a tumble (``cpar.righting = "braked"``, the default): tipped beyond the tilt
+    * Braking a tumble (``cpar.righting = "braked"`` or ``"predicted"``): tipped beyond the tilt
       limit *and* turning faster than the rate limit (beyond both of the cascade's limits:
       the impact did it), it is *braking* until within half the tilt limit with a tilt rate
       no faster than the attitude loop asks for there (``righting_exit_rate``), then
       arresting. It flies the demonstration policies' time-optimal turn upright
       (:func:`~tactile_recovery.vehicle.limits.upright_command`: bang-bang motors toward
-      the tilt rate ``sqrt(2 a theta)`` that stops at upright, ``a`` ``righting_accel``,
-      aimed ``righting_lead`` ahead, the motors' thrusts taken from ``f_model``, the
-      controller's model of them). The law commands motors, not rates: ``rate_cmd`` is
+      the tilt rate ``sqrt(2 a theta)`` that stops at upright) with the constants ``law``
+      (lead, gain, soft, top; ``cpar.righting_policies[0]`` is the braked turn's own:
+      ``righting_lead``, ``righting_accel``, half the tilt limit, 1 -- the predicted
+      righting may pick another row, :func:`predict_righting`), the motors' thrusts taken
+      from ``f_model``, the controller's model of them. The law commands motors, not rates: ``rate_cmd`` is
       ``w``, so the filter's rate model (Eq. 9) follows the body. A slow tip is righted as
       above. Two more rules come with it: in a yaw spin the tilt rate asked of the
       attitude loop is at most what half the motors' roll/pitch authority can hold in the
@@ -379,7 +405,7 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
     a_top /= mass  # the largest specific thrust
     vz = v[2]
     lag = cpar.motor_lag + cpar.attitude_tau
-    braked = cpar.righting == RIGHTING_BRAKED
+    braked = cpar.righting != RIGHTING_CASCADE
     tipped = R[2, 2] < math.cos(cpar.max_tilt)  # beyond what the cascade asks for
     tilt_rate = math.hypot(w[0], w[1])
     if tipped and braked and tilt_rate > cpar.max_rate:
@@ -391,9 +417,8 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
             or (stage == STAGE_BRAKING and tilt_rate <= cpar.righting_exit_rate)):
         stage = STAGE_ARRESTING
     if stage == STAGE_BRAKING:  # the time-optimal turn upright
-        upright_command(R[2, 0], R[2, 1], R[2, 2], w, f_model, cpar.righting_lead,
-                        cpar.righting_accel, 0.5 * cpar.max_tilt, 1.0, cpar.rate_per_thrust,
-                        inertia, cpar.inertia_inv, fmin, fmax, f_cmd)
+        upright_command(R[2, 0], R[2, 1], R[2, 2], w, f_model, law[0], law[1], law[2], law[3],
+                        cpar.rate_per_thrust, inertia, cpar.inertia_inv, fmin, fmax, f_cmd)
         T = 0.0
         for i in range(f_cmd.shape[0]):
             T += f_cmd[i]
@@ -444,6 +469,45 @@ def motor_model_step(f_model, f_cmd, decay):
     first-order lag toward the command held (``decay = exp(-dt / tau_m)``), in place."""
     for i in range(f_model.shape[0]):
         f_model[i] = f_cmd[i] + (f_model[i] - f_cmd[i]) * decay
+
+
+@njit(cache=True, error_model="numpy")
+def predict_righting(x0, current, cpar, ground, h, scal, inertia, inertia_inv, alloc, vertices,
+                     kinds, groups, prims, cp, fmin, fmax, ws, xr, R, f_cmd, fa, va, fl):
+    """The predicted righting's choice (``righting = "predicted"``): which row of
+    ``cpar.righting_policies`` the braked turn flies from the state ``x0`` (17: the
+    controller's estimate of position, velocity, attitude and body rates, and its model of the
+    motors). Each row is flown forward on the simulator's free-flight dynamics
+    (:func:`~tactile_recovery.vehicle.limits.upright_rollout`, the motors commanded every
+    ``h``, for :data:`PREDICT_HORIZON`): the row flown now (``current``; row 0, the braked
+    turn's own constants, at the start) is kept while it is predicted to keep the lowest
+    vertex ``cpar.righting_margin`` above ``ground``; else the row predicted to keep it
+    highest, if that one is predicted to stay off the ground and higher than the current
+    (a prediction that reaches the ground stops there: those are not ranked); else
+    ``current``. ``kinds``, ``groups``, ``prims``: an empty world
+    (free flight: the rollout knows the ground, not the obstacles); ``ws`` a
+    ``make_workspace`` tuple, ``xr`` (17), ``R`` (3, 3), ``f_cmd`` (4), ``fa`` (3), ``va``
+    (V, 3), ``fl`` (V) scratch."""
+    pol = cpar.righting_policies
+    M = cpar.rate_per_thrust
+    n = max(1, int(round(PREDICT_HORIZON / h)))
+    best, best_low = current, ground  # another row must be predicted to keep off the ground
+    for k in range(pol.shape[0] + 1):  # the current row, then the others
+        j = current if k == 0 else k - 1
+        if k > 0 and j == current:
+            continue
+        for i in range(xr.shape[0]):
+            xr[i] = x0[i]
+        low = upright_rollout(xr, pol[j, 0], pol[j, 1], pol[j, 2], pol[j, 3], h, n, ground,
+                              scal, inertia, inertia_inv, alloc, M, vertices, kinds, groups,
+                              prims, 0, cp, fmin, fmax, ws, R, f_cmd, fa, va, fl)
+        if k == 0:
+            if low >= ground + cpar.righting_margin:
+                return current
+            best_low = max(low, ground)
+        elif low > best_low:
+            best, best_low = j, low
+    return best
 
 
 @njit(cache=True, error_model="numpy", inline="always")

@@ -47,8 +47,10 @@ the compiled rules it is made of (the same ones the Python classes for one's own
 5. control: the controller ``controller.type`` (``cascade_control``, ``rates_control`` or
    ``acceleration_control``;
    the contract in docs/extending.md; while a reflex runs the cascade is
-   ``recovery_control``, unless ``reflex.recovery = "paper"``) on the estimate (or the
-   truth when the estimator is off), the rate loop on the gyroscope (or the true rates);
+   ``recovery_control``, unless ``reflex.recovery = "paper"``; with ``controller.righting =
+   "predicted"`` its braked turn's constants come from ``predict_righting``) on the estimate
+   (or the truth when the estimator is off), the rate loop on the gyroscope (or the true
+   rates);
 6. physics: ``substeps`` ``heun_step`` with the motor command held, then the sensors read
    what the step did; the trial's end;
 7. log: into the row of the log interval (:data:`LOG_FIELDS`).
@@ -62,8 +64,9 @@ import numpy as np
 from numba import njit, prange
 
 from ..contact.model import contact_possible
-from ..control.cascade import (CONTROLLERS, acceleration_control, cascade_control,
-                               motor_model_step, rates_control, recovery_control)
+from ..control.cascade import (CONTROLLERS, RIGHTING_PREDICTED, STAGE_BRAKING,
+                               acceleration_control, cascade_control, motor_model_step,
+                               predict_righting, rates_control, recovery_control)
 from ..control.reflex import (RECOVERIES, REFLEX_RUNNING, REFLEX_SETTLED, REFLEX_STATE,
                               contact_location, reflex_progress, reflex_trigger)
 from ..estimation.kf import (EST_SIZE, JUMP_STATE, N_ERR, filter_predict, jump_start,
@@ -98,6 +101,8 @@ LOOP_STATE = np.dtype([("step", np.int64)] + JUMP_STATE.descr + REFLEX_STATE.des
     ("f_model", np.float64, 4),  # the controller's model of the motors' thrusts
     ("thrust_cmd", np.float64),  # the last collective thrust command, N
     ("recovery_stage", np.int64),  # the recovery controller's stage (control.cascade)
+    ("righting_law", np.int64),  # the row of controller.righting_policies the braked turn flies
+    ("replan_at", np.int64),  # the step its prediction is next checked at (righting = "predicted")
     ("yaw_hold", np.float64),  # a line's or turn's yaw at the last reflex's trigger
     ("tact_seen", np.bool_),  # any instrumented vertex on, as the estimator last saw it
     ("steps_in_row", np.int64), ("events_in_row", np.int64),  # the log row's aggregates
@@ -168,7 +173,7 @@ def _finite(x):
 #: step, so one set serves any number of trials in turn -- one per trial in
 #: :func:`simulate_kernel`, one per chunk of trials in :func:`step_kernel`.
 Scratch = namedtuple("Scratch", "ws x_prev Rm Re p_ref v_ref T12 S6 K6 dx12 w_world dw_world "
-                     "fstep vfstep flstep no_vertex g1 g2 gm f_act")
+                     "fstep vfstep flstep no_vertex g1 g2 gm f_act x_start x_pred R_pred f_pred")
 
 
 @njit(cache=True, error_model="numpy")
@@ -179,7 +184,8 @@ def make_scratch(n_vertices, n_prims, n_groups):
                    np.empty(N_ERR), np.empty(3), np.zeros(3), np.zeros(3),
                    np.zeros((n_vertices, 3)), np.zeros(n_vertices, dtype=np.int8),
                    np.zeros(n_vertices, dtype=np.bool_), np.zeros(3), np.zeros(3), np.zeros(3),
-                   np.zeros(4))
+                   np.zeros(4), np.empty(STATE_SIZE), np.empty(STATE_SIZE), np.empty((3, 3)),
+                   np.empty(4))
 
 
 @njit(cache=True, error_model="numpy")
@@ -241,7 +247,7 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
     L_jump, L_pfull, L_reflex, L_ref = logs.jump, logs.pfull, logs.reflex, logs.ref
     log_full_p = L_pfull.shape[0] == L_state.shape[0]
     (ws, x_prev, Rm, Re, p_ref, v_ref, T12, S6, K6, dx12, w_world, dw_world, fstep, vfstep,
-     flstep, no_vertex, g1, g2, gm, f_act) = scratch
+     flstep, no_vertex, g1, g2, gm, f_act, x_start, x_pred, R_pred, f_pred) = scratch
     dt, n_steps, log_every, use_est = sim.dt, sim.n_steps, sim.log_every, sim.use_estimator
     actuated, h = sim.actuated, sim.dt / sim.substeps
     # the fastest turn one free-flight step of dt may take: Heun's rotation error per unit
@@ -400,6 +406,8 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
                     st, rp, rp.trigger, event, touched, Re, rod_dirs, accel, st.thrust_cmd / mass,
                     pc, speed_before, floor):
                 st.recovery_stage = 0
+                st.righting_law = 0  # the braked turn's own constants
+                st.replan_at = 0
                 st.yaw_hold = ref[6] + ref[7] * t  # a turn's yaw stops turning while held
                 e = n_events[b]
                 if e < max_ev:
@@ -476,10 +484,42 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
                     thrust = acceleration_control(command, Re, wc, ctl, mass, inertia, alloc_inv,
                                                   thrust_min, thrust_max, st.acc, st.rate, st.f_cmd)
                 elif st.reflex_on and rp.recovery == RECOVERY_UPRIGHT:
+                    before = st.recovery_stage
                     thrust, st.recovery_stage = recovery_control(
                         pc, vc, Re, wc, p_ref, v_ref, st.a_ff, yaw_ref, ctl, mass, inertia,
-                        alloc_inv, thrust_min, thrust_max, floor, st.recovery_stage,
-                        st.f_model, st.acc, st.rate, st.f_cmd)
+                        alloc_inv, thrust_min, thrust_max, floor, before, st.f_model,
+                        ctl.righting_policies[st.righting_law], st.acc, st.rate, st.f_cmd)
+                    # the predicted righting: on entering the braked turn and every motor time
+                    # constant in it, its constants checked by flying them forward from the
+                    # controller's view (free flight above the ground: not while a dome
+                    # reports a contact, which the prediction does not know); a new choice is
+                    # flown from this step on
+                    if (ctl.righting == RIGHTING_PREDICTED and st.recovery_stage == STAGE_BRAKING
+                            and ground_group == 0):
+                        if before != STAGE_BRAKING:
+                            st.replan_at = s
+                        if s >= st.replan_at and not any_on:
+                            for i in range(3):
+                                x_start[i] = pc[i]
+                                x_start[3 + i] = vc[i]
+                                x_start[10 + i] = wc[i]
+                            for i in range(4):
+                                x_start[6 + i] = xe_q[i] if use_est else x_q[i]
+                                x_start[13 + i] = st.f_model[i]
+                            law = predict_righting(x_start, st.righting_law, ctl,
+                                                   floor - shell_radius, dt, vrec, inertia,
+                                                   inertia_inv, alloc, vertices, kinds[0:0],
+                                                   groups[0:0], prims[0:0], cpr, thrust_min,
+                                                   thrust_max, ws, x_pred, R_pred, f_pred, fstep,
+                                                   vfstep, flstep)
+                            st.replan_at = s + ctl.righting_replan
+                            if law != st.righting_law:
+                                st.righting_law = law
+                                thrust, st.recovery_stage = recovery_control(
+                                    pc, vc, Re, wc, p_ref, v_ref, st.a_ff, yaw_ref, ctl, mass,
+                                    inertia, alloc_inv, thrust_min, thrust_max, floor, before,
+                                    st.f_model, ctl.righting_policies[law], st.acc, st.rate,
+                                    st.f_cmd)
                 else:
                     thrust = cascade_control(pc, vc, Re, wc, p_ref, v_ref, st.a_ff, yaw_ref, ctl,
                                              mass, inertia, alloc_inv, thrust_min, thrust_max,

@@ -298,6 +298,36 @@ def upright_command(g0, g1, g2, w, f, lead, gain, soft, top, M, inertia, inertia
 
 
 @njit(cache=True, error_model="numpy")
+def upright_rollout(x, lead, gain, soft, top, h, n_steps, ground, scal, inertia, inertia_inv,
+                    alloc, M, vertices, kinds, groups, prims, n_groups, cp, fmin, fmax, ws, R,
+                    f_cmd, fa, va, fl):
+    """Fly :func:`upright_command` with one policy's ``(lead, gain, soft, top)`` from the state
+    ``x`` (17; advanced in place) on the simulator's own dynamics (``heun_step``, the world
+    given: empty for free flight), the motors commanded every ``h`` s for up to ``n_steps``;
+    return the lowest shell vertex height reached. It stops at ``ground`` or once the body
+    climbs upright and still (the lowest point passed). ``ws`` is a :func:`make_workspace`
+    tuple, ``R`` (3, 3), ``f_cmd`` (4), ``fa`` (3), ``va`` (V, 3), ``fl`` (V) scratch. The
+    demonstration policies (:func:`demonstrated_recovery`) and the recovery controller's
+    predicted righting (control.cascade) fly it."""
+    V = vertices.shape[0]
+    low = np.inf
+    quat_to_rotmat(x[6:10], R)
+    for _ in range(n_steps):  # R's last row: world z in the body frame
+        upright_command(R[2, 0], R[2, 1], R[2, 2], x[10:13], x[13:17], lead, gain, soft, top,
+                        M, inertia, inertia_inv, fmin, fmax, f_cmd)
+        heun_step(x, h, f_cmd, scal, inertia, inertia_inv, alloc, vertices, kinds, groups,
+                  prims, n_groups, cp, -1, ws, fa, va, fl)
+        quat_to_rotmat(x[6:10], R)
+        for j in range(V):  # the lowest vertex
+            low = min(low, x[2] + R[2, 0] * vertices[j, 0] + R[2, 1] * vertices[j, 1]
+                      + R[2, 2] * vertices[j, 2])
+        if low <= ground or (x[5] > 0.0 and R[2, 2] > math.cos(0.05)
+                             and math.hypot(x[10], x[11]) < 1.0):
+            break  # down, or climbing upright and still: the lowest point passed
+    return low
+
+
+@njit(cache=True, error_model="numpy")
 def _demo_kernel(x0, leads, gains, softs, tops, scal, inertia, inertia_inv, alloc, M, vertices, kinds, groups,
                  prims, n_groups, cp, fmin, fmax, h, n_steps, ground, lowest):
     V = vertices.shape[0]
@@ -310,21 +340,9 @@ def _demo_kernel(x0, leads, gains, softs, tops, scal, inertia, inertia_inv, allo
         best = -np.inf
         for p in range(leads.shape[0]):
             x[:] = x0[b]
-            low = np.inf
-            quat_to_rotmat(x[6:10], R)
-            for _ in range(n_steps):  # R's last row: world z in the body frame
-                upright_command(R[2, 0], R[2, 1], R[2, 2], x[10:13], x[13:17], leads[p],
-                                gains[p], softs[p], tops[p], M, inertia, inertia_inv, fmin,
-                                fmax, f_cmd)
-                heun_step(x, h, f_cmd, scal, inertia, inertia_inv, alloc, vertices, kinds, groups,
-                          prims, n_groups, cp, -1, ws, fa, va, fl)
-                quat_to_rotmat(x[6:10], R)
-                for j in range(V):  # the lowest vertex
-                    low = min(low, x[2] + R[2, 0] * vertices[j, 0] + R[2, 1] * vertices[j, 1]
-                              + R[2, 2] * vertices[j, 2])
-                if low <= ground or (x[5] > 0.0 and R[2, 2] > math.cos(0.05)
-                                     and math.hypot(x[10], x[11]) < 1.0):
-                    break  # down, or climbing upright and still: the lowest point passed
+            low = upright_rollout(x, leads[p], gains[p], softs[p], tops[p], h, n_steps, ground,
+                                  scal, inertia, inertia_inv, alloc, M, vertices, kinds, groups,
+                                  prims, n_groups, cp, fmin, fmax, ws, R, f_cmd, fa, va, fl)
             best = max(best, low)
             if best > ground + 0.05:
                 break
