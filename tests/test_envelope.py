@@ -323,7 +323,9 @@ def test_the_predicted_righting_keeps_its_row_where_it_clears_and_else_takes_the
 
     def low(x, j):
         y = x.copy()
-        return upright_rollout(y, *rows[j], 0.002, 500, 0.0, scal, inertia, inertia_inv, alloc,
+        return upright_rollout(y, *rows[j], 0.002, 500, 0.0, math.cos(cpar["max_tilt"] / 2),
+                               math.sqrt(cpar["righting_accel"] * cpar["max_tilt"]), scal,
+                               inertia, inertia_inv, alloc,
                                M, vertices, kinds, groups, prims, 0, cp, fmin, fmax,
                                *args[11:12], *args[13:])
 

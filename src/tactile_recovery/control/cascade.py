@@ -479,7 +479,8 @@ def predict_righting(x0, current, cpar, ground, h, scal, inertia, inertia_inv, a
     controller's estimate of position, velocity, attitude and body rates, and its model of the
     motors). Each row is flown forward on the simulator's free-flight dynamics
     (:func:`~tactile_recovery.vehicle.limits.upright_rollout`, the motors commanded every
-    ``h``, for :data:`PREDICT_HORIZON`): the row flown now (``current``; row 0, the braked
+    ``h``, for :data:`PREDICT_HORIZON` or until it climbs within half the tilt limit turning
+    slowly enough for the braking to keep it within the limit): the row flown now (``current``; row 0, the braked
     turn's own constants, at the start) is kept while it is predicted to keep the lowest
     vertex ``cpar.righting_margin`` above ``ground``; else the row predicted to keep it
     highest, if that one is predicted to stay off the ground and higher than the current
@@ -491,6 +492,11 @@ def predict_righting(x0, current, cpar, ground, h, scal, inertia, inertia_inv, a
     pol = cpar.righting_policies
     M = cpar.rate_per_thrust
     n = max(1, int(round(PREDICT_HORIZON / h)))
+    # each flight ends once climbing within half the tilt limit and turning slowly enough for
+    # the braking to hold it within the limit (|w_xy|^2 <= 2 a max_tilt / 2): the lowest
+    # point passed, the thrust's vertical part at least half of it from then on
+    done_cos = math.cos(0.5 * cpar.max_tilt)
+    done_rate = math.sqrt(cpar.righting_accel * cpar.max_tilt)
     best, best_low = current, ground  # another row must be predicted to keep off the ground
     for k in range(pol.shape[0] + 1):  # the current row, then the others
         j = current if k == 0 else k - 1
@@ -498,9 +504,12 @@ def predict_righting(x0, current, cpar, ground, h, scal, inertia, inertia_inv, a
             continue
         for i in range(xr.shape[0]):
             xr[i] = x0[i]
-        low = upright_rollout(xr, pol[j, 0], pol[j, 1], pol[j, 2], pol[j, 3], h, n, ground,
-                              scal, inertia, inertia_inv, alloc, M, vertices, kinds, groups,
-                              prims, 0, cp, fmin, fmax, ws, R, f_cmd, fa, va, fl)
+        # the others' flights stop once they fall to the best so far (they cannot beat it)
+        low = upright_rollout(xr, pol[j, 0], pol[j, 1], pol[j, 2], pol[j, 3], h, n,
+                              ground if k == 0 else best_low, done_cos, done_rate, scal,
+                              inertia, inertia_inv,
+                              alloc, M, vertices, kinds, groups, prims, 0, cp, fmin, fmax, ws,
+                              R, f_cmd, fa, va, fl)
         if k == 0:
             if low >= ground + cpar.righting_margin:
                 return current

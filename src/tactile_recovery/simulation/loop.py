@@ -489,11 +489,11 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
                         pc, vc, Re, wc, p_ref, v_ref, st.a_ff, yaw_ref, ctl, mass, inertia,
                         alloc_inv, thrust_min, thrust_max, floor, before, st.f_model,
                         ctl.righting_policies[st.righting_law], st.acc, st.rate, st.f_cmd)
-                    # the predicted righting: on entering the braked turn and every motor time
-                    # constant in it, its constants checked by flying them forward from the
-                    # controller's view (free flight above the ground: not while a dome
-                    # reports a contact, which the prediction does not know); a new choice is
-                    # flown from this step on
+                    # the predicted righting: on entering the braked turn and every
+                    # controller.righting_check in it, its constants checked by flying them
+                    # forward from the controller's view (free flight above the ground: not
+                    # while a dome reports a contact, which the prediction does not know); a
+                    # new choice is flown from this step on
                     if (ctl.righting == RIGHTING_PREDICTED and st.recovery_stage == STAGE_BRAKING
                             and ground_group == 0):
                         if before != STAGE_BRAKING:
@@ -506,12 +506,11 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
                             for i in range(4):
                                 x_start[6 + i] = xe_q[i] if use_est else x_q[i]
                                 x_start[13 + i] = st.f_model[i]
-                            law = predict_righting(x_start, st.righting_law, ctl,
-                                                   floor - shell_radius, dt, vrec, inertia,
-                                                   inertia_inv, alloc, vertices, kinds[0:0],
-                                                   groups[0:0], prims[0:0], cpr, thrust_min,
-                                                   thrust_max, ws, x_pred, R_pred, f_pred, fstep,
-                                                   vfstep, flstep)
+                            law = predict_righting(
+                                x_start, st.righting_law, ctl, floor - shell_radius, dt, vrec,
+                                inertia, inertia_inv, alloc, vertices, kinds[0:0], groups[0:0],
+                                prims[0:0], cpr, thrust_min, thrust_max, ws, x_pred, R_pred,
+                                f_pred, fstep, vfstep, flstep)
                             st.replan_at = s + ctl.righting_replan
                             if law != st.righting_law:
                                 st.righting_law = law

@@ -298,14 +298,18 @@ def upright_command(g0, g1, g2, w, f, lead, gain, soft, top, M, inertia, inertia
 
 
 @njit(cache=True, error_model="numpy")
-def upright_rollout(x, lead, gain, soft, top, h, n_steps, ground, scal, inertia, inertia_inv,
-                    alloc, M, vertices, kinds, groups, prims, n_groups, cp, fmin, fmax, ws, R,
-                    f_cmd, fa, va, fl):
+def upright_rollout(x, lead, gain, soft, top, h, n_steps, stop, done_cos, done_rate, scal,
+                    inertia, inertia_inv, alloc, M, vertices, kinds, groups, prims, n_groups, cp,
+                    fmin, fmax, ws, R, f_cmd, fa, va, fl):
     """Fly :func:`upright_command` with one policy's ``(lead, gain, soft, top)`` from the state
     ``x`` (17; advanced in place) on the simulator's own dynamics (``heun_step``, the world
     given: empty for free flight), the motors commanded every ``h`` s for up to ``n_steps``;
-    return the lowest shell vertex height reached. It stops at ``ground`` or once the body
-    climbs upright and still (the lowest point passed). ``ws`` is a :func:`make_workspace`
+    return the lowest shell vertex height reached. It stops once that is at or below
+    ``stop`` (the ground; or a height a caller ranking policies already has from another:
+    the flight can no longer beat it) or once the body climbs within ``acos(done_cos)`` of
+    upright turning slower than ``done_rate`` (roll/pitch, rad/s): the lowest point passed,
+    or the turn handed over (the demonstration policies: 0.05 rad and 1 rad/s, upright and
+    still; the predicted righting: where its braked stage ends). ``ws`` is a :func:`make_workspace`
     tuple, ``R`` (3, 3), ``f_cmd`` (4), ``fa`` (3), ``va`` (V, 3), ``fl`` (V) scratch. The
     demonstration policies (:func:`demonstrated_recovery`) and the recovery controller's
     predicted righting (control.cascade) fly it."""
@@ -321,9 +325,9 @@ def upright_rollout(x, lead, gain, soft, top, h, n_steps, ground, scal, inertia,
         for j in range(V):  # the lowest vertex
             low = min(low, x[2] + R[2, 0] * vertices[j, 0] + R[2, 1] * vertices[j, 1]
                       + R[2, 2] * vertices[j, 2])
-        if low <= ground or (x[5] > 0.0 and R[2, 2] > math.cos(0.05)
-                             and math.hypot(x[10], x[11]) < 1.0):
-            break  # down, or climbing upright and still: the lowest point passed
+        if low <= stop or (x[5] > 0.0 and R[2, 2] > done_cos
+                           and math.hypot(x[10], x[11]) < done_rate):
+            break  # down, or climbing and (nearly) upright and still: the lowest point passed
     return low
 
 
@@ -341,7 +345,7 @@ def _demo_kernel(x0, leads, gains, softs, tops, scal, inertia, inertia_inv, allo
         for p in range(leads.shape[0]):
             x[:] = x0[b]
             low = upright_rollout(x, leads[p], gains[p], softs[p], tops[p], h, n_steps, ground,
-                                  scal, inertia, inertia_inv, alloc, M, vertices, kinds, groups,
+                                  math.cos(0.05), 1.0, scal, inertia, inertia_inv, alloc, M, vertices, kinds, groups,
                                   prims, n_groups, cp, fmin, fmax, ws, R, f_cmd, fa, va, fl)
             best = max(best, low)
             if best > ground + 0.05:
