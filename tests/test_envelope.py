@@ -293,8 +293,9 @@ def test_the_predicted_rightings_rows_and_check_period_come_from_the_controller(
     rows = rec.righting_policies
     assert np.array_equal(rows[0], [rec.righting_lead, rec.righting_accel, rec.max_tilt / 2, 1])
     assert np.array_equal(rows[1:], np.array(DEMO_POLICIES))
-    assert rec.righting_replan == round(VEH.motor_time_constant / 0.002)
-    assert ControllerParams(righting_check=0.006).record(vehicle=VEH, dt=0.002).righting_replan == 3
+    assert rec.righting_check_steps == round(VEH.motor_time_constant / 0.002)
+    six_ms = ControllerParams(righting_check=0.006).record(vehicle=VEH, dt=0.002)
+    assert six_ms.righting_check_steps == 3
     with pytest.raises(ConfigError, match="righting_margin"):
         scenario_from_dict({"controller": {"righting_margin": -0.1}})
 

@@ -146,8 +146,8 @@ class ControllerParams:
                       righting_exit_rate=0.5 * max_tilt / self.attitude_tau,
                       righting_policies=np.ascontiguousarray(policies),
                       righting_margin=float(self.righting_margin),
-                      righting_replan=max(1, round((tau_m if self.righting_check is None
-                                                    else float(self.righting_check)) / dt)),
+                      righting_check_steps=max(1, round((tau_m if self.righting_check is None
+                                                         else float(self.righting_check)) / dt)),
                       rate_per_thrust=np.ascontiguousarray(M),
                       inertia_inv=np.linalg.inv(np.asarray(veh.inertia, float)))
 
@@ -381,11 +381,11 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
       (lead, gain, soft, top; ``cpar.righting_policies[0]`` is the braked turn's own:
       ``righting_lead``, ``righting_accel``, half the tilt limit, 1 -- the predicted
       righting may pick another row, :func:`predict_righting`), the motors' thrusts taken
-      from ``f_model``, the controller's model of them. The law commands motors, not rates: ``rate_cmd`` is
-      ``w``, so the filter's rate model (Eq. 9) follows the body. A slow tip is righted as
-      above. Two more rules come with it: in a yaw spin the tilt rate asked of the
-      attitude loop is at most what half the motors' roll/pitch authority can hold in the
-      world (``0.5 tilt_authority / |w_z|``: a world-fixed tilt rate ``r`` needs
+      from ``f_model``, the controller's model of them. The law commands motors, not rates:
+      ``rate_cmd`` is ``w``, so the filter's rate model (Eq. 9) follows the body. A slow
+      tip is righted as above. Two more rules come with it: in a yaw spin the tilt rate
+      asked of the attitude loop is at most what half the motors' roll/pitch authority can
+      hold in the world (``0.5 tilt_authority / |w_z|``: a world-fixed tilt rate ``r`` needs
       ``|w_z| r`` of body acceleration; asking more saturates the rate loop, the mixer
       then holds the collective mid-range and the vehicle climbs away coning), and the
       fall counts as arrested at ``-ARREST_DONE`` (the arrest only approaches 0).
@@ -480,13 +480,13 @@ def predict_righting(x0, current, cpar, ground, h, scal, inertia, inertia_inv, a
     motors). Each row is flown forward on the simulator's free-flight dynamics
     (:func:`~tactile_recovery.vehicle.limits.upright_rollout`, the motors commanded every
     ``h``, for :data:`PREDICT_HORIZON` or until it climbs within half the tilt limit turning
-    slowly enough for the braking to keep it within the limit): the row flown now (``current``; row 0, the braked
-    turn's own constants, at the start) is kept while it is predicted to keep the lowest
-    vertex ``cpar.righting_margin`` above ``ground``; else the row predicted to keep it
-    highest, if that one is predicted to stay off the ground and higher than the current
-    (a prediction that reaches the ground stops there: those are not ranked); else
-    ``current``. ``kinds``, ``groups``, ``prims``: an empty world
-    (free flight: the rollout knows the ground, not the obstacles); ``ws`` a
+    slowly enough for the braking to keep it within the limit): the row flown now
+    (``current``; row 0, the braked turn's own constants, at the start) is kept while it is
+    predicted to keep the lowest vertex ``cpar.righting_margin`` above ``ground``; else the
+    row predicted to keep it highest, if that one is predicted to stay off the ground and
+    higher than the current (a prediction that reaches the ground stops there: those are not
+    ranked); else ``current``. ``kinds``, ``groups``, ``prims``: an empty world (free
+    flight: the rollout knows the ground, not the obstacles); ``ws`` a
     ``make_workspace`` tuple, ``xr`` (17), ``R`` (3, 3), ``f_cmd`` (4), ``fa`` (3), ``va``
     (V, 3), ``fl`` (V) scratch."""
     pol = cpar.righting_policies
@@ -507,9 +507,8 @@ def predict_righting(x0, current, cpar, ground, h, scal, inertia, inertia_inv, a
         # the others' flights stop once they fall to the best so far (they cannot beat it)
         low = upright_rollout(xr, pol[j, 0], pol[j, 1], pol[j, 2], pol[j, 3], h, n,
                               ground if k == 0 else best_low, done_cos, done_rate, scal,
-                              inertia, inertia_inv,
-                              alloc, M, vertices, kinds, groups, prims, 0, cp, fmin, fmax, ws,
-                              R, f_cmd, fa, va, fl)
+                              inertia, inertia_inv, alloc, M, vertices, kinds, groups, prims, 0,
+                              cp, fmin, fmax, ws, R, f_cmd, fa, va, fl)
         if k == 0:
             if low >= ground + cpar.righting_margin:
                 return current

@@ -511,7 +511,7 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
                                 inertia, inertia_inv, alloc, vertices, kinds[0:0], groups[0:0],
                                 prims[0:0], cpr, thrust_min, thrust_max, ws, x_pred, R_pred,
                                 f_pred, fstep, vfstep, flstep)
-                            st.replan_at = s + ctl.righting_replan
+                            st.replan_at = s + ctl.righting_check_steps
                             if law != st.righting_law:
                                 st.righting_law = law
                                 thrust, st.recovery_stage = recovery_control(

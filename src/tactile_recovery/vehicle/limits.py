@@ -307,12 +307,12 @@ def upright_rollout(x, lead, gain, soft, top, h, n_steps, stop, done_cos, done_r
     return the lowest shell vertex height reached. It stops once that is at or below
     ``stop`` (the ground; or a height a caller ranking policies already has from another:
     the flight can no longer beat it) or once the body climbs within ``acos(done_cos)`` of
-    upright turning slower than ``done_rate`` (roll/pitch, rad/s): the lowest point passed,
-    or the turn handed over (the demonstration policies: 0.05 rad and 1 rad/s, upright and
-    still; the predicted righting: where its braked stage ends). ``ws`` is a :func:`make_workspace`
-    tuple, ``R`` (3, 3), ``f_cmd`` (4), ``fa`` (3), ``va`` (V, 3), ``fl`` (V) scratch. The
-    demonstration policies (:func:`demonstrated_recovery`) and the recovery controller's
-    predicted righting (control.cascade) fly it."""
+    upright turning slower than ``done_rate`` (roll/pitch, rad/s): the lowest point passed
+    (the demonstration policies: 0.05 rad and 1 rad/s, upright and still; the predicted
+    righting: half the tilt limit at a rate the braking holds within the limit). ``ws`` is a
+    :func:`make_workspace` tuple, ``R`` (3, 3), ``f_cmd`` (4), ``fa`` (3), ``va`` (V, 3),
+    ``fl`` (V) scratch. The demonstration policies (:func:`demonstrated_recovery`) and the
+    recovery controller's predicted righting (control.cascade) fly it."""
     V = vertices.shape[0]
     low = np.inf
     quat_to_rotmat(x[6:10], R)
@@ -345,8 +345,9 @@ def _demo_kernel(x0, leads, gains, softs, tops, scal, inertia, inertia_inv, allo
         for p in range(leads.shape[0]):
             x[:] = x0[b]
             low = upright_rollout(x, leads[p], gains[p], softs[p], tops[p], h, n_steps, ground,
-                                  math.cos(0.05), 1.0, scal, inertia, inertia_inv, alloc, M, vertices, kinds, groups,
-                                  prims, n_groups, cp, fmin, fmax, ws, R, f_cmd, fa, va, fl)
+                                  math.cos(0.05), 1.0, scal, inertia, inertia_inv, alloc, M,
+                                  vertices, kinds, groups, prims, n_groups, cp, fmin, fmax, ws,
+                                  R, f_cmd, fa, va, fl)
             best = max(best, low)
             if best > ground + 0.05:
                 break
