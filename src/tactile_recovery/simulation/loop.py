@@ -51,8 +51,8 @@ the compiled rules it is made of (the same ones the Python classes for one's own
    "predicted"`` its braked turn's constants come from ``predict_righting``) on the estimate
    (or the truth when the estimator is off), the rate loop on the gyroscope (or the true
    rates);
-6. physics: ``substeps`` ``heun_step`` with the motor command held, then the sensors read
-   what the step did; the trial's end;
+6. physics: ``substeps`` ``heun_step`` with the motor command held (one call of
+   ``heun_steps``), then the sensors read what the step did; the trial's end;
 7. log: into the row of the log interval (:data:`LOG_FIELDS`).
 """
 
@@ -77,7 +77,7 @@ from ..planning.field import reference_step
 from ..sensing.sensors import imu_read, mocap_read, rand_uniform, tactile_read
 from ..sensing.sensors import rand_normal as _normal
 from ..sensing.touch import drop_stuck, touch_confirmed
-from ..vehicle.dynamics import STATE_SIZE, heun_step, make_workspace
+from ..vehicle.dynamics import STATE_SIZE, heun_steps, make_workspace
 from .faults import (POSE_REJECTED, POSE_RESET, STUCK_DETECTED, TOUCH_REJECTED, faults_start,
                      imu_faults, log_fault, mocap_available, mocap_faults, motor_faults,
                      tactile_faults)
@@ -547,7 +547,6 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
                     x[3 + i] += sim.kick_v * _normal(rng)
                     x[10 + i] += sim.kick_w * _normal(rng)
             x_prev[:] = x
-            ground = False
             fstep[:] = 0.0
             vfstep[:, :] = 0.0
             flstep[:] = 0
@@ -562,19 +561,19 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
                     x_w[0] * x_w[0] + x_w[1] * x_w[1] + x_w[2] * x_w[2] <= free_rate2) and not (
                     contact_possible(x_p, x_v, dt, vrec.max_accel, shell_radius, kinds, prims)):
                 n_sub, h_sub = 1, dt
-            for _ in range(n_sub):
-                if heun_step(x, h_sub, f_act, vrec, inertia, inertia_inv, alloc, vertices, kinds,
-                             groups, prims, n_groups, cpr, ground_group, ws, fstep, vfstep, flstep):
-                    ground = True
+            ground = heun_steps(x, n_sub, h_sub, f_act, vrec, inertia, inertia_inv, alloc,
+                                vertices, kinds, groups, prims, n_groups, cpr, ground_group, ws,
+                                fstep, vfstep, flstep)
             st.steps_in_row += 1
             for i in range(3):
                 st.force_sum[i] += fstep[i]
                 fstep[i] /= dt  # the step's mean contact force
             for i in range(V):
-                flags_max[i] = max(flags_max[i], flstep[i])
-                for j in range(3):
-                    vforce_sum[i, j] += vfstep[i, j]
-                    vfstep[i, j] /= dt
+                if flstep[i] != 0:  # (a vertex without a contact flag has no force)
+                    flags_max[i] = max(flags_max[i], flstep[i])
+                    for j in range(3):
+                        vforce_sum[i, j] += vfstep[i, j]
+                        vfstep[i, j] /= dt
             tactile_read(vfstep, sp, instrumented, rng, tact_now)
             quat_to_rotmat(x_q, Rm)
             imu_read(x, Rm, mass, fstep, sp, rng, gyro, accel)

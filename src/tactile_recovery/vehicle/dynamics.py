@@ -122,7 +122,7 @@ def rigid_body_derivative(x, f_cmd, scal, inertia, inertia_inv, alloc, vertices,
     return ground
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def heun_step(x, h, f_cmd, scal, inertia, inertia_inv, alloc, vertices, kinds, groups, prims,
               n_groups, cp, ground_group, ws, force_acc, vforce_acc, flags_acc):
     """Advance one trial's state ``x`` by ``h`` with Heun's method (explicit, 2nd order).
@@ -130,7 +130,9 @@ def heun_step(x, h, f_cmd, scal, inertia, inertia_inv, alloc, vertices, kinds, g
     ``ws`` is a :func:`make_workspace` tuple. Adds ``h``-weighted contact force and
     per-vertex forces (the trapezoidal average of both stages, i.e. the impulse) into
     ``force_acc`` and ``vforce_acc`` and ORs the contact flags into ``flags_acc``. Returns
-    True when a vertex touched the ground in either stage.
+    True when a vertex touched the ground in either stage. Inlined into its callers: a call
+    hands over some 25 arrays, field by field, which cost about as much as a step of free
+    flight (measured with perf); :func:`heun_steps` is the loop's one call per control step.
     """
     R, wbuf, k1, k2, xp, force, torque, vforce, flags, near, best_d, best_n = ws
     n = x.shape[0]
@@ -157,6 +159,20 @@ def heun_step(x, h, f_cmd, scal, inertia, inertia_inv, alloc, vertices, kinds, g
     for i in range(n):
         x[i] += 0.5 * h * (k1[i] + k2[i])
     quat_normalize(x[6:10])
+    return touched
+
+
+@njit(cache=True, error_model="numpy")
+def heun_steps(x, n, h, f_cmd, scal, inertia, inertia_inv, alloc, vertices, kinds, groups,
+               prims, n_groups, cp, ground_group, ws, force_acc, vforce_acc, flags_acc):
+    """``n`` :func:`heun_step` of ``h`` with the command ``f_cmd`` held (a control step's
+    substeps), in one call; accumulates as :func:`heun_step` does. Returns True when a vertex
+    touched the ground in any of them."""
+    touched = False
+    for _ in range(n):
+        if heun_step(x, h, f_cmd, scal, inertia, inertia_inv, alloc, vertices, kinds, groups,
+                     prims, n_groups, cp, ground_group, ws, force_acc, vforce_acc, flags_acc):
+            touched = True
     return touched
 
 
