@@ -229,7 +229,10 @@ def main() -> None:
         for B in (100, 1000):
             veh, x0, ref, world = make_batch(B)
             kw = dict(options=opts, estimator=EstimatorParams(), reflex=ReflexParams(trigger="tactile"))
-            Batch(x0[:1], ref[:1], veh, world, **kw).step(2)  # compile
+            # compile (or load) both step kernels: the calling thread's, for calls of fewer
+            # than SERIAL_STEPS drone-steps, and the parallel one the timed calls take
+            Batch(x0[:1], ref[:1], veh, world, **kw).step(2)
+            Batch(x0[:64], ref[:64], veh, world, **kw).step(2)
             best = np.inf
             for _ in range(args.repeat):
                 t = time.perf_counter()
