@@ -139,13 +139,27 @@ def trial_summaries(log, vertices: np.ndarray) -> list[dict]:
     and the trial's outcome class (:func:`outcome_class`)."""
     out = []
     dt_log = log.time[1] - log.time[0] if log.time.size > 1 else 0.0
-    heights = vertex_heights(log, vertices)
+    # the batch's (T, B) columns and each trial's extremes over its rows, once for the batch
+    # (taken trial by trial they cost about as much again as the rest of this function)
+    alive_all = np.asarray(log.time, dtype=float)[:, None] < log.t_end[None, :] - 1e-12
+    alive_all[0] = True  # (alive_mask's rows, every trial at once)
     tilt = np.degrees(tilt_angle(log.quaternion))
     speed = np.linalg.norm(log.velocity, axis=-1)
-    fmag = np.linalg.norm(log.contact_force, axis=-1)
+    on_obstacle = (log.contact_flags == 1).any(axis=2)
+    on_ground = (log.contact_flags == 2).any(axis=2)
+    v_error = np.linalg.norm(log.est_velocity - log.velocity, axis=-1)
+
+    def peak(x, sign=1.0):  # the largest (sign -1: the smallest) of each trial's rows
+        return sign * np.where(alive_all, sign * x, -np.inf).max(axis=0)
+
+    peak_force = peak(np.linalg.norm(log.contact_force, axis=-1))
+    min_height = peak(log.position[..., 2], -1.0)
+    min_vertex = peak(vertex_heights(log, vertices).min(axis=2), -1.0)
+    max_tilt, max_speed = peak(tilt), peak(speed)
+    grounded = (on_ground & alive_all).any(axis=0)
     for b in range(log.n_trials):
-        alive = alive_rows(log, b)
-        obstacle = (log.contact_flags[:, b] == 1).any(axis=1) & alive
+        alive = alive_all[:, b]
+        obstacle = on_obstacle[:, b] & alive
         k = _first(obstacle)
         rec = {
             "trial": b,
@@ -156,22 +170,21 @@ def trial_summaries(log, vertices: np.ndarray) -> list[dict]:
             np.flatnonzero(log.contact_flags[k, b] == 1).tolist(),
             "impact_speed": None if k is None else float(speed[max(k - 1, 0), b]),
             "contact_steps": int(obstacle.sum()),
-            "peak_contact_force": float(fmag[alive, b].max()),
-            "min_height": float(log.position[alive, b, 2].min()),
-            "min_vertex_height": float(heights[alive, b].min()),
-            "max_tilt_deg": float(tilt[alive, b].max()),
-            "max_speed": float(speed[alive, b].max()),
+            "peak_contact_force": float(peak_force[b]),
+            "min_height": float(min_height[b]),
+            "min_vertex_height": float(min_vertex[b]),
+            "max_tilt_deg": float(max_tilt[b]),
+            "max_speed": float(max_speed[b]),
             "final_position": log.final_state[b, POS].tolist(),
             "final_speed": float(np.linalg.norm(log.final_state[b, VEL])),
             "final_tilt_deg": float(np.degrees(tilt_angle(log.final_state[b, QUAT]))),
         }
         # the paper's criterion: no vertex touched the ground (and the trial ran to its end)
         rec["success_paper"] = bool(rec["status"] == "completed"
-                                    and not (log.contact_flags[alive, b] == 2).any())
+                                    and not grounded[b])
         rec["outcome_class"] = outcome_class(log.time, rec["t_end"], rec["status"],
-                                       (log.contact_flags[:, b] == 1).any(axis=1),
-                                       (log.contact_flags[:, b] == 2).any(axis=1), tilt[:, b],
-                                       rec["final_speed"], rec["final_tilt_deg"])
+                                             on_obstacle[:, b], on_ground[:, b], tilt[:, b],
+                                             rec["final_speed"], rec["final_tilt_deg"])
         # ours: recovered -- hovering again at the end, clear of the obstacle
         rec["success_hover"] = bool(rec["success_paper"] and rec["outcome_class"] == "recovered")
         n_ev = int(log.n_reflex_events[b])
@@ -184,8 +197,7 @@ def trial_summaries(log, vertices: np.ndarray) -> list[dict]:
             float(np.linalg.norm(log.est_velocity[j, b] - log.velocity[j, b]))
             if j is not None and j < len(log.time) and alive[j] else None)
         med, settle = ((math.nan, math.nan) if k is None else estimate_recovery(
-            log.time, np.linalg.norm(log.est_velocity[:, b] - log.velocity[:, b], axis=1),
-            log.time[k], alive))
+            log.time, v_error[:, b], log.time[k], alive))
         # the faults injected and what the method did about them (simulation.faults)
         counts = log.fault_counts[b]  # per kind, none dropped (the event list keeps 64)
         rec["n_faults_injected"] = int(counts[:FAULT_KINDS.index("stuck_detected")].sum())
