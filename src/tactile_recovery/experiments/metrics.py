@@ -18,9 +18,9 @@ def vertex_heights(log, vertices: np.ndarray) -> np.ndarray:
     return log.position[..., 2:3] + np.einsum("tbj,vj->tbv", R[..., 2, :], vertices)
 
 
-def alive_mask(time, t_end: float) -> np.ndarray:
+def alive_mask(time, t_end) -> np.ndarray:
     """``(T,)`` mask of the log rows at ``time`` before a trial's end ``t_end`` (row 0
-    always)."""
+    always); ``time (T, 1)`` and ``t_end (B,)`` give every trial's, ``(T, B)``."""
     m = np.asarray(time, dtype=float) < t_end - 1e-12
     m[0] = True
     return m
@@ -141,8 +141,7 @@ def trial_summaries(log, vertices: np.ndarray) -> list[dict]:
     dt_log = log.time[1] - log.time[0] if log.time.size > 1 else 0.0
     # the batch's (T, B) columns and each trial's extremes over its rows, once for the batch
     # (taken trial by trial they cost about as much again as the rest of this function)
-    alive_all = np.asarray(log.time, dtype=float)[:, None] < log.t_end[None, :] - 1e-12
-    alive_all[0] = True  # (alive_mask's rows, every trial at once)
+    alive_all = alive_mask(np.asarray(log.time, dtype=float)[:, None], log.t_end)
     tilt = np.degrees(tilt_angle(log.quaternion))
     speed = np.linalg.norm(log.velocity, axis=-1)
     on_obstacle = (log.contact_flags == 1).any(axis=2)

@@ -130,9 +130,9 @@ def heun_step(x, h, f_cmd, scal, inertia, inertia_inv, alloc, vertices, kinds, g
     ``ws`` is a :func:`make_workspace` tuple. Adds ``h``-weighted contact force and
     per-vertex forces (the trapezoidal average of both stages, i.e. the impulse) into
     ``force_acc`` and ``vforce_acc`` and ORs the contact flags into ``flags_acc``. Returns
-    True when a vertex touched the ground in either stage. Inlined into its callers: a call
-    hands over some 25 arrays, field by field, which cost about as much as a step of free
-    flight (measured with perf); :func:`heun_steps` is the loop's one call per control step.
+    True when a vertex touched the ground in either stage. Inlined into its callers: handing
+    a call its ~25 arrays, field by field, took 23 % of the loop's own time (perf, the
+    benchmark's wall-pressed batch); :func:`heun_steps` is the loop's one call a control step.
     """
     R, wbuf, k1, k2, xp, force, torque, vforce, flags, near, best_d, best_n = ws
     n = x.shape[0]
