@@ -71,7 +71,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
-from scipy.spatial import ConvexHull, QhullError
 
 from ..math3d import GRAVITY, quat_to_rotmat, rotmat, tilt_angle
 from ..parameters import as_array
@@ -80,6 +79,8 @@ from .dynamics import VehicleArrays, heun_step, make_workspace
 
 def support_depth(vertices) -> float:
     """``min over unit d of max_j v_j . d``: the smallest facet offset of the convex hull (m)."""
+    from scipy.spatial import ConvexHull, QhullError  # here: a fifth of the package's import
+
     v = np.asarray(vertices, dtype=float)
     if v.ndim != 2 or v.shape[1] != 3 or len(v) < 4 or not np.isfinite(v).all():
         raise ValueError(f"vertices: expected (V >= 4, 3) finite points, got shape {v.shape}")
