@@ -394,11 +394,10 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
                             L_pfull[k, b, i, j] = P[i, j]
             # the controller's view of the vehicle: the estimate, or the truth without a filter
             if use_est:
-                quat_to_rotmat(xe_q, Re)
-                pc, vc, wc = xe_p, xe_v, gyro
+                pc, vc, qc, wc = xe_p, xe_v, xe_q, gyro
             else:
-                quat_to_rotmat(x_q, Re)
-                pc, vc, wc = x_p, x_v, x_w
+                pc, vc, qc, wc = x_p, x_v, x_q, x_w
+            quat_to_rotmat(qc, Re)
 
             # 3. reflex (Eq. 11): trigger, hold until settled; a settled one's contact location
             # joins the field (section 4.2.2) and on a path the reference restarts here, at rest
@@ -504,7 +503,7 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
                                 x_start[3 + i] = vc[i]
                                 x_start[10 + i] = wc[i]
                             for i in range(4):
-                                x_start[6 + i] = xe_q[i] if use_est else x_q[i]
+                                x_start[6 + i] = qc[i]
                                 x_start[13 + i] = st.f_model[i]
                             law = predict_righting(
                                 x_start, st.righting_law, ctl, floor - shell_radius, dt, vrec,
