@@ -36,6 +36,10 @@ try:  # a batch stepped from Python (absent before the loop was split into stage
     from tactile_recovery.simulation import Batch
 except ImportError:  # pragma: no cover
     Batch = None
+try:  # calls of fewer drone-steps run on the calling thread (a kernel of their own)
+    from tactile_recovery.simulation.simulator import SERIAL_STEPS
+except ImportError:  # pragma: no cover (older commits: one step kernel)
+    SERIAL_STEPS = 1
 
 BATCHES = (1, 100, 1000, 4800)
 
@@ -232,7 +236,7 @@ def main() -> None:
             # compile (or load) both step kernels: the calling thread's, for calls of fewer
             # than SERIAL_STEPS drone-steps, and the parallel one the timed calls take
             Batch(x0[:1], ref[:1], veh, world, **kw).step(2)
-            Batch(x0[:64], ref[:64], veh, world, **kw).step(2)
+            Batch(x0[:SERIAL_STEPS], ref[:SERIAL_STEPS], veh, world, **kw).step(2)
             best = np.inf
             for _ in range(args.repeat):
                 t = time.perf_counter()
