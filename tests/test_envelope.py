@@ -411,6 +411,30 @@ def test_demonstrated_recovery_never_beats_the_bound():
     assert not np.any(lim.unrecoverable & (low > 0))
 
 
+def test_the_demonstration_policies_fly_among_the_obstacles_they_are_given():
+    """demonstrated_recovery(world=...): an obstacle far away changes nothing, bit for bit;
+    one in the way is met. Inverted and falling at 4 m/s 0.6 m up, no policy keeps the shell
+    off the ground in free flight; a platform 0.3 m up (an obstacle, not the ground) stops
+    the fall, and the flights keep it above the ground: the policies felt the platform."""
+    from tactile_recovery.world.obstacles import Box, HalfSpace
+
+    x = hover_state(VEH, [0.0, 0.0, 0.6], velocity=[0.0, 0.0, -4.0])
+    x[6:10] = quat_from_euler(math.pi, 0.0, 0.0)
+    far = World([HalfSpace([100.0, 0.0, 0.0], [-1.0, 0.0, 0.0])], ground=False)
+    free = demonstrated_recovery(x, VEH)
+    assert free[0] < 0.0
+    assert demonstrated_recovery(x, VEH, world=far)[0] == free[0]
+    platform = World([Box([0.0, 0.0, 0.15], [2.0, 2.0, 0.3])], ground=False)
+    on = demonstrated_recovery(np.array([x, x]), VEH, world=pack(platform))
+    assert np.all(on > 0.2)
+    # one world per state: the first state flies over the platform, the second in the open
+    per_state = pack([platform, World([], ground=False)])
+    both = demonstrated_recovery(np.array([x, x]), VEH, world=per_state)
+    assert both[0] == on[0] and both[1] == free[0]
+    with pytest.raises(ValueError, match="world"):
+        demonstrated_recovery(np.array([x, x, x]), VEH, world=per_state)
+
+
 def test_the_tilt_rate_bound_holds_on_the_true_dynamics():
     """The second-order tilt bound of impact_limits: d2(cos theta)/dt2 <= sin(theta)
     (|w_z| sigma + |dw_xy/dt|) - cos(theta) sigma^2, on random states and motor thrusts."""

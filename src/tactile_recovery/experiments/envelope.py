@@ -7,8 +7,9 @@ obstacle, with each recovery controller (``reflex.recovery``). Per trial,
 
 * ``recovered`` -- no vertex touched the ground in the recovery window;
 * ``controller failure`` -- it touched the ground, but from the true state after the
-  collision a demonstration policy with perfect knowledge of the state
-  (:func:`~tactile_recovery.vehicle.limits.demonstrated_recovery`) keeps the shell off it:
+  collision a demonstration policy with perfect knowledge of the state, flying among the
+  trial's obstacles (:func:`~tactile_recovery.vehicle.limits.demonstrated_recovery`),
+  keeps the shell off it:
   a controller could have recovered;
 * ``physically unrecoverable`` -- it touched the ground and no demonstration policy avoids
   that; ``proved_unrecoverable`` marks those for which the physical-limit bound
@@ -38,6 +39,8 @@ from ..errors import ConfigError
 from ..math3d import euler_from_quat, tilt_angle
 from ..vehicle.dynamics import MOTORS, OMEGA, POS, QUAT, VEL
 from ..vehicle.limits import demonstrated_recovery, impact_limits
+from ..world.obstacles import PackedWorld
+from ..world.sdf import KIND_NONE
 from . import store
 from .bundled import CAMPAIGN_DIR
 from .campaign import Progress, execute, load_campaign
@@ -153,8 +156,16 @@ def envelope_records(log, scenario) -> list[dict]:
         lim = impact_limits(np.array([post[b] for b in have]), vehicle, ground_height=ground)
     failed = [b for b in have if not rows[b]["success_paper"]]
     if failed:  # can a controller with perfect knowledge keep the shell off the ground?
+        # the policies meet the obstacles again, as the trial did; the ground is where their
+        # flights end (its primitives padding, never evaluated)
+        world = log.packed_world()
+        kinds, groups, prims = (a[failed] for a in world.broadcast(log.n_trials))
+        if world.ground_group >= 0:
+            kinds[groups == world.ground_group] = KIND_NONE
+        world = PackedWorld(kinds, groups, prims, world.n_groups, -1)
         shown = demonstrated_recovery(np.array([post[b] for b in failed]), vehicle,
-                                      ground_height=ground)
+                                      ground_height=ground, world=world,
+                                      contact=scenario.contact)
         for b, low in zip(failed, shown):
             rows[b]["demonstrated_clearance"] = float(low - ground)
     for j, b in enumerate(have):

@@ -336,7 +336,7 @@ def upright_rollout(x, lead, gain, soft, top, h, n_steps, stop, done_cos, done_r
 def _demo_kernel(x0, leads, gains, softs, tops, scal, inertia, inertia_inv, alloc, M, vertices, kinds, groups,
                  prims, n_groups, cp, fmin, fmax, h, n_steps, ground, lowest):
     V = vertices.shape[0]
-    ws = make_workspace(V, kinds.shape[0], n_groups)
+    ws = make_workspace(V, kinds.shape[1], n_groups)
     R = np.empty((3, 3))
     f_cmd = np.empty(4)
     fa, va, fl = np.zeros(3), np.zeros((V, 3)), np.zeros(V, dtype=np.int8)
@@ -347,40 +347,54 @@ def _demo_kernel(x0, leads, gains, softs, tops, scal, inertia, inertia_inv, allo
             x[:] = x0[b]
             low = upright_rollout(x, leads[p], gains[p], softs[p], tops[p], h, n_steps, ground,
                                   math.cos(0.05), 1.0, scal, inertia, inertia_inv, alloc, M,
-                                  vertices, kinds, groups, prims, n_groups, cp, fmin, fmax, ws,
-                                  R, f_cmd, fa, va, fl)
+                                  vertices, kinds[b], groups[b], prims[b], n_groups, cp, fmin,
+                                  fmax, ws, R, f_cmd, fa, va, fl)
             best = max(best, low)
             if best > ground + 0.05:
                 break
         lowest[b] = best
 
 
-def demonstrated_recovery(states, vehicle, ground_height=0.0, duration=2.0, step=5e-4):
+def demonstrated_recovery(states, vehicle, ground_height=0.0, duration=2.0, step=5e-4,
+                          world=None, contact=None):
     """The other side of :func:`impact_limits`: per state (``(B,)``, m, world z) the lowest
     shell vertex height a demonstration policy (:data:`DEMO_POLICIES`, perfect knowledge of
     the state, the motors commanded every ``step``) keeps, flown for ``duration`` on the
-    simulator's own free-flight dynamics (``heun_step`` without obstacles): the first policy
-    found to keep 5 cm above ``ground_height``, else the best of them all. Above
-    ``ground_height``, a controller could have recovered from that state (shown, not bounded:
-    a better policy may exist); the true limit lies between this and :func:`impact_limits`."""
+    simulator's own dynamics (``heun_step``): the first policy found to keep 5 cm above
+    ``ground_height``, else the best of them all. Above ``ground_height``, a controller
+    could have recovered from that state (shown, not bounded: a better policy may exist);
+    the true limit lies between this and :func:`impact_limits`.
+
+    ``world``: the obstacles the policies fly among, a :class:`~..world.obstacles.World`
+    or a :class:`~..world.obstacles.PackedWorld` of one world (shared) or one per state --
+    a policy that turns upright into the pole it just hit meets it again. ``None``: free
+    flight. A ground plane in it acts only within the step a flight ends in (a flight ends
+    when the shell reaches ``ground_height``). ``contact``: its :class:`~..contact.model.ContactParams` (default
+    the defaults)."""
     from ..contact.model import ContactParams
-    from ..world.obstacles import World, pack
+    from ..world.obstacles import PackedWorld, World, pack
 
     x = np.array(states, dtype=float)
     if x.ndim == 1:
         x = x[None]
     if x.ndim != 2 or x.shape[1] != 17 or not np.isfinite(x).all():
         raise ValueError(f"states: expected finite rows of 17, got shape {np.shape(states)}")
+    if world is None:
+        world = World([], ground=False)
+    if isinstance(world, World):
+        world = pack(world)
+    if not isinstance(world, PackedWorld) or world.n_trials not in (1, len(x)):
+        raise ValueError(f"world: expected a World, or a PackedWorld of one world or one per "
+                         f"state ({len(x)}), got {world!r:.80}")
+    kinds, groups, prims = world.broadcast(len(x))
     arr = VehicleArrays(vehicle)
-    world = pack(World([], ground=False))
-    kinds, groups, prims = world.broadcast(1)
     I = arr.inertia
     M = rate_per_thrust(vehicle)
     leads, gains, softs, tops = (np.ascontiguousarray(c) for c in np.array(DEMO_POLICIES).T)
     lowest = np.empty(len(x))
     _demo_kernel(np.ascontiguousarray(x), leads, gains, softs, tops, as_array(arr.record())[0], I,
-                 arr.inertia_inv, arr.alloc, M, arr.vertices, kinds[0], groups[0], prims[0],
-                 world.n_groups, as_array(ContactParams().record())[0], arr.thrust_min,
+                 arr.inertia_inv, arr.alloc, M, arr.vertices, kinds, groups, prims,
+                 world.n_groups, as_array((contact or ContactParams()).record())[0], arr.thrust_min,
                  arr.thrust_max, float(step), math.ceil(duration / step), float(ground_height),
                  lowest)
     return lowest
