@@ -43,6 +43,7 @@ def test_filter_replays_the_simulators_estimate(flight):
             jumps.append(f.contact(touched, latency_steps=lat)[0])
         if s > 0:
             f.predict(log.acc_cmd[s - 1, 0], log.rate_cmd[s - 1, 0])
+        f.update_rates(log.gyro[s, 0])  # the gyroscope the step read
         if np.floor(s * per_step) != np.floor((s - 1) * per_step):
             # the gate is open while the reflex runs (the log's reflex state at the step's start)
             f.update_pose(log.position[s, 0], log.quaternion[s, 0],

@@ -46,11 +46,16 @@ def test_filter_converges_from_a_wrong_initial_state():
     assert log.status_names == ["completed"]  # and it flew on that estimate
 
 
-def test_filter_is_consistent_in_free_flight():
+@pytest.mark.parametrize("gyro", [True, False], ids=["gyroscope", "paper"])
+def test_filter_is_consistent_in_free_flight(gyro):
     """NEES over 100 seeds, cruising at 0.5 m/s, with the truth disturbed by the white
-    noise the filter's process model assumes (SimOptions.disturbance_*)."""
+    noise the filter's process model assumes (SimOptions.disturbance_*). The paper's filter
+    (rates from the commands, Eq. 9) is consistent in every block. Fusing the gyroscope,
+    the attitude is propagated on measured rates, and the attitude noise density (tuned
+    for the printed rate model) overstates its error: that block is conservative, by about
+    half, the others consistent."""
     B = 100
-    est = EstimatorParams()
+    est = EstimatorParams(gyro_update=gyro)
     x0 = np.array([hover_state(VEH, [0, 0, 1.5], velocity=[0.5, 0, 0])] * B)
     ref = np.tile([0.0, 0.0, 1.5, 0.5, 0.0, 0.0, 0.0], (B, 1))
     opts = SimOptions(duration=3.0, log_rate=50, log_covariance=True,
@@ -60,11 +65,15 @@ def test_filter_is_consistent_in_free_flight():
     P = log.est_cov[10:]
     nees = np.einsum("tbi,tbij,tbj->tb", e, np.linalg.inv(P), e)
     lo, hi = chi2.ppf([0.025, 0.975], 12 * B) / B
-    assert lo < nees.mean(axis=1).mean() < hi
+    assert (lo if not gyro else 0.0) < nees.mean(axis=1).mean() < hi
     for blk in (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)):
         eb, Pb = e[..., blk], P[..., blk, blk]
         per_dim = np.einsum("tbi,tbij,tbj->tb", eb, np.linalg.inv(Pb), eb).mean() / 3
-        assert 0.7 < per_dim < 1.3, (blk, per_dim)
+        low = 0.3 if gyro and blk.start == 6 else 0.7
+        assert low < per_dim < 1.3, (blk, per_dim)
+    if gyro:  # and the rates are the gyroscope's: their error is its noise
+        rms = np.sqrt((e[..., 9:12] ** 2).mean())
+        assert rms < 1.5 * SensorParams().gyro_noise_std
 
 
 def test_reset_keeps_the_attitude_a_unit_quaternion():
@@ -252,3 +261,45 @@ def test_normal_draws_follow_the_standard_normal_into_the_tails():
         assert binomtest(int((np.abs(z) > c).sum()), z.size, 2 * norm.sf(c)).pvalue > 1e-4
     assert abs(z.mean()) < 5 / np.sqrt(z.size)
     assert abs(z.var() - 1.0) < 5 * np.sqrt(2 / z.size)
+
+
+def test_the_gyroscope_keeps_the_attitude_through_a_tumble():
+    """Banked impacts into a thin pole (the envelope's trial, 6 m/s, 45 deg of bank) tumble
+    the vehicle at tens of rad/s. The filter fusing the gyroscope (the default) keeps its
+    attitude within a few degrees over the 0.3 s after the contact; the paper's filter,
+    whose rates are predicted from the commands alone (Eq. 9), is off by many degrees."""
+    import copy
+    import tomllib
+
+    from tactile_recovery.experiments.bundled import SCENARIO_DIR
+    from tactile_recovery.experiments.scenario import scenario_from_dict
+
+    doc = tomllib.loads((SCENARIO_DIR / "impact-envelope.toml").read_text())
+    doc["reference"].update(speed=6.0, bank_deg=45.0)
+    doc["obstacles"] = [{"type": "cylinder", "center": [0.05, 0.0, 1.5], "radius": 0.05,
+                         "length": 3.0}]
+    doc["sim"]["duration"] = 1.0
+    errs = {}
+    for gyro in (True, False):
+        d = copy.deepcopy(doc)
+        d["estimator"] = {"gyro_update": gyro}
+        log = scenario_from_dict(d).run(trials=12)
+        # the angle between the true and the estimated attitude (rows after a trial's end
+        # hold zeros: left out below)
+        cos_half = np.abs((log.quaternion * log.est_quaternion).sum(axis=-1))
+        att_err = np.degrees(2 * np.arccos(np.clip(cos_half, 0.0, 1.0)))
+        med, worst, rate = [], [], []
+        for b in range(log.n_trials):
+            hits = np.flatnonzero((log.contact_flags[:, b] == 1).any(axis=1))
+            if hits.size == 0:
+                continue
+            ks = np.arange(hits[0], min(hits[0] + 150, log.time.size))
+            ks = ks[log.row_status[ks, b] == 0]
+            att = att_err[ks, b]
+            med.append(np.median(att))
+            worst.append(att.max())
+            rate.append(np.linalg.norm(log.omega[ks, b], axis=-1).max())
+        assert len(med) >= 8 and np.median(rate) > 20.0  # they met the pole and tumbled
+        errs[gyro] = (np.median(med), np.median(worst))
+    assert errs[True][0] < 1.0 and errs[True][1] < 6.0
+    assert errs[False][0] > 3 * errs[True][0] and errs[False][1] > 2 * errs[True][1]

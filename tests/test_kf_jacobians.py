@@ -7,7 +7,7 @@ from scipy.spatial.transform import Rotation
 
 from tactile_recovery.estimation.kf import (COVARIANCE_BLOCKS, EST_SIZE, N_ERR,
                                             EstimatorParams, block_structured, kf_predict,
-                                            kf_update_pose)
+                                            kf_update_pose, kf_update_rates)
 from tactile_recovery.sensing.sensors import SensorParams
 
 DT = 0.002
@@ -19,6 +19,10 @@ H[0:3, 0:3] = np.eye(3)
 H[3:6, 6:9] = np.eye(3)
 R = np.diag(np.repeat([EP.r_p, EP.r_theta], 3))
 Q = np.diag(np.repeat([EP.q_p, EP.q_v, EP.q_theta, EP.q_omega], 3))
+#: The gyroscope's: H selects domega; R its noise.
+H_W = np.zeros((3, N_ERR))
+H_W[:, 9:12] = np.eye(3)
+R_W = EP.r_omega * np.eye(3)
 
 
 def _quat(rotvec) -> np.ndarray:
@@ -173,6 +177,41 @@ def test_pose_update_is_the_dense_kalman_update_and_reset():
         assert np.abs(_error(x, x_want)[6:9]).max() < 1e-12
 
 
+def _dense_rate_update(xe, P, gyro):
+    """The dense Kalman update on a gyroscope reading, then the reset: (x, P, NIS)."""
+    r = gyro - xe[10:13]
+    S = H_W @ P @ H_W.T + R_W
+    K = P @ H_W.T @ np.linalg.inv(S)
+    dx = K @ r
+    G = np.eye(N_ERR)
+    G[6:9, 6:9] = np.eye(3) - _skew(0.5 * dx[6:9])
+    P_want = G @ (np.eye(N_ERR) - K @ H_W) @ P @ G.T
+    return _perturbed(xe, dx), 0.5 * (P_want + P_want.T), float(r @ np.linalg.solve(S, r))
+
+
+def test_gyroscope_update_is_the_dense_kalman_update_and_reset():
+    """kf_update_rates: through the attitude-rate covariance it corrects the attitude as
+    well as the rates, exactly as the dense update and reset do."""
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        xe, P = _state(rng), _spd_blocks(rng)
+        gyro = xe[10:13] + rng.normal(0, 2.0, 3)
+        x_want, P_want, nis_want = _dense_rate_update(xe, P, gyro)
+        x, Pk = xe.copy(), P.copy()
+        nis = kf_update_rates(x, Pk, gyro, EP, np.full((6, 6), np.nan),
+                              np.full((N_ERR, 6), np.nan), np.empty(N_ERR),
+                              np.full((N_ERR, N_ERR), np.nan))
+        assert nis == pytest.approx(nis_want, rel=1e-9)
+        np.testing.assert_allclose(Pk, P_want, rtol=1e-9, atol=1e-14)
+        np.testing.assert_allclose(x[0:6], xe[0:6], rtol=0, atol=0)  # p, v: not coupled
+        np.testing.assert_allclose(x[10:13], x_want[10:13], rtol=1e-12, atol=1e-12)
+        assert np.abs(_error(x, x_want)[6:9]).max() < 1e-12
+        assert np.abs(_error(x, xe)[6:9]).max() > 1e-6  # the attitude moved
+        assert block_structured(Pk)
+        # the rates' variance after: below both the prior's and the gyroscope's
+        assert (np.diag(Pk)[9:12] < np.minimum(np.diag(P)[9:12], EP.r_omega)).all()
+
+
 def test_the_dense_filter_keeps_the_covariance_block_structured():
     """Why the kernels may compute only the blocks: the dense prediction F P F^T + Q (with a
     jump's noise) and the dense update (I - K H) P with the reset G P G^T of a covariance
@@ -217,6 +256,12 @@ def test_the_block_kernels_compute_what_the_dense_ones_do_on_a_run_of_steps():
             want[9:12, 9:12] += jr2 * (dw @ dw) * np.eye(3)
         kf_predict(xe, P, rng.normal(0, 3, 3), rng.normal(0, 3, 3), kappa, dv, dw, EP, DT, T)
         np.testing.assert_allclose(P, want, rtol=1e-9, atol=1e-14)
+        if k % 2:  # a gyroscope reading every other step
+            gyro = xe[10:13] + rng.normal(0, 0.5, 3)
+            x_want, want, _ = _dense_rate_update(xe, want, gyro)
+            kf_update_rates(xe, P, gyro, EP, S, K6, dx, T)
+            np.testing.assert_allclose(P, want, rtol=1e-9, atol=1e-14)
+            np.testing.assert_allclose(xe[10:13], x_want[10:13], rtol=1e-12, atol=1e-12)
         if k % 5 == 4:  # a pose every fifth step (the default 100 Hz at 500 Hz)
             z = np.concatenate([xe[0:3] + rng.normal(0, 0.01, 3), _quat(
                 (_rot(xe[6:10]) * Rotation.from_rotvec(rng.normal(0, 0.02, 3))).as_rotvec())])

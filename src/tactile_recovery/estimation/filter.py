@@ -1,7 +1,7 @@
 """The collision-aware Kalman filter (section 4.1) for one vehicle, for one's own loop.
 
 The simulator's estimate stage runs the same compiled functions (:func:`~.kf.jump_start`,
-:func:`~.kf.filter_predict`, :func:`~.kf.kf_update_pose`) on every trial of its batch; this
+:func:`~.kf.filter_predict`, :func:`~.kf.kf_update_rates`, :func:`~.kf.kf_update_pose`) on every trial of its batch; this
 class holds one vehicle's state (its pending jump a :data:`~.kf.JUMP_STATE` record) and
 scratch arrays around them. Frames as everywhere: world z up, quaternion ``[w, x, y, z]`` body -> world, body rates.
 """
@@ -14,7 +14,7 @@ from ..sensing.sensors import SensorParams
 from ..vehicle.dynamics import OMEGA, POS, QUAT, VEL
 from ..vehicle.params import VehicleParams
 from .kf import (EST_SIZE, JUMP_STATE, N_ERR, EstimatorParams, block_structured,
-                 filter_predict, jump_start, kf_update_pose, pose_gate)
+                 filter_predict, jump_start, kf_update_pose, kf_update_rates, pose_gate)
 
 
 def _vec(x, n: int, name: str) -> np.ndarray:
@@ -33,10 +33,14 @@ class CollisionAwareFilter:
     >>> # every control step, in this order (the simulator's):
     >>> dv, dw = f.contact(touched)          # if a touch sensor started to fire
     >>> f.predict(acc_cmd, rate_cmd)         # the previous step's commands
+    >>> f.update_rates(gyro)                 # the gyroscope (params.gyro_update)
     >>> f.update_pose(p_mocap, q_mocap)      # if a motion-capture pose arrived
 
     ``params.collision_jump = False`` gives the collision-agnostic filter of the baselines
-    (:meth:`contact` then predicts nothing). ``sensors`` sets the motion-capture noise.
+    (:meth:`contact` then predicts nothing); ``params.gyro_update = False`` the paper's,
+    which propagates the attitude on rates predicted from the commands alone (Eq. 9;
+    :meth:`update_rates` then changes nothing). ``sensors`` sets the motion-capture and
+    gyroscope noise.
     ``P`` (12 x 12, error state ``[dp, dv, dtheta, domega]``) may be read and set; it keeps
     the filter's block structure (``kf.COVARIANCE_BLOCKS``: each axis' position with its
     velocity, the attitude with the rates), and one set outside it is refused.
@@ -88,6 +92,18 @@ class CollisionAwareFilter:
         self._check_covariance()
         filter_predict(self.x, self.P, self._jump[0], _vec(acc_cmd, 3, "acc_cmd"),
                        _vec(rate_cmd, 3, "rate_cmd"), self._ep, self.dt, self._T)
+
+    def update_rates(self, gyro) -> float:
+        """Gyroscope update on a body-rate reading (rad/s, body frame), every control step
+        after :meth:`predict`, as the simulator's loop does; through the covariance it
+        corrects the attitude too. Returns the normalised innovation squared (3 dof);
+        NaN, and nothing changed, when ``params.gyro_update`` is off."""
+        w = _vec(gyro, 3, "gyro")
+        if not self._ep.gyro_update:
+            return float("nan")
+        self._check_covariance()
+        return float(kf_update_rates(self.x, self.P, w, self._ep, self._S, self._K, self._dx,
+                                     self._T))
 
     def update_pose(self, position, quaternion, reflex_active: bool = False) -> bool:
         """Motion-capture update on a pose. Returns False when ``params.mocap_gate`` rejected

@@ -92,6 +92,10 @@ class EstimatorParams:
     initial_std: tuple = param((0.05, 0.2, 0.05, 0.5), "", "initial standard deviations: "
                                "position m, velocity m/s, attitude rad, rates rad/s",
                                kind="floats", size=4, lo=0, hi=100, lo_open=True)
+    gyro_update: bool = param(True, "", "fuse the gyroscope: a measurement update of the "
+                              "body rates every control step, so the attitude is propagated "
+                              "on the rates the vehicle turns at (false: the rates predicted "
+                              "from the commands alone, Eq. 9, as the paper)", kind="bool")
     mocap_gate: float = param(25.0, "", "reject a motion-capture pose whose position NIS "
                               "(3 dof) exceeds this (a 5-sigma gate, as PX4 and ArduPilot "
                               "ship; open during a predicted jump or a reflex); 0 = accept "
@@ -127,6 +131,7 @@ class EstimatorParams:
             jump_uncertainty=self.jump_uncertainty,
             r_p=max(sensors.mocap_position_std, 1e-6) ** 2,
             r_theta=max(math.radians(sensors.mocap_attitude_std_deg), 1e-6) ** 2,
+            gyro_update=self.gyro_update, r_omega=max(sensors.gyro_noise_std, 1e-6) ** 2,
             jump_steps=max(1, int(round(self.jump_duration / dt))),
             mocap_gate=self.mocap_gate,
             max_rejected=self.mocap_max_rejected, gate_in_reflex=self.mocap_gate_in_reflex,
@@ -263,6 +268,110 @@ def pose_gate(ep, rejected, jumping, reflexing):
     return (0.0 if open_ else ep.mocap_gate), forced
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def attitude_reset(xe, P, dx, mat):
+    """Inject an update's attitude error ``dx[6:9]`` into the nominal attitude,
+    ``R <- R Exp(dtheta)``, and reset the covariance, ``P <- G P G^T`` (the attitude block of
+    ``G`` is ``I - [dtheta / 2]x``, on the (theta, omega) block). ``mat``: (12, 12) scratch."""
+    q = xe[6:10]
+    quat_mul_exp(q, dx[6], dx[7], dx[8], q)
+    # reset: P <- G P G^T, G's attitude block I - [dtheta / 2]x (on the attitude block)
+    h0, h1, h2 = 0.5 * dx[6], 0.5 * dx[7], 0.5 * dx[8]
+    G = ((1.0, h2, -h1), (-h2, 1.0, h0), (h1, -h0, 1.0))  # (no allocation)
+    rows = mat[6:9]
+    for a in range(3):
+        for j in range(6, N_ERR):
+            s = 0.0
+            for b in range(3):
+                s += G[a][b] * P[6 + b, j]
+            rows[a, j] = s
+    for a in range(3):
+        for j in range(6, N_ERR):
+            P[6 + a, j] = rows[a, j]
+    cols = mat[9:12]  # cols[a, i]: column a of the product
+    for i in range(6, N_ERR):
+        for a in range(3):
+            s = 0.0
+            for b in range(3):
+                s += P[i, 6 + b] * G[a][b]
+            cols[a, i] = s
+    for i in range(6, N_ERR):
+        for a in range(3):
+            P[i, 6 + a] = cols[a, i]
+
+
+@njit(cache=True, error_model="numpy")
+def kf_update_rates(xe, P, gyro, ep, S, K, dx, mat):
+    """Gyroscope update on ``gyro`` (body rates + noise of variance ``ep.r_omega``; ``H``
+    selects ``domega``), then the attitude reset. Through the covariance's coupling of the
+    attitude with the rates it corrects the attitude too. Returns the NIS (3 dof).
+
+    ``S`` (6, 6), ``K`` (12, 6), ``dx`` (12) and ``mat`` (12, 12) are scratch; only the
+    (theta, omega) block of ``P`` is read and changed (the others do not couple to it)."""
+    # S = P_ww + R (3 x 3) and its Cholesky factor L (in S[0:3, 0:3], lower)
+    for i in range(3):
+        for j in range(3):
+            S[i, j] = P[9 + i, 9 + j]
+        S[i, i] += ep.r_omega
+    for j in range(3):
+        d = S[j, j]
+        for k in range(j):
+            d -= S[j, k] * S[j, k]
+        d = math.sqrt(d)
+        S[j, j] = d
+        for i in range(j + 1, 3):
+            s = S[i, j]
+            for k in range(j):
+                s -= S[i, k] * S[j, k]
+            S[i, j] = s / d
+    # K = P[:, w] S^-1 on the block's columns c = 6..11 (forward then back substitution)
+    y3 = S[3, 0:3]  # scratch row
+    for c in range(6, N_ERR):
+        for i in range(3):
+            s = P[9 + i, c]
+            for k in range(i):
+                s -= S[i, k] * y3[k]
+            y3[i] = s / S[i, i]
+        for i in range(2, -1, -1):
+            s = y3[i]
+            for k in range(i + 1, 3):
+                s -= S[k, i] * K[c, k]
+            K[c, i] = s / S[i, i]
+    # innovation and its NIS (through the factor)
+    r = S[4, 0:3]
+    u = S[5, 0:3]
+    nis = 0.0
+    for i in range(3):
+        r[i] = gyro[i] - xe[10 + i]
+    for i in range(3):
+        s = r[i]
+        for k in range(i):
+            s -= S[i, k] * u[k]
+        u[i] = s / S[i, i]
+        nis += u[i] * u[i]
+    for i in range(6, N_ERR):
+        s = 0.0
+        for a in range(3):
+            s += K[i, a] * r[a]
+        dx[i] = s
+    # P <- P - K H P on the block (H P: the rates' rows)
+    Psel = mat[0:3]
+    for a in range(3):
+        for j in range(6, N_ERR):
+            Psel[a, j] = P[9 + a, j]
+    for i in range(6, N_ERR):
+        for j in range(6, N_ERR):
+            s = 0.0
+            for a in range(3):
+                s += K[i, a] * Psel[a, j]
+            P[i, j] -= s
+    _symmetrize(P)
+    for i in range(3):
+        xe[10 + i] += dx[9 + i]
+    attitude_reset(xe, P, dx, mat)
+    return nis
+
+
 @njit(cache=True, error_model="numpy")
 def kf_update_pose(xe, P, z, ep, S, K, dx, gate=-1.0):
     """Motion-capture update on ``z = [p (3), q (4)]`` then the reset. Returns the NIS,
@@ -375,31 +484,7 @@ def kf_update_pose(xe, P, z, ep, S, K, dx, gate=-1.0):
         xe[i] += dx[i]
         xe[3 + i] += dx[3 + i]
         xe[10 + i] += dx[9 + i]
-    q = xe[6:10]
-    quat_mul_exp(q, dx[6], dx[7], dx[8], q)
-    # reset: P <- G P G^T, G's attitude block I - [dtheta / 2]x (on the attitude block)
-    h0, h1, h2 = 0.5 * dx[6], 0.5 * dx[7], 0.5 * dx[8]
-    G = ((1.0, h2, -h1), (-h2, 1.0, h0), (h1, -h0, 1.0))  # (no allocation)
-    rows = mat[6:9]
-    for a in range(3):
-        for j in range(6, N_ERR):
-            s = 0.0
-            for b in range(3):
-                s += G[a][b] * P[6 + b, j]
-            rows[a, j] = s
-    for a in range(3):
-        for j in range(6, N_ERR):
-            P[6 + a, j] = rows[a, j]
-    cols = mat[9:12]  # cols[a, i]: column a of the product
-    for i in range(6, N_ERR):
-        for a in range(3):
-            s = 0.0
-            for b in range(3):
-                s += P[i, 6 + b] * G[a][b]
-            cols[a, i] = s
-    for i in range(6, N_ERR):
-        for a in range(3):
-            P[i, 6 + a] = cols[a, i]
+    attitude_reset(xe, P, dx, mat)
     return nis
 
 

@@ -38,8 +38,9 @@ the compiled rules it is made of (the same ones the Python classes for one's own
    its latency); the accelerometer's specific force of the step that just ended;
 2. estimate (when on): ``jump_start`` when a contact event rises -- the instrumented
    vertices' OR signal going from none to some --, ``filter_predict`` from the previous
-   step's commands (Eqs. 6-10), ``kf_update_pose`` on a motion-capture pose
-   (``CollisionAwareFilter``);
+   step's commands (Eqs. 6-10), ``kf_update_rates`` on the gyroscope (unless
+   ``estimator.gyro_update = false``, the paper's filter), ``kf_update_pose`` on a
+   motion-capture pose (``CollisionAwareFilter``);
 3. reflex (Eq. 11): ``reflex_trigger``, ``reflex_progress`` (``Reflex``); a settled one's
    contact point joins the field (section 4.2.2);
 4. reference: the held recovery point, ``reference_step`` on the path's vector field
@@ -70,7 +71,7 @@ from ..control.cascade import (CONTROLLERS, RIGHTING_PREDICTED, STAGE_BRAKING,
 from ..control.reflex import (RECOVERIES, REFLEX_RUNNING, REFLEX_SETTLED, REFLEX_STATE,
                               contact_location, reflex_progress, reflex_trigger)
 from ..estimation.kf import (EST_SIZE, JUMP_STATE, N_ERR, filter_predict, jump_start,
-                             kf_update_pose, pose_gate)
+                             kf_update_pose, kf_update_rates, pose_gate)
 from ..math3d import quat_to_rotmat
 from ..planning.clearance import learn_point
 from ..planning.field import reference_step
@@ -370,6 +371,8 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
                         L_jump[k, b, 3 + i] += st.dw_body[i]
                 if s > 0:
                     filter_predict(xe, P, st, st.acc, st.rate, ep, dt, T12)
+                if ep.gyro_update:
+                    kf_update_rates(xe, P, gyro, ep, S6, K6, dx12, T12)
                 if have_mocap:
                     # the gate, open while a jump is under way or a reflex runs (kf.pose_gate)
                     gate, forced = pose_gate(ep, st.rejected, st.ramp_left > 0, st.reflex_on)
