@@ -82,7 +82,9 @@ class ControllerParams:
                           "\"predicted\", the braked turn, its constants replaced by the best "
                           "of the demonstration family wherever a forward prediction from the "
                           "estimate (every righting_check) says it would bring a vertex "
-                          "within righting_margin of the ground; "
+                          "within righting_margin of the ground, begun already from half "
+                          "the tilt limit where the tumble could not be stopped before the "
+                          "limit, with only the collective the fall needs near upright; "
                           "\"braked\", a time-optimal turn upright (bang-bang motors toward "
                           "the braked tilt rate sqrt(2 righting_accel tilt), aimed "
                           "righting_lead ahead; the demonstration policies' law, "
@@ -391,6 +393,14 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
       fall counts as arrested at ``-ARREST_DONE`` (the arrest only approaches 0).
       ``righting = "cascade"`` is the recovery controller as it was before these
       (bit-identical).
+    * The predicted righting (``cpar.righting = "predicted"``, :func:`predict_righting`)
+      adds two rules (2026-12-22): it begins braking from half the tilt limit when the
+      tumble, braked at ``righting_accel`` from now, would stop only beyond the limit
+      (``tilt + tip^2 / (2 a) > max_tilt``, ``tip`` the tilt's own rate away from upright;
+      the cascade never asks for more than the limit, so it could not hold it either); and
+      within the turn's soft zone its motors keep their differential but the collective
+      drops, all four alike, to what arresting the fall and the floor's barrier need (the
+      turn's full and 60 % motors climb at about 2 g near upright).
 
     Otherwise the thrust vector's attitude, rate loop and mixer are the cascade's
     (:func:`thrust_vector_control`). Writes ``acc_cmd`` (the acceleration the
@@ -408,6 +418,17 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
     braked = cpar.righting != RIGHTING_CASCADE
     tipped = R[2, 2] < math.cos(cpar.max_tilt)  # beyond what the cascade asks for
     tilt_rate = math.hypot(w[0], w[1])
+    predicted = cpar.righting == RIGHTING_PREDICTED
+    cos_tilt = min(max(R[2, 2], -1.0), 1.0)
+    tilt = math.acos(cos_tilt)
+    if predicted and not tipped and tilt > 0.5 * cpar.max_tilt:
+        # tipping away at d(tilt)/dt (d cos(tilt)/dt = R20 w1 - R21 w0): braked at
+        # righting_accel from now it stops at tilt + tip^2 / (2 a); past the tilt limit the
+        # cascade (which never asks for more than the limit) cannot hold it either
+        tip = (R[2, 1] * w[0] - R[2, 0] * w[1]) / math.sqrt(max(1.0 - cos_tilt * cos_tilt,
+                                                                 1e-12))
+        tipped = tilt + max(tip, 0.0) ** 2 / (2.0 * cpar.righting_accel) > cpar.max_tilt
+        tipped = tipped and tilt_rate > cpar.max_rate  # (a braking start only)
     if tipped and braked and tilt_rate > cpar.max_rate:
         stage = STAGE_BRAKING  # and turning faster than it asks for: the impact did it
     elif tipped and stage != STAGE_BRAKING:
@@ -422,6 +443,23 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
         T = 0.0
         for i in range(f_cmd.shape[0]):
             T += f_cmd[i]
+        if predicted and tilt < law[2]:
+            # within the turn's soft zone its motors keep their differential (the torque),
+            # but the collective drops, all four alike, to what arresting the fall and the
+            # floor's barrier need (the turn's full and 60 % motors climb at ~2 g)
+            a_z = 0.0
+            if vz < 0.0:
+                a_brake = 0.5 * (a_top - g)
+                b = p[2] - floor + vz * lag - vz * vz / (2.0 * a_brake)
+                a_z = max(-vz / lag, (-vz - b / lag) / (lag - vz / a_brake))
+            need = mass * (g + a_z) / max(cos_tilt, 0.5)
+            if T > need:
+                shift = (T - need) / f_cmd.shape[0]
+                for i in range(f_cmd.shape[0]):
+                    shift = min(shift, f_cmd[i] - fmin[i])
+                for i in range(f_cmd.shape[0]):
+                    f_cmd[i] -= shift
+                T -= shift * f_cmd.shape[0]
         for i in range(3):
             acc_cmd[i] = R[i, 2] * T / mass
             rate_cmd[i] = w[i]

@@ -269,6 +269,23 @@ def pose_gate(ep, rejected, jumping, reflexing):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def _attitude_block_downdate(P, K, k0, row, mat):
+    """``P <- P - K H P`` on the (theta, omega) block for a 3-row measurement of the error
+    state's entries ``row .. row + 2`` (H P: those rows of P), its gain in ``K``'s columns
+    ``k0 .. k0 + 2``. ``mat``: (12, 12) scratch."""
+    Psel = mat[0:3]
+    for a in range(3):
+        for j in range(6, N_ERR):
+            Psel[a, j] = P[row + a, j]
+    for i in range(6, N_ERR):
+        for j in range(6, N_ERR):
+            s = 0.0
+            for a in range(3):
+                s += K[i, k0 + a] * Psel[a, j]
+            P[i, j] -= s
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def attitude_reset(xe, P, dx, mat):
     """Inject an update's attitude error ``dx[6:9]`` into the nominal attitude,
     ``R <- R Exp(dtheta)``, and reset the covariance, ``P <- G P G^T`` (the attitude block of
@@ -354,17 +371,7 @@ def kf_update_rates(xe, P, gyro, ep, S, K, dx, mat):
         for a in range(3):
             s += K[i, a] * r[a]
         dx[i] = s
-    # P <- P - K H P on the block (H P: the rates' rows)
-    Psel = mat[0:3]
-    for a in range(3):
-        for j in range(6, N_ERR):
-            Psel[a, j] = P[9 + a, j]
-    for i in range(6, N_ERR):
-        for j in range(6, N_ERR):
-            s = 0.0
-            for a in range(3):
-                s += K[i, a] * Psel[a, j]
-            P[i, j] -= s
+    _attitude_block_downdate(P, K, 0, 9, mat)  # P <- P - K H P (H P: the rates' rows)
     _symmetrize(P)
     for i in range(3):
         xe[10 + i] += dx[9 + i]
@@ -468,16 +475,7 @@ def kf_update_pose(xe, P, z, ep, S, K, dx, gate=-1.0):
         for c in (i, 3 + i):
             P[c, i] -= K[c, i] * hp_p
             P[c, 3 + i] -= K[c, i] * hp_v
-    Psel = mat[0:3]
-    for a in range(3):
-        for j in range(6, N_ERR):
-            Psel[a, j] = P[6 + a, j]
-    for i in range(6, N_ERR):
-        for j in range(6, N_ERR):
-            s = 0.0
-            for a in range(3):
-                s += K[i, 3 + a] * Psel[a, j]
-            P[i, j] -= s
+    _attitude_block_downdate(P, K, 3, 6, mat)
     _symmetrize(P)
     # inject the error into the nominal state
     for i in range(3):
