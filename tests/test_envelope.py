@@ -10,8 +10,9 @@ import pytest
 
 from tactile_recovery.cli import main
 from tactile_recovery.contact.model import ContactParams
-from tactile_recovery.control.cascade import (ControllerParams, motor_model_step,
-                                              predict_righting, recovery_control)
+from tactile_recovery.control.cascade import (STAGE_BRAKING, STAGE_NORMAL, ControllerParams,
+                                              motor_model_step, predict_righting,
+                                              recovery_control)
 from tactile_recovery.errors import ConfigError
 from tactile_recovery.experiments.envelope import OUTCOMES, obstacle_label, turn_radius
 from tactile_recovery.experiments.scenario import scenario_from_dict, turn_start
@@ -186,6 +187,60 @@ def _fly_recovery(x0, duration=3.0, dt=0.002, substeps=4, controller=None):
             traj.append(x.copy())
         out.append(traj)
     return np.array(out).transpose(1, 0, 2), np.array(cmds)
+
+
+def _recovery_once(righting, roll_deg, roll_rate, vz=0.0, stage=STAGE_NORMAL, floor=-np.inf):
+    """One call of recovery_control on a body rolled ``roll_deg`` and rolling at
+    ``roll_rate`` (rad/s), motors at hover: (collective, stage, motor commands)."""
+    dt = 0.002
+    arr = VehicleArrays(VEH)
+    cpar = as_array(ControllerParams(righting=righting).record(
+        VEH.motor_time_constant + dt / 2, VEH, dt))[0]
+    x = hover_state(VEH, [0.0, 0.0, 1.0], velocity=[0.0, 0.0, vz])
+    x[6:10] = quat_from_euler(math.radians(roll_deg), 0.0, 0.0)
+    x[10] = roll_rate
+    R = np.empty((3, 3))
+    quat_to_rotmat(x[6:10], R)
+    acc, rate, f = np.zeros(3), np.zeros(3), np.zeros(4)
+    T, st = recovery_control(x[0:3], x[3:6], R, x[10:13], x[0:3].copy(), np.zeros(3),
+                             np.zeros(3), 0.0, cpar, VEH.mass, arr.inertia, arr.alloc_inv,
+                             arr.thrust_min, arr.thrust_max, floor, stage, x[13:17].copy(),
+                             cpar["righting_policies"][0], acc, rate, f)
+    return T, st, f
+
+
+def test_the_predicted_righting_brakes_a_tumble_the_cascade_cannot_hold_from_half_the_limit():
+    """At 40 deg (below the 60 deg limit) rolling away at 30 rad/s, braking from now at
+    righting_accel (183 rad/s^2) stops only at 40 + 30^2 / 366 rad: the predicted righting
+    brakes; the fixed turn (``"braked"``) waits for the limit. Rolling back toward upright,
+    or slower than the rate limit, it is the cascade's."""
+    assert _recovery_once("predicted", 40.0, 30.0)[1] == STAGE_BRAKING
+    assert _recovery_once("braked", 40.0, 30.0)[1] == STAGE_NORMAL
+    assert _recovery_once("predicted", 40.0, -30.0)[1] == STAGE_NORMAL
+    assert _recovery_once("predicted", 40.0, 15.0)[1] == STAGE_NORMAL  # < max_rate
+    assert _recovery_once("predicted", 20.0, 30.0)[1] == STAGE_NORMAL  # < half the limit
+    assert _recovery_once("predicted", 70.0, 30.0)[1] == STAGE_BRAKING  # past it, as before
+
+
+def test_near_upright_the_predicted_righting_keeps_the_torque_with_the_collective_it_needs():
+    """Braking at 10 deg, rolling back at 8 rad/s (the turn's soft zone now and at its lead),
+    not falling: the same motor pattern as the fixed turn's, all four shifted down alike to
+    m g / cos(tilt). Falling fast toward the floor, the arrest needs more than the pattern
+    gives, and nothing is taken; nor where the pattern's low motors are at the bottom of
+    their range (the lead state beyond the soft zone: every bit of the torque is wanted)."""
+    hover = VEH.mass * GRAVITY / math.cos(math.radians(10.0))
+    T_b, st_b, f_b = _recovery_once("braked", 10.0, -8.0, stage=STAGE_BRAKING)
+    T_p, st_p, f_p = _recovery_once("predicted", 10.0, -8.0, stage=STAGE_BRAKING)
+    assert st_b == st_p == STAGE_BRAKING
+    assert T_b > 2.0 * hover  # the fixed turn's full and 60 % motors: twice the hover thrust
+    assert T_p == pytest.approx(hover, rel=1e-9)
+    np.testing.assert_allclose(f_b - f_p, (T_b - T_p) / 4, rtol=0, atol=1e-12)
+    assert np.all(f_p >= VEH.thrust_min - 1e-12)
+    for kw in ({"vz": -3.0, "floor": 0.5, "roll_rate": -8.0}, {"roll_rate": 10.0}):
+        rr = kw.pop("roll_rate")
+        _, _, f_b = _recovery_once("braked", 10.0, rr, stage=STAGE_BRAKING, **kw)
+        _, _, f_p = _recovery_once("predicted", 10.0, rr, stage=STAGE_BRAKING, **kw)
+        np.testing.assert_array_equal(f_p, f_b)
 
 
 def test_recovery_controller_returns_to_hover_from_any_attitude_up_to_90_deg():
