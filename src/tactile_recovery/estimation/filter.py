@@ -1,9 +1,10 @@
 """The collision-aware Kalman filter (section 4.1) for one vehicle, for one's own loop.
 
 The simulator's estimate stage runs the same compiled functions (:func:`~.kf.jump_start`,
-:func:`~.kf.filter_predict`, :func:`~.kf.kf_update_rates`, :func:`~.kf.kf_update_pose`) on every trial of its batch; this
-class holds one vehicle's state (its pending jump a :data:`~.kf.JUMP_STATE` record) and
-scratch arrays around them. Frames as everywhere: world z up, quaternion ``[w, x, y, z]`` body -> world, body rates.
+:func:`~.kf.filter_predict`, :func:`~.kf.kf_update_rates`, :func:`~.kf.kf_update_pose`) on
+every trial of its batch; this class holds one vehicle's state (its pending jump a
+:data:`~.kf.JUMP_STATE` record) and scratch arrays around them. Frames as everywhere:
+world z up, quaternion ``[w, x, y, z]`` body -> world, body rates.
 """
 
 from __future__ import annotations

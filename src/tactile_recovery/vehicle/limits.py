@@ -369,8 +369,8 @@ def demonstrated_recovery(states, vehicle, ground_height=0.0, duration=2.0, step
     or a :class:`~..world.obstacles.PackedWorld` of one world (shared) or one per state --
     a policy that turns upright into the pole it just hit meets it again. ``None``: free
     flight. A ground plane in it acts only within the step a flight ends in (a flight ends
-    when the shell reaches ``ground_height``). ``contact``: its :class:`~..contact.model.ContactParams` (default
-    the defaults)."""
+    when the shell reaches ``ground_height``). ``contact``: its
+    :class:`~..contact.model.ContactParams` (default: the defaults)."""
     from ..contact.model import ContactParams
     from ..world.obstacles import PackedWorld, World, pack
 
@@ -394,7 +394,7 @@ def demonstrated_recovery(states, vehicle, ground_height=0.0, duration=2.0, step
     lowest = np.empty(len(x))
     _demo_kernel(np.ascontiguousarray(x), leads, gains, softs, tops, as_array(arr.record())[0], I,
                  arr.inertia_inv, arr.alloc, M, arr.vertices, kinds, groups, prims,
-                 world.n_groups, as_array((contact or ContactParams()).record())[0], arr.thrust_min,
-                 arr.thrust_max, float(step), math.ceil(duration / step), float(ground_height),
-                 lowest)
+                 world.n_groups, as_array((contact or ContactParams()).record())[0],
+                 arr.thrust_min, arr.thrust_max, float(step), math.ceil(duration / step),
+                 float(ground_height), lowest)
     return lowest
