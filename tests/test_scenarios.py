@@ -23,7 +23,9 @@ def test_wall_4ms_touches_with_the_front_vertices_and_stays_off_the_ground():
     flags = log.contact_flags[:, 0]
     first = np.argmax((flags == 1).any(axis=1))
     assert first > 0
-    assert np.flatnonzero(flags[first] == 1).tolist() == [1, 3]  # the two front vertices
+    # the two front vertices, within the first 4 ms of the contact (which meets the wall
+    # first turns on hundredths of a degree of yaw)
+    assert np.flatnonzero((flags[first:first + 3] == 1).any(axis=0)).tolist() == [1, 3]
     assert log.velocity[first - 1, 0, 0] == pytest.approx(4.0, abs=0.05)  # at 4 m/s
     t_impact = log.time[first]
     window = (log.time >= t_impact) & (log.time <= t_impact + 0.2)
@@ -52,7 +54,8 @@ def test_run_writes_the_documented_files(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["n_trials"] == 3
     assert [t["status"] for t in summary["trials"]] == ["completed"] * 3
-    assert summary["trials"][0]["first_contact_vertices"] == [1, 3]
+    assert set(summary["trials"][0]["first_contact_vertices"]) <= {1, 3}  # front ones
+    assert summary["trials"][0]["first_contact_vertices"]
     for name in ("position", "velocity", "attitude", "body_rates", "motor_thrusts", "contacts"):
         png = out / f"{name}.png"
         assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"
