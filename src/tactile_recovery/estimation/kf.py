@@ -269,6 +269,54 @@ def pose_gate(ep, rejected, jumping, reflexing):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def _cholesky3(S, o):
+    """The lower Cholesky factor of the 3 x 3 block ``S[o:o+3, o:o+3]``, in place."""
+    for j in range(o, o + 3):
+        d = S[j, j]
+        for k in range(o, j):
+            d -= S[j, k] * S[j, k]
+        d = math.sqrt(d)
+        S[j, j] = d
+        for i in range(j + 1, o + 3):
+            s = S[i, j]
+            for k in range(o, j):
+                s -= S[i, k] * S[j, k]
+            S[i, j] = s / d
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _attitude_block_gain(P, S, o, row, K, y):
+    """The gain of a 3-row measurement of the error state's entries ``row .. row + 2`` on
+    the (theta, omega) block's columns: ``K[c, o:o+3] = P[row:row+3, c]^T S_3^-1`` for
+    ``c = 6..11``, through the factor in ``S[o:o+3, o:o+3]`` (:func:`_cholesky3`; forward
+    then back substitution). ``y``: scratch, indexed ``o .. o + 2``."""
+    for c in range(6, N_ERR):
+        for i in range(o, o + 3):
+            s = P[row - o + i, c]
+            for k in range(o, i):
+                s -= S[i, k] * y[k]
+            y[i] = s / S[i, i]
+        for i in range(o + 2, o - 1, -1):
+            s = y[i]
+            for k in range(i + 1, o + 3):
+                s -= S[k, i] * K[c, k]
+            K[c, i] = s / S[i, i]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _nis3(S, o, r, u, nis):
+    """``nis`` plus ``r^T S_3^-1 r`` over the residual's entries ``o .. o + 2``, through the
+    factor in ``S[o:o+3, o:o+3]`` (``u``: its forward substitution, written there)."""
+    for i in range(o, o + 3):
+        s = r[i]
+        for k in range(o, i):
+            s -= S[i, k] * u[k]
+        u[i] = s / S[i, i]
+        nis += u[i] * u[i]
+    return nis
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def _attitude_block_downdate(P, K, k0, row, mat):
     """``P <- P - K H P`` on the (theta, omega) block for a 3-row measurement of the error
     state's entries ``row .. row + 2`` (H P: those rows of P), its gain in ``K``'s columns
@@ -330,42 +378,13 @@ def kf_update_rates(xe, P, gyro, ep, S, K, dx, mat):
         for j in range(3):
             S[i, j] = P[9 + i, 9 + j]
         S[i, i] += ep.r_omega
-    for j in range(3):
-        d = S[j, j]
-        for k in range(j):
-            d -= S[j, k] * S[j, k]
-        d = math.sqrt(d)
-        S[j, j] = d
-        for i in range(j + 1, 3):
-            s = S[i, j]
-            for k in range(j):
-                s -= S[i, k] * S[j, k]
-            S[i, j] = s / d
-    # K = P[:, w] S^-1 on the block's columns c = 6..11 (forward then back substitution)
-    y3 = S[3, 0:3]  # scratch row
-    for c in range(6, N_ERR):
-        for i in range(3):
-            s = P[9 + i, c]
-            for k in range(i):
-                s -= S[i, k] * y3[k]
-            y3[i] = s / S[i, i]
-        for i in range(2, -1, -1):
-            s = y3[i]
-            for k in range(i + 1, 3):
-                s -= S[k, i] * K[c, k]
-            K[c, i] = s / S[i, i]
+    _cholesky3(S, 0)
+    _attitude_block_gain(P, S, 0, 9, K, S[3, 0:3])  # K = P[:, w] S^-1 (S's row 3: scratch)
     # innovation and its NIS (through the factor)
     r = S[4, 0:3]
-    u = S[5, 0:3]
-    nis = 0.0
     for i in range(3):
         r[i] = gyro[i] - xe[10 + i]
-    for i in range(3):
-        s = r[i]
-        for k in range(i):
-            s -= S[i, k] * u[k]
-        u[i] = s / S[i, i]
-        nis += u[i] * u[i]
+    nis = _nis3(S, 0, r, S[5, 0:3], 0.0)
     for i in range(6, N_ERR):
         s = 0.0
         for a in range(3):
@@ -418,45 +437,20 @@ def kf_update_pose(xe, P, z, ep, S, K, dx, gate=-1.0):
         for j in range(3):
             S[3 + i, 3 + j] = P[6 + i, 6 + j]
         S[3 + i, 3 + i] += ep.r_theta
-    for j in range(3, 6):
-        d = S[j, j]
-        for k in range(3, j):
-            d -= S[j, k] * S[j, k]
-        d = math.sqrt(d)
-        S[j, j] = d
-        for i in range(j + 1, 6):
-            s = S[i, j]
-            for k in range(3, j):
-                s -= S[i, k] * S[j, k]
-            S[i, j] = s / d
+    _cholesky3(S, 3)
     # K = P H^T S^-1 on the blocks: K[c, i] for (p_i, v_i)'s columns c and position i; for
     # the attitude block's columns c = 6..11 and the attitude's rows of S
     for i in range(3):
         for c in (i, 3 + i):
             K[c, i] = P[i, c] / S[i, i] / S[i, i]
-    for c in range(6, N_ERR):
-        for i in range(3, 6):
-            s = P[3 + i, c]
-            for k in range(3, i):
-                s -= S[i, k] * y6[k]
-            y6[i] = s / S[i, i]
-        for i in range(5, 2, -1):
-            s = y6[i]
-            for k in range(i + 1, 6):
-                s -= S[k, i] * K[c, k]
-            K[c, i] = s / S[i, i]
+    _attitude_block_gain(P, S, 3, 6, K, y6)
     # normalised innovation squared r^T S^-1 r (via the same factor)
     nis = 0.0
     for i in range(3):
         u[i] = r[i] / S[i, i]
         nis += u[i] * u[i]
     nis_p = nis  # the position block comes first
-    for i in range(3, 6):
-        s = r[i]
-        for k in range(3, i):
-            s -= S[i, k] * u[k]
-        u[i] = s / S[i, i]
-        nis += u[i] * u[i]
+    nis = _nis3(S, 3, r, u, nis)
     if gate < 0.0:
         gate = ep.mocap_gate
     if gate > 0.0 and nis_p > gate:
