@@ -349,6 +349,18 @@ STAGE_NORMAL, STAGE_RIGHTING, STAGE_ARRESTING, STAGE_BRAKING = 0, 1, 2, 3
 ARREST_DONE = 0.1
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _floor_barrier_accel(h, vz, lag, a_top):
+    """The floor's barrier (a control barrier function; ``h`` the height above the floor,
+    falling at ``vz < 0``): the least vertical acceleration that keeps the stop at
+    ``a_brake`` (half the largest net upward acceleration, ``a_top`` the largest specific
+    thrust) above it reachable, ``b = h + v_z t_lag - v_z^2 / (2 a_brake)``,
+    ``db/dt = v_z + a_z (t_lag - v_z / a_brake) >= -b / t_lag``."""
+    a_brake = 0.5 * (a_top - GRAVITY)
+    b = h + vz * lag - vz * vz / (2.0 * a_brake)
+    return (-vz - b / lag) / (lag - vz / a_brake)
+
+
 @njit(cache=True, error_model="numpy")
 def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inertia, alloc_inv,
                      fmin, fmax, floor, stage, f_model, law, acc_cmd, rate_cmd, f_cmd):
@@ -449,9 +461,7 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
             # floor's barrier need (the turn's full and 60 % motors climb at ~2 g)
             a_z = 0.0
             if vz < 0.0:
-                a_brake = 0.5 * (a_top - g)
-                b = p[2] - floor + vz * lag - vz * vz / (2.0 * a_brake)
-                a_z = max(-vz / lag, (-vz - b / lag) / (lag - vz / a_brake))
+                a_z = max(-vz / lag, _floor_barrier_accel(p[2] - floor, vz, lag, a_top))
             need = mass * (g + a_z) / max(cos_tilt, 0.5)
             if T > need:
                 shift = (T - need) / f_cmd.shape[0]
@@ -472,11 +482,7 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
     if vz < 0.0:
         if stage != STAGE_NORMAL:  # arrest the fall at the lag's rate
             acc_cmd[2] = max(acc_cmd[2], -vz / lag)
-        # the floor's barrier: keep the stop at a_brake above it reachable,
-        # db/dt = v_z + a_z (t_lag - v_z / a_brake) >= -b / t_lag
-        a_brake = 0.5 * (a_top - g)
-        b = p[2] - floor + vz * lag - vz * vz / (2.0 * a_brake)
-        acc_cmd[2] = max(acc_cmd[2], (-vz - b / lag) / (lag - vz / a_brake))
+        acc_cmd[2] = max(acc_cmd[2], _floor_barrier_accel(p[2] - floor, vz, lag, a_top))
     t2 = min(max(acc_cmd[2] + g, cpar.min_vertical_accel), a_top)
     t0, t1 = acc_cmd[0], acc_cmd[1]
     hor = math.sqrt(t0 * t0 + t1 * t1)
