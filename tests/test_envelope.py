@@ -427,6 +427,43 @@ def test_the_predicted_righting_fails_less_than_the_braked_turn_on_a_hard_cell()
     assert n["predicted"]["recovered"] >= n["braked"]["recovered"]
 
 
+def _ceiling_bounce(floor_margin):
+    """Straight up at 2 m/s from 0.3 m into a ceiling at 0.6 m, the reflex on the truth:
+    Eq. 11 puts the recovery point below the ground, so the floor decides it."""
+    from tactile_recovery import HalfSpace, SimOptions, World, simulate
+    from tactile_recovery.control.reflex import ReflexParams
+
+    x0 = hover_state(VEH, [0.0, 0.0, 0.3], velocity=[0.0, 0.0, 2.0])
+    ref = np.array([0.0, 0.0, 0.3, 0.0, 0.0, 2.0, 0.0])
+    world = World([HalfSpace([0.0, 0.0, 0.6], [0.0, 0.0, -1.0])], ground=True)
+    return simulate(x0, ref, VEH, world, controller=ControllerParams(floor_margin=floor_margin),
+                    options=SimOptions(duration=2.5), reflex=ReflexParams(trigger="tactile"))
+
+
+def test_the_recovery_floor_is_the_shell_on_the_ground_plus_the_margin_and_the_fall_stops_there():
+    """A reflex whose Eq. 11 point is underground holds at the floor: the ground plus the
+    shell radius plus ``controller.floor_margin``; the barrier stops the rebound's fall above
+    it (the margin's worth higher than without one) and the shell never touches the ground."""
+    R = np.empty((3, 3))
+    lowest = {}
+    for margin in (0.0, 0.05, 0.1):
+        log = _ceiling_bounce(margin)
+        assert log.status[0] == 1 and log.n_reflex_events[0] >= 1  # completed
+        ev = log.reflex_events[0, 0]
+        assert ev["p_rec"][2] == pytest.approx(VEH.shell_radius + margin, abs=1e-12)
+        after = log.time >= ev["t"]
+        z = log.position[after, 0, 2]
+        assert z.min() > VEH.shell_radius + margin - 0.01  # the barrier's stop
+        assert abs(z[-1] - (VEH.shell_radius + margin)) < 0.01  # holding the point
+        low = []
+        for q, p in zip(log.quaternion[after, 0], log.position[after, 0]):
+            quat_to_rotmat(q, R)
+            low.append(p[2] + (VEH.vertices @ R.T)[:, 2].min())
+        lowest[margin] = min(low)
+    assert lowest[0.0] > 0.0
+    assert lowest[0.05] - lowest[0.0] > 0.04 and lowest[0.1] - lowest[0.05] > 0.04
+
+
 def test_the_controllers_motor_model_follows_the_motors_lag():
     """motor_model_step (the controller's model of its motors) against the dynamics' own
     first-order lag, integrated by heun_step over bang-bang commands: within a part in

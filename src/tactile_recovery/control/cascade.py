@@ -105,6 +105,14 @@ class ControllerParams:
                                    "family (the estimate's height is good to ~1 cm, its "
                                    "attitude to a few deg: ~1 cm more at the shell's radius)",
                                    lo=0, hi=10)
+    floor_margin: float = param(0.05, "m", "the recovery controller's floor -- where its "
+                                "barrier stops a fall and the lowest recovery point -- this "
+                                "far above the shell resting on the ground (the estimate's "
+                                "height ~1 cm, its attitude ~1 cm at the shell's radius, and "
+                                "the fall the motors' lag lets through: 0.02 s at 1-2 m/s; "
+                                "0: the floor at the shell on the ground, the barrier "
+                                "aiming its stops at a grazing touch, as before 2026-12-22)",
+                                lo=0, hi=10)
     righting_check: float | None = param(None, "s", "how often the predicted righting checks "
                                          "its choice while braking (default: the motor time "
                                          "constant, the time a new command takes to act)",
@@ -148,6 +156,7 @@ class ControllerParams:
                       righting_exit_rate=0.5 * max_tilt / self.attitude_tau,
                       righting_policies=np.ascontiguousarray(policies),
                       righting_margin=float(self.righting_margin),
+                      floor_margin=float(self.floor_margin),
                       righting_check_steps=max(1, round((tau_m if self.righting_check is None
                                                          else float(self.righting_check)) / dt)),
                       rate_per_thrust=np.ascontiguousarray(M),
@@ -369,7 +378,8 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
 
     * Ground first: a barrier on ``b = h + v_z t_lag - v_z^2 / (2 a_brake)`` (a control
       barrier function; ``h = p_z - floor``, the floor the ground plus the
-      shell radius; ``t_lag`` the motors' and the attitude loop's lag; ``a_brake`` half the
+      shell radius plus ``controller.floor_margin`` (the simulator's loop computes it);
+      ``t_lag`` the motors' and the attitude loop's lag; ``a_brake`` half the
       largest net upward acceleration): falling, the vertical acceleration is at least
       ``(|v_z| - b / t_lag) / (t_lag + |v_z| / a_brake)``, so ``db/dt >= -b / t_lag``:
       no constraint far above the floor, a growing one as the stop at ``a_brake`` stops

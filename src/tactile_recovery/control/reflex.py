@@ -209,8 +209,9 @@ def reflex_trigger(rs, rp, trigger, event, active, Re, rod_dirs, accel, thrust_a
     contact ``event`` of the ``active`` vertices, 2 (accelerometer) on the specific force
     ``accel`` (body) departing from ``thrust_accel`` along body z. ``p``, ``speed``: the
     position estimate and the speed before the news. ``floor``: the lowest the centre may
-    go (the ground plus the shell radius; ``-inf`` if unknown), which the recovery
-    controller's recovery point keeps above. Returns whether it started."""
+    go (the ground plus the shell radius plus ``controller.floor_margin``; ``-inf`` if
+    unknown), which the recovery controller's recovery point keeps above. Returns whether
+    it started."""
     if rs.reflex_on:
         return False
     fire = False

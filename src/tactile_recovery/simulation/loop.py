@@ -271,8 +271,10 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
         mocap_ring, mocap_due = tr.mocap_ring[b], tr.mocap_due[b]
         vforce_sum, flags_max, events, known = tr.vforce_sum[b], tr.flags_max[b], tr.events[b], tr.known[b]
         known_meta = tr.known_meta[b]
-        # the lowest the recovery controller lets the centre fall: the shell on the ground
-        floor = prims[0, 2] + shell_radius if ground_group == 0 else -np.inf
+        # the lowest the recovery controller lets the centre fall: the shell on the ground,
+        # plus controller.floor_margin (a barrier aimed at the ground itself grazes it)
+        ground_z = prims[0, 2] if ground_group == 0 else -np.inf
+        floor = ground_z + shell_radius + ctl.floor_margin
         s0 = st.step
         s1 = min(s0 + n_more, n_steps)
         for s in range(s0, s1):
@@ -509,7 +511,7 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
                                 x_start[6 + i] = qc[i]
                                 x_start[13 + i] = st.f_model[i]
                             law = predict_righting(
-                                x_start, st.righting_law, ctl, floor - shell_radius, dt, vrec,
+                                x_start, st.righting_law, ctl, ground_z, dt, vrec,
                                 inertia, inertia_inv, alloc, vertices, kinds[0:0], groups[0:0],
                                 prims[0:0], cpr, thrust_min, thrust_max, ws, x_pred, R_pred,
                                 f_pred, fstep, vfstep, flstep)
