@@ -464,6 +464,29 @@ def test_the_recovery_floor_is_the_shell_on_the_ground_plus_the_margin_and_the_f
     assert lowest[0.05] - lowest[0.0] > 0.04 and lowest[0.1] - lowest[0.05] > 0.04
 
 
+def test_while_the_floor_asks_for_a_deceleration_the_thrust_is_vertical():
+    """Falling at 1.5 m/s with the recovery point 1 m to the side: 0.3 m up (the floor's
+    barrier asks for an upward acceleration) the thrust vector is vertical and the retreat
+    waits; 2 m up (the barrier is free) the horizontal demand is granted as before."""
+    dt = 0.002
+    arr = VehicleArrays(VEH)
+    cpar = as_array(ControllerParams().record(VEH.motor_time_constant + dt / 2, VEH, dt))[0]
+    floor = VEH.shell_radius + ControllerParams().floor_margin
+    R = np.eye(3)
+    for z, vertical in ((0.3, True), (2.0, False)):
+        x = hover_state(VEH, [0.0, 0.0, z], velocity=[0.0, 0.0, -1.5])
+        acc, rate, f = np.zeros(3), np.zeros(3), np.zeros(4)
+        recovery_control(x[0:3], x[3:6], R, x[10:13], np.array([1.0, 0.0, z]), np.zeros(3),
+                         np.zeros(3), 0.0, cpar, VEH.mass, arr.inertia, arr.alloc_inv,
+                         arr.thrust_min, arr.thrust_max, floor, STAGE_NORMAL, x[13:17].copy(),
+                         cpar["righting_policies"][0], acc, rate, f)
+        assert acc[2] > 0.0  # braking the fall either way
+        if vertical:
+            assert acc[0] == 0.0 and acc[1] == 0.0
+        else:
+            assert acc[0] > 1.0
+
+
 def test_the_controllers_motor_model_follows_the_motors_lag():
     """motor_model_step (the controller's model of its motors) against the dynamics' own
     first-order lag, integrated by heun_step over bang-bang commands: within a part in

@@ -383,7 +383,10 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
       largest net upward acceleration): falling, the vertical acceleration is at least
       ``(|v_z| - b / t_lag) / (t_lag + |v_z| / a_brake)``, so ``db/dt >= -b / t_lag``:
       no constraint far above the floor, a growing one as the stop at ``a_brake`` stops
-      fitting.
+      fitting. While it asks for an upward acceleration the thrust vector is vertical: the
+      horizontal retreat waits (turning the body toward it near the floor, the rate loop's
+      torques took the collective from the mixer, which gives roll and pitch priority, and
+      the barrier's stops came short).
     * Vertical before horizontal: the thrust vector keeps its vertical part and gives the
       horizontal part only what the motors' collective range has left (and the tilt limit).
     * Stages, as in the collision-recovery literature (attitude, then the fall, then the
@@ -489,15 +492,18 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
     # approaches only asymptotically -- it held some trials hovering above their point)
     if stage == STAGE_ARRESTING and vz >= (-ARREST_DONE if braked else 0.0):
         stage = STAGE_NORMAL
+    floor_first = False
     if vz < 0.0:
         if stage != STAGE_NORMAL:  # arrest the fall at the lag's rate
             acc_cmd[2] = max(acc_cmd[2], -vz / lag)
-        acc_cmd[2] = max(acc_cmd[2], _floor_barrier_accel(p[2] - floor, vz, lag, a_top))
+        a_floor = _floor_barrier_accel(p[2] - floor, vz, lag, a_top)
+        floor_first = a_floor > 0.0  # the floor asks for a deceleration now
+        acc_cmd[2] = max(acc_cmd[2], a_floor)
     t2 = min(max(acc_cmd[2] + g, cpar.min_vertical_accel), a_top)
     t0, t1 = acc_cmd[0], acc_cmd[1]
     hor = math.sqrt(t0 * t0 + t1 * t1)
     hmax = min(t2 * cpar.tan_max_tilt, math.sqrt(max(a_top * a_top - t2 * t2, 0.0)))
-    if stage == STAGE_RIGHTING:  # upright first
+    if stage == STAGE_RIGHTING or floor_first:  # upright first; the floor first
         hmax = 0.0
     if hor > hmax:
         t0 *= hmax / hor
