@@ -550,14 +550,22 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
                 for i in range(3):
                     x[3 + i] += sim.kick_v * _normal(rng)
                     x[10 + i] += sim.kick_w * _normal(rng)
-            x_prev[:] = x
-            fstep[:] = 0.0
-            vfstep[:, :] = 0.0
-            flstep[:] = 0
+            # (element by element: as slice fills they were a call of memset for each row of
+            # vfstep and one for each of the others, ~5 % of a free-flight step under perf)
+            for i in range(STATE_SIZE):
+                x_prev[i] = x[i]
+            for i in range(3):
+                fstep[i] = 0.0
+            for i in range(V):
+                vfstep[i, 0] = 0.0
+                vfstep[i, 1] = 0.0
+                vfstep[i, 2] = 0.0
+                flstep[i] = 0
             if faults_on:  # what the motors can give of the command
                 motor_faults(t, fr, thrust_min, thrust_max, st.f_cmd, f_act)
             else:
-                f_act[:] = st.f_cmd
+                for i in range(4):
+                    f_act[i] = st.f_cmd[i]
             # contact-adaptive: one Heun step of the same integrator for a step in which no
             # contact is possible and the body turns slowly enough, the substeps otherwise
             n_sub, h_sub = sim.substeps, h
