@@ -14,7 +14,9 @@ from tactile_recovery.control.cascade import (STAGE_BRAKING, STAGE_NORMAL, Contr
                                               motor_model_step, predict_righting,
                                               recovery_control)
 from tactile_recovery.errors import ConfigError
-from tactile_recovery.experiments.envelope import OUTCOMES, obstacle_label, turn_radius
+from tactile_recovery.experiments.envelope import (OUTCOMES, failure_rate_upper,
+                                                   obstacle_label, shortfall_p_value,
+                                                   turn_radius)
 from tactile_recovery.experiments.scenario import scenario_from_dict, turn_start
 from tactile_recovery.math3d import GRAVITY, quat_from_euler, quat_to_rotmat, rotmat
 from tactile_recovery.parameters import as_array
@@ -614,6 +616,10 @@ def test_reproduce_envelope_writes_its_tables_heat_maps_and_summary(tmp_path):
         assert key in on_disk
     assert on_disk["trials"] == 2 * 2 * 2 * 2 * 3
     assert "recovered_of_recoverable" in on_disk["printed_reflex"]
+    for rec in on_disk["recovery"].values():  # a cell short with evidence is below 99.5 %
+        assert 0 <= rec["cells_short_at_95"] <= rec["cells"] - rec["cells_at_995"]
+        u = rec["failure_rate_upper_95"]
+        assert u is None or (1.0 - rec["recovered_of_recoverable"]) <= u <= 1.0
     t = pq.read_table(out / "trials.parquet")
     outcome = t.column("outcome").to_pylist()
     assert set(outcome) <= set(OUTCOMES)
@@ -638,6 +644,29 @@ def test_reproduce_envelope_writes_its_tables_heat_maps_and_summary(tmp_path):
     for rec in s["recovery"].values():
         rates = [r for r in rec["outcome_rates"].values() if r is not None]
         assert not rates or abs(sum(rates) - 1.0) < 1e-9
+
+
+def _binom_cdf(k, n, q):
+    """P(X <= k), X ~ Binomial(n, q), summed term by term (the oracle for scipy's)."""
+    return sum(math.comb(n, i) * q ** i * (1.0 - q) ** (n - i) for i in range(k + 1))
+
+
+def test_a_cells_shortfall_is_an_exact_binomial_test_and_the_bound_a_clopper_pearson_one():
+    """The p-value is P(at least F failures | N, 0.5 %), summed term by term; the pooled
+    upper bound u solves P(X <= F | N, u) = 5 % (found by bisection); both behave at the
+    edges, and one failure in 100 is no evidence of a shortfall where five are."""
+    for n, f in ((90, 1), (90, 2), (90, 3), (100, 5), (13720, 22), (50, 0)):
+        p = shortfall_p_value(f, n)
+        assert p == pytest.approx(1.0 - _binom_cdf(f - 1, n, 0.005) if f else 1.0, rel=1e-9)
+        lo, hi = 0.0, 1.0
+        for _ in range(80):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if _binom_cdf(f, n, mid) > 0.05 else (lo, mid)
+        assert failure_rate_upper(f, n) == pytest.approx(lo, rel=1e-6, abs=1e-12)
+    assert shortfall_p_value(1, 100) > 0.05 > shortfall_p_value(5, 100)
+    assert shortfall_p_value(0, 0) is None and failure_rate_upper(0, 0) is None
+    assert failure_rate_upper(3, 3) == 1.0
+    assert failure_rate_upper(0, 598) == pytest.approx(0.005, rel=0.01)  # the rule of three's
 
 
 def test_an_envelope_campaign_without_its_grid_columns_is_one_clear_error(tmp_path, capsys):

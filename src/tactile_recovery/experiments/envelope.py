@@ -201,6 +201,38 @@ def _rate(num: int, den: int) -> float | None:
     return num / den if den else None
 
 
+#: The per-cell target: at least this share of the recoverable impacts recovered.
+TARGET = 0.995
+
+
+def shortfall_p_value(failures: int, recoverable: int, target: float = TARGET) -> float | None:
+    """The chance that a controller recovering exactly ``target`` of a cell's recoverable
+    impacts fails at least ``failures`` of ``recoverable`` (a one-sided exact binomial test;
+    None without recoverable impacts). Below 0.05 the count is evidence that the cell falls
+    short of the target; above, it is not: of 90 recoverable impacts one failure has 0.36,
+    two 0.075, three 0.011. (Nor can 100 trials show a cell reaches it: that takes 598
+    recoverable impacts without a failure, ``log 0.05 / log 0.995``.)"""
+    if recoverable <= 0:
+        return None
+    if failures <= 0:
+        return 1.0
+    from scipy.stats import binom  # (only here: scipy.stats is a slow import)
+
+    return float(binom.sf(failures - 1, recoverable, 1.0 - target))
+
+
+def failure_rate_upper(failures: int, recoverable: int, confidence: float = 0.95) -> float | None:
+    """The one-sided Clopper-Pearson upper confidence bound on the controller-failure rate
+    of the recoverable impacts (None without any)."""
+    if recoverable <= 0:
+        return None
+    if failures >= recoverable:
+        return 1.0
+    from scipy.stats import beta
+
+    return float(beta.ppf(confidence, failures + 1, recoverable - failures))
+
+
 def tabulate(table, shell_radius: float) -> list[dict]:
     """One row per (recovery, obstacle, speed, bank) from the campaign's trials table:
     trials, impacts, the three outcomes, recovered of recoverable, medians of the impact
@@ -235,6 +267,7 @@ def tabulate(table, shell_radius: float) -> list[dict]:
             "controller_failures": n["controller failure"],
             "recoverable_rate": _rate(recoverable, impacts),
             "recovered_of_recoverable": _rate(n["recovered"], recoverable),
+            "shortfall_p": shortfall_p_value(n["controller failure"], recoverable),
             "proved_unrecoverable": sum(1 for i in idx if cols["proved_unrecoverable"][i]),
             "bound_violations": sum(1 for i in idx if cols["outcome"][i] == "recovered"
                                     and cols["proved_unrecoverable"][i]),
@@ -273,8 +306,12 @@ def summarize(rows: list[dict], n_trials: int, wall_s: float, seed: int) -> dict
             "proved_unrecoverable": sum(r["proved_unrecoverable"] for r in rs),
             "bound_violations": sum(r["bound_violations"] for r in rs),
             "cells": len(rs),
-            "cells_at_995": sum(1 for r in rs if (r["recovered_of_recoverable"] or 0) >= 0.995
+            "cells_at_995": sum(1 for r in rs if (r["recovered_of_recoverable"] or 0) >= TARGET
                                 or r["recovered_of_recoverable"] is None),
+            # cells whose failures are evidence (5 %, one-sided) of falling short of TARGET
+            "cells_short_at_95": sum(1 for r in rs if r.get("shortfall_p") is not None
+                                     and r["shortfall_p"] < 0.05),
+            "failure_rate_upper_95": failure_rate_upper(fail, ok + fail),
             "worst_cell": None if worst is None else {
                 k: worst[k] for k in ("obstacle", "speed", "bank_deg",
                                       "recovered_of_recoverable", "controller_failures")},
@@ -309,17 +346,23 @@ def markdown(rows: list[dict], summary: dict) -> str:
               "demonstration policy with perfect knowledge of the state recovers from, the "
               "share recovered; C: controller failures, U: impacts no demonstration policy "
               "recovers (in brackets in the totals: those the lower bound proves "
-              "unrecoverable); flyable cells only (turn radius >= 2 shell radii)."), "",
+              "unrecoverable); flyable cells only (turn radius >= 2 shell radii). Cells "
+              "short at 95 %: cells whose controller failures are evidence, in a one-sided "
+              "exact binomial test at 5 %, that fewer than 99.5 % of their recoverable "
+              "impacts are recovered (with 100 trials a cell short by one failure is not); "
+              "failure rate: the Clopper-Pearson 95 % upper bound on the controller "
+              "failures' share of all the recoverable impacts."), "",
              ("| recovery | trials | recovered of recoverable | recoverable | recovered | "
               "controller failures | unrecoverable (proved) | cells >= 99.5 % | "
-              "bound violations |"),
-             "|---|---|---|---|---|---|---|---|---|"]
+              "cells short at 95 % | failure rate (95 % upper) | bound violations |"),
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for rec, t in summary["recovery"].items():
         lines.append(f"| {rec} | {t['trials']} | {_pct(t['recovered_of_recoverable'])} % | "
                      f"{_pct(t['recoverable_rate'])} % | {_pct(t['recovered_rate'])} % | "
                      f"{t['controller_failures']} | {t['unrecoverable']} "
                      f"({t['proved_unrecoverable']}) | "
-                     f"{t['cells_at_995']} / {t['cells']} | {t['bound_violations']} |")
+                     f"{t['cells_at_995']} / {t['cells']} | {t['cells_short_at_95']} | "
+                     f"{_pct(t['failure_rate_upper_95'])} % | {t['bound_violations']} |")
     lines += ["", "What the impacts became at the end of the window (outcome classes, "
               "docs/metrics.md; flyable cells, % of impacts):", "",
               "| recovery | " + " | ".join(OUTCOME_CLASSES) + " |",

@@ -314,6 +314,7 @@ def _envelope_blocks(se: dict, overview: list) -> list:
                      pct1(t["recoverable_rate"]), str(t["controller_failures"]),
                      f"{t['unrecoverable']} ({t.get('proved_unrecoverable', 0)})",
                      f"{t['cells_at_995']} / {t['cells']}",
+                     str(t.get("cells_short_at_95", "n/a")),
                      "-" if w is None else f"{w['obstacle']}, {w['speed']:g} m/s, "
                      f"{w['bank_deg']:g} deg: {pct1(w['recovered_of_recoverable'])}"])
     main = se["recovery"].get("upright", {})
@@ -331,10 +332,13 @@ def _envelope_blocks(se: dict, overview: list) -> list:
                   "state after the collision, and physically unrecoverable when none does; in "
                   "brackets, those a provable lower bound on the altitude loss shows no "
                   "controller could save. The true limit lies between the two, so the "
-                  "recoverable share is the policies', not a proof."),
+                  "recoverable share is the policies', not a proof. Cells short at 95 %: "
+                  "those whose failures are evidence (a one-sided exact binomial test at 5 %) "
+                  "of fewer than 99.5 % recovered; with 100 trials a cell one failure short "
+                  "is not."),
             ("table", ["recovery", "impacts", "recovered of recoverable", "recoverable",
                        "controller failures", "unrecoverable (proved)", "cells >= 99.5 %",
-                       "worst cell"], rows),
+                       "cells short at 95 %", "worst cell"], rows),
             ("img", "envelope/envelope.png",
              "Recovered of recoverable (%) per impact speed and bank, one panel per obstacle, "
              "the default recovery controller (top) and the printed reflex (bottom); C: "
