@@ -268,11 +268,28 @@ def test_nearest_on_ellipses_matches_brute_force(path, t0, r, phi):
                           min_size=3, max_size=7),
        t0=st.floats(-0.1, 1.1), offset=st.tuples(*[st.floats(-0.3, 0.3)] * 3))
 def test_nearest_on_open_splines_matches_brute_force(waypoints, t0, offset):
+    """Where the samples can find it: the path elsewhere (outside the global nearest point's
+    basin) stays farther from the point than the nearest point plus one sample spacing of
+    arc. Then the best sample lies in that basin, and the Newton steps, which only go
+    downhill, stay in it. (A random walk can bring the path back within a spacing of itself,
+    a crossing, where a search of 100 samples and local steps can settle on the other
+    branch: docs/field.md, "Nearest point".)"""
     w = np.cumsum(np.asarray(waypoints), axis=0)  # a random walk of waypoints
     w[:, 2] = np.asarray(waypoints)[:, 2]
     assume(np.linalg.norm(np.diff(w, axis=0), axis=1).min() > 0.1)
     path = Spline(w)
     x = one(path, t0)[0] + np.asarray(offset)  # also beyond the ends (clamped)
+    taus = np.linspace(0.0, 1.0, 20001)
+    h, d1 = path.evaluate(taus)[:2]
+    dist = np.linalg.norm(h - x, axis=1)
+    lo = hi = int(np.argmin(dist))  # the global minimum's basin on the dense samples
+    while lo > 0 and dist[lo - 1] >= dist[lo]:
+        lo -= 1
+    while hi < dist.size - 1 and dist[hi + 1] >= dist[hi]:
+        hi += 1
+    elsewhere = np.concatenate([dist[:lo], dist[hi + 1:]])
+    spacing = np.linalg.norm(d1, axis=1).max() / 99  # arc between two of the 100 samples
+    assume(elsewhere.size == 0 or elsewhere.min() > dist.min() + spacing)
     tau_ref, d_ref = brute_nearest(path, x)
     tau, d = nearest(path, x[None], samples=100, newton_steps=3)
     assert 0.0 <= tau[0] <= 1.0
