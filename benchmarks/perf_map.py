@@ -15,7 +15,8 @@ script compiles into a new temporary cache (a few minutes) unless ``--cache DIR`
 a previous run of this script filled (its names are kept there). Functions numba inlined
 (``inline="always"``) count towards their caller. Modes: ``truth`` (the controller on the
 true state), ``filter`` (on the collision-aware filter), ``reflex`` (filter and tactile
-reflex), ``free`` and ``free-filter`` (the same without the wall: free flight).
+reflex), ``field`` (bench_sim's field line: the reflex resumes the path's clearance
+field), ``free`` and ``free-filter`` (the same without the wall: free flight).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ import tempfile
 import time
 from pathlib import Path
 
-MODES = ("truth", "filter", "reflex", "free", "free-filter")
+MODES = ("truth", "filter", "reflex", "field", "free", "free-filter")
 
 
 def main() -> None:
@@ -46,20 +47,29 @@ def main() -> None:
     from tactile_recovery import SimOptions, World, simulate
     from tactile_recovery.control.reflex import ReflexParams
     from tactile_recovery.estimation.kf import EstimatorParams
+    from tactile_recovery.planning import FieldParams
     from tactile_recovery.simulation import loop
 
     kw = {}
-    if args.mode in ("filter", "reflex", "free-filter"):
+    if args.mode in ("filter", "reflex", "field", "free-filter"):
         kw["estimator"] = EstimatorParams()
     if args.mode == "reflex":
         kw["reflex"] = ReflexParams(trigger="tactile")
+    if args.mode == "field":  # bench_sim's field line: the reflex resumes the path's field
+        kw["reflex"] = ReflexParams(trigger="tactile", after="resume")
     opts = SimOptions(duration=2.0, log_rate=50.0)
+
+    def kw_of(x0):
+        if args.mode != "field":
+            return kw
+        return {**kw, "path": bench_sim.make_paths(x0),
+                "field_params": FieldParams(model="clearance", speed=4.0)}
 
     def world_of(w):
         return World([], ground=True) if args.mode.startswith("free") else w
 
     veh, x0, ref, world = bench_sim.make_batch(1)
-    simulate(x0, ref, veh, world_of(world), options=opts, **kw)  # compile or load
+    simulate(x0, ref, veh, world_of(world), options=opts, **kw_of(x0))  # compile or load
     names_file = cache / "perf-map-names.txt"
     libs = [cres.library for cres in loop.simulate_kernel.overloads.values()]
     names = set()
@@ -84,7 +94,7 @@ def main() -> None:
     veh, x0, ref, world = bench_sim.make_batch(args.trials)
     t = time.perf_counter()
     for _ in range(args.repeat):
-        simulate(x0, ref, veh, world_of(world), options=opts, **kw)
+        simulate(x0, ref, veh, world_of(world), options=opts, **kw_of(x0))
     wall = time.perf_counter() - t
     print(f"{args.mode}: {args.trials * opts.n_steps * args.repeat / wall:,.0f} drone-steps/s "
           f"(under the profiler)", file=sys.stderr)

@@ -82,9 +82,10 @@ class ControllerParams:
                           "\"predicted\", the braked turn, its constants replaced by the best "
                           "of the demonstration family wherever a forward prediction from the "
                           "estimate (every righting_check) says it would bring a vertex "
-                          "within righting_margin of the ground, begun already from half "
-                          "the tilt limit where the tumble could not be stopped before the "
-                          "limit, with only the collective the fall needs near upright; "
+                          "within righting_margin of the ground, begun already below the "
+                          "tilt limit where the tumble could not be stopped before it "
+                          "(also beyond upright), with only the collective the fall needs "
+                          "near upright; "
                           "\"braked\", a time-optimal turn upright (bang-bang motors toward "
                           "the braked tilt rate sqrt(2 righting_accel tilt), aimed "
                           "righting_lead ahead; the demonstration policies' law, "
@@ -419,9 +420,11 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
       ``righting = "cascade"`` is the recovery controller as it was before these
       (bit-identical).
     * The predicted righting (``cpar.righting = "predicted"``, :func:`predict_righting`)
-      adds two rules (2026-12-22): it begins braking from half the tilt limit when the
-      tumble, braked at ``righting_accel`` from now, would stop only beyond the limit
-      (``tilt + tip^2 / (2 a) > max_tilt``, ``tip`` the tilt's own rate away from upright;
+      adds two rules (2026-12-22): it begins braking, at any tilt, when the tumble braked at
+      ``righting_accel`` from now would pass the tilt limit (turning faster than the rate
+      limit, the body turns ``phi = |w_xy|^2 / (2 a)`` more about its roll/pitch rate's
+      axis; world z seen from the body moves on a great circle, and its largest tilt on
+      that arc is compared with the limit -- also beyond upright, for a tumble through it;
       the cascade never asks for more than the limit, so it could not hold it either); and
       within the turn's soft zone its motors keep their differential but the collective
       drops, all four alike, to what arresting the fall and the floor's barrier need (the
@@ -446,14 +449,19 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
     predicted = cpar.righting == RIGHTING_PREDICTED
     cos_tilt = min(max(R[2, 2], -1.0), 1.0)
     tilt = math.acos(cos_tilt)
-    if predicted and not tipped and tilt > 0.5 * cpar.max_tilt:
-        # tipping away at d(tilt)/dt (d cos(tilt)/dt = R20 w1 - R21 w0): braked at
-        # righting_accel from now it stops at tilt + tip^2 / (2 a); past the tilt limit the
-        # cascade (which never asks for more than the limit) cannot hold it either
-        tip = (R[2, 1] * w[0] - R[2, 0] * w[1]) / math.sqrt(max(1.0 - cos_tilt * cos_tilt,
-                                                                 1e-12))
-        tipped = tilt + max(tip, 0.0) ** 2 / (2.0 * cpar.righting_accel) > cpar.max_tilt
-        tipped = tipped and tilt_rate > cpar.max_rate  # (a braking start only)
+    if predicted and not tipped and tilt_rate > cpar.max_rate:
+        # (a braking start only: turning faster than the cascade asks for) braked at
+        # righting_accel from now the body turns phi = |w_xy|^2 / (2 a) more about its
+        # roll/pitch rate's axis, and world z seen from the body moves on a great circle:
+        # g_z(psi) = cos(tilt) cos(psi) + c sin(psi), c = d g_z / d psi = (R20 w1 - R21 w0)
+        # / |w_xy|. Past the tilt limit anywhere on that arc -- also beyond upright, for a
+        # tumble through it -- the cascade (which never asks for more) cannot hold it
+        phi = tilt_rate * tilt_rate / (2.0 * cpar.righting_accel)
+        c = (R[2, 0] * w[1] - R[2, 1] * w[0]) / tilt_rate
+        lowest = min(cos_tilt, cos_tilt * math.cos(phi) + c * math.sin(phi))
+        if math.atan2(-c, -cos_tilt) % (2.0 * math.pi) <= phi:  # the arc's bottom on it
+            lowest = -math.hypot(cos_tilt, c)
+        tipped = lowest < math.cos(cpar.max_tilt)
     if tipped and braked and tilt_rate > cpar.max_rate:
         stage = STAGE_BRAKING  # and turning faster than it asks for: the impact did it
     elif tipped and stage != STAGE_BRAKING:
