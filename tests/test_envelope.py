@@ -455,9 +455,8 @@ def test_the_predicted_righting_fails_less_than_the_braked_turn_on_a_hard_cell()
     """The envelope's thin pole at 7 m/s and 45 deg of bank, 300 impacts flown on the
     estimate by either righting (same draws): choosing among the demonstration family by
     prediction leaves fewer controller failures (docs/envelope.md) and recovers at least as
-    many. (300: the first 100 alone recover 88 against 89 -- the predicted entry brakes
-    some impacts still in contact, and two more end physically unrecoverable -- while
-    trials 100-299 recover 172 against 160.)"""
+    many. (300: the first 100 alone recover 88 against 89, two more of them ending
+    physically unrecoverable, while trials 100-299 recover 167 against 160.)"""
     from tactile_recovery.experiments.envelope import envelope_records
     from tactile_recovery.experiments.scenario import load_scenario
 
