@@ -62,13 +62,21 @@ def one(path, tau):
     return h[0], d1[0], d2[0]
 
 
-def brute_nearest(path, x, n=20001):
-    """Eq. 12 by brute force: ``n`` samples, then a bounded scalar search around the three
-    best local minima of the samples. Returns ``(tau, distance)``."""
+def dense_samples(path, x, n=20001):
+    """The path at ``n`` uniform taus (a closed one without tau = 1, which is tau = 0):
+    ``(taus, h, h', squared distance to x)``."""
+    taus = np.arange(n) / n if path.closed else np.linspace(0.0, 1.0, n)
+    h, d1 = path.evaluate(taus)[:2]
+    return taus, h, d1, ((h - x) ** 2).sum(axis=1)
+
+
+def brute_nearest(path, x, n=20001, samples=None):
+    """Eq. 12 by brute force: ``n`` samples (or ``samples``, :func:`dense_samples` of the
+    same point), then a bounded scalar search around the three best local minima of the
+    samples. Returns ``(tau, distance)``."""
     closed = path.closed
-    taus = np.arange(n) / n if closed else np.linspace(0.0, 1.0, n)
-    h = path.evaluate(taus)[0]
-    e = ((h - x) ** 2).sum(axis=1)
+    taus, h, _, e = dense_samples(path, x, n) if samples is None else samples
+    n = taus.size
     if closed:
         local = (e <= np.roll(e, 1)) & (e <= np.roll(e, -1))
     else:
@@ -279,8 +287,8 @@ def test_nearest_on_open_splines_matches_brute_force(waypoints, t0, offset):
     assume(np.linalg.norm(np.diff(w, axis=0), axis=1).min() > 0.1)
     path = Spline(w)
     x = one(path, t0)[0] + np.asarray(offset)  # also beyond the ends (clamped)
-    taus = np.linspace(0.0, 1.0, 20001)
-    h, d1 = path.evaluate(taus)[:2]
+    samples = dense_samples(path, x)  # (brute_nearest's own)
+    _, h, d1, _ = samples
     dist = np.linalg.norm(h - x, axis=1)
     lo = hi = int(np.argmin(dist))  # the global minimum's basin on the dense samples
     while lo > 0 and dist[lo - 1] >= dist[lo]:
@@ -290,7 +298,7 @@ def test_nearest_on_open_splines_matches_brute_force(waypoints, t0, offset):
     elsewhere = np.concatenate([dist[:lo], dist[hi + 1:]])
     spacing = np.linalg.norm(d1, axis=1).max() / 99  # arc between two of the 100 samples
     assume(elsewhere.size == 0 or elsewhere.min() > dist.min() + spacing)
-    tau_ref, d_ref = brute_nearest(path, x)
+    tau_ref, d_ref = brute_nearest(path, x, samples=samples)
     tau, d = nearest(path, x[None], samples=100, newton_steps=3)
     assert 0.0 <= tau[0] <= 1.0
     assert_same_distance(d[0], d_ref, x)
