@@ -201,6 +201,12 @@ def _recovery_once(righting, roll_deg, roll_rate, vz=0.0, stage=STAGE_NORMAL, fl
     x = hover_state(VEH, [0.0, 0.0, 1.0], velocity=[0.0, 0.0, vz])
     x[6:10] = quat_from_euler(math.radians(roll_deg), 0.0, 0.0)
     x[10] = roll_rate
+    return _recovery_call(cpar, arr, x, stage, floor)
+
+
+def _recovery_call(cpar, arr, x, stage=STAGE_NORMAL, floor=-np.inf):
+    """One call of recovery_control from the true state ``x``, holding its position, motors
+    as they are: (collective, stage, motor commands)."""
     R = np.empty((3, 3))
     quat_to_rotmat(x[6:10], R)
     acc, rate, f = np.zeros(3), np.zeros(3), np.zeros(4)
@@ -240,7 +246,6 @@ def test_the_predicted_rightings_entry_is_the_braked_arcs_largest_tilt():
     a, limit = cpar["righting_accel"], cpar["max_tilt"]
     rng = np.random.default_rng(11)
     R = np.empty((3, 3))
-    acc, rate, f = np.zeros(3), np.zeros(3), np.zeros(4)
     seen = {True: 0, False: 0}
     for _ in range(400):
         x = hover_state(VEH, [0.0, 0.0, 1.0])
@@ -258,11 +263,7 @@ def test_the_predicted_rightings_entry_is_the_braked_arcs_largest_tilt():
         if abs(worst - math.degrees(limit)) < 0.5:
             continue
         expected = worst > math.degrees(limit) and w_xy > cpar["max_rate"]
-        _, stage = recovery_control(x[0:3], x[3:6], R, x[10:13], x[0:3].copy(), np.zeros(3),
-                                    np.zeros(3), 0.0, cpar, VEH.mass, arr.inertia,
-                                    arr.alloc_inv, arr.thrust_min, arr.thrust_max, -np.inf,
-                                    STAGE_NORMAL, x[13:17].copy(), cpar["righting_policies"][0],
-                                    acc, rate, f)
+        stage = _recovery_call(cpar, arr, x)[1]
         assert (stage == STAGE_BRAKING) == expected, (worst, w_xy)
         seen[expected] += 1
     assert min(seen.values()) > 50  # both sides exercised
