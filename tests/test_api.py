@@ -73,10 +73,12 @@ def test_reflex_replays_the_simulators_reflex(flight):
     np.testing.assert_allclose(reflex.location, ev["location"], atol=1e-12)
     assert not reflex.trigger_tactile(log.est_position[s, 0], speed, [1, 0, 0, 0], touched)  # busy
     k = s
-    ended = reflex.step(log.est_velocity[k, 0], log.est_quaternion[k, 0], dt)
+    ended = reflex.step(log.est_velocity[k, 0], log.est_quaternion[k, 0], dt,
+                        log.est_position[k, 0])
     while not ended:
         k += 1
-        ended = reflex.step(log.est_velocity[k, 0], log.est_quaternion[k, 0], dt)
+        ended = reflex.step(log.est_velocity[k, 0], log.est_quaternion[k, 0], dt,
+                        log.est_position[k, 0])
     assert reflex.outcome == "settled"
     assert k * dt == pytest.approx(ev["t_end"], abs=1e-9)
 

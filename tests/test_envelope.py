@@ -475,6 +475,30 @@ def test_the_predicted_righting_fails_less_than_the_braked_turn_on_a_hard_cell()
     assert n["predicted"]["recovered"] >= n["braked"]["recovered"]
 
 
+def test_past_a_thin_pole_the_side_retreat_settles_more_and_hits_it_again_less():
+    """The envelope's thin pole at 8 m/s, level (the same draws either way): a shell that
+    glances off it passes it; flying back to Eq. 11's point crosses the pole, so with
+    ``reflex.side_retreat`` (the retreat mirrored to the side the vehicle is on) fewer trials
+    touch it again and more have settled by the end (docs/envelope.md: on the shipped
+    draws, 36 more of this cell's 100 settled and 6 fewer touched it again)."""
+    from tactile_recovery.experiments.envelope import envelope_records
+    from tactile_recovery.experiments.scenario import load_scenario
+
+    pole = {"type": "cylinder", "center": [0.05, 0.0, 1.5], "radius": 0.05, "length": 3.0}
+    out = {}
+    for side in (False, True):
+        sc = load_scenario("impact-envelope", {"reference.speed": 8.0, "reference.bank_deg": 0.0,
+                                               "obstacles[0]": pole, "seed": 11,
+                                               "reflex.side_retreat": side})
+        rows = envelope_records(sc.run(100), sc)
+        out[side] = (sum(bool(r["recontact"]) for r in rows),
+                     sum(np.isfinite(r["settle_time"]) for r in rows),
+                     sum(r["outcome"] == "recovered" for r in rows))
+    assert out[True][0] < out[False][0]
+    assert out[True][1] >= out[False][1] + 10
+    assert out[True][2] >= out[False][2]
+
+
 def _ceiling_bounce(floor_margin):
     """Straight up at 2 m/s from 0.3 m into a ceiling at 0.6 m, the reflex on the truth:
     Eq. 11 puts the recovery point below the ground, so the floor decides it."""

@@ -136,3 +136,45 @@ def test_level_retreat_must_be_a_boolean():
     d["reflex"]["level_retreat"] = "yes"
     with pytest.raises(ConfigError, match="level_retreat"):
         scenario_from_dict(d)
+
+
+def _pole_reflex(**params):
+    from tactile_recovery.control.reflex import Reflex
+    from tactile_recovery.vehicle.params import VehicleParams
+
+    veh = VehicleParams()
+    touched = np.zeros(12, bool)
+    touched[[1, 3]] = True  # the two front vertices, flying along +x
+    reflex = Reflex(ReflexParams(trigger="tactile", **params), veh)
+    assert reflex.trigger_tactile([0.0, 0.0, 1.5], 4.0, [1, 0, 0, 0], touched)
+    return reflex, veh.shell_radius
+
+
+def test_a_retreat_past_a_narrow_obstacle_turns_to_the_side_the_vehicle_is_on():
+    """side_retreat: once the shell's centre is more than a shell radius beyond the vertical
+    plane through the contact facing n_c (it went around what it touched), p_rec is mirrored
+    across that plane and n_c turned round; short of it (against a wall it cannot get
+    further) the retreat of Eq. 11 is held."""
+    reflex, r = _pole_reflex()
+    n, p_rec, c = reflex.n_c, reflex.p_rec, reflex.location
+    assert n[2] == 0.0 and n[0] > 0.99 and (c - [0.0, 0.0, 1.5]) @ n > 0.5 * r
+    v, q, dt = [3.0, 0.0, 0.0], [1, 0, 0, 0], 0.002
+    side = np.array([-n[1], n[0], 0.0])
+    reflex.step(v, q, dt, c + (r - 1e-3) * n + 0.4 * side)  # not yet past the plane
+    np.testing.assert_array_equal(reflex.p_rec, p_rec)
+    reflex.step(v, q, dt)  # no position given: nothing to turn by
+    np.testing.assert_array_equal(reflex.p_rec, p_rec)
+    reflex.step(v, q, dt, c + (r + 1e-3) * n + 0.4 * side)  # past it
+    new = reflex.p_rec
+    assert (new - c) @ n == pytest.approx(-((p_rec - c) @ n), abs=1e-12)  # mirrored
+    assert (new - p_rec) @ side == pytest.approx(0.0, abs=1e-12) and new[2] == p_rec[2]
+    np.testing.assert_allclose(reflex.n_c, -n, atol=1e-15)
+    reflex.step(v, q, dt, c + 3.0 * n)  # on its side now: held
+    np.testing.assert_array_equal(reflex.p_rec, new)
+    for params in ({"side_retreat": False}, {"recovery": "paper"}):
+        reflex, r = _pole_reflex(**params)
+        p_rec = reflex.p_rec
+        reflex.step(v, q, dt, reflex.location + 3.0 * reflex.n_c)
+        np.testing.assert_array_equal(reflex.p_rec, p_rec)
+    with pytest.raises(ValueError, match="p must be a finite position"):
+        reflex.step(v, q, dt, [0.0, np.nan, 1.0])

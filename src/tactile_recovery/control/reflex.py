@@ -95,6 +95,12 @@ class ReflexParams:
                           "above the ground; implies level_retreat and keeps p_rec above the "
                           "ground), or \"paper\": Eq. 11 and the cascade as printed",
                           kind="choice", choices=RECOVERIES)
+    side_retreat: bool = param(True, "", "with recovery = \"upright\": once the shell has "
+                               "passed the plane of the contact (its centre a shell radius "
+                               "beyond it: the vehicle went around a narrow obstacle), p_rec "
+                               "is mirrored across that plane, so the retreat is on the side "
+                               "the vehicle is on instead of back through the obstacle; "
+                               "false = the point of Eq. 11 held", kind="bool")
 
     def record(self, dt: float) -> np.record:
         """What the reflex stage reads at control step ``dt``: the trigger's index in
@@ -107,17 +113,19 @@ class ReflexParams:
             timeout_steps=max(1, int(round(self.timeout / dt))),
             resume=self.after == "resume",
             level_retreat=self.level_retreat or self.recovery == "upright",
-            min_height=self.min_height, recovery=RECOVERIES.index(self.recovery))
+            min_height=self.min_height, recovery=RECOVERIES.index(self.recovery),
+            side_retreat=self.side_retreat and self.recovery == "upright")
 
 
 #: A reflex's state: running, holding ``p_rec`` afterwards, steps settled in a row and in
-#: all, the recovery point and the direction toward the contact. One rule for the
+#: all, the recovery point, the direction toward the contact and the contact's location
+#: (world, :func:`contact_location`). One rule for the
 #: simulator's reflex stage and :class:`Reflex` (:func:`reflex_trigger`,
 #: :func:`reflex_progress`).
 REFLEX_STATE = np.dtype([
     ("reflex_on", np.bool_), ("holding", np.bool_),
     ("settle", np.int64), ("reflex_steps", np.int64),
-    ("p_rec", np.float64, 3), ("n_c", np.float64, 3),
+    ("p_rec", np.float64, 3), ("n_c", np.float64, 3), ("location", np.float64, 3),
 ])
 #: What :func:`reflex_progress` returns.
 REFLEX_RUNNING, REFLEX_SETTLED, REFLEX_TIMEOUT = 0, 1, 2
@@ -174,13 +182,15 @@ def recovery_point(p, speed, n_c, alpha_gain, level, lowest, p_rec):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def contact_location(p, Re, vertices, active, shell_radius, n_c, out):
-    """Where the contact is (world): the mean of the touched vertices, or -- no vertex known,
-    e.g. the accelerometer trigger -- the shell's edge along ``n_c``."""
+def contact_location(p, Re, vertices, active, tactile, shell_radius, n_c, out):
+    """Where the contact is (world): with ``tactile`` the mean of the ``active`` (touched)
+    vertices, or -- no vertex known (``tactile`` false, e.g. the accelerometer trigger, or
+    none active) -- the shell's edge along ``n_c``."""
     cnt = 0
-    for j in range(vertices.shape[0]):
-        if active[j]:
-            cnt += 1
+    if tactile:
+        for j in range(vertices.shape[0]):
+            if active[j]:
+                cnt += 1
     for i in range(3):
         loc = 0.0
         if cnt > 0:
@@ -203,15 +213,16 @@ def settle_count(v, Re, settle_speed, cos_settle_tilt, count):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def reflex_trigger(rs, rp, trigger, event, active, Re, rod_dirs, accel, thrust_accel, p, speed,
-                   floor):
+def reflex_trigger(rs, rp, trigger, event, active, Re, rod_dirs, vertices, shell_radius, accel,
+                   thrust_accel, p, speed, floor):
     """Start a reflex (Eq. 11) unless one is running: ``trigger`` 1 (tactile) fires on a
     contact ``event`` of the ``active`` vertices, 2 (accelerometer) on the specific force
     ``accel`` (body) departing from ``thrust_accel`` along body z. ``p``, ``speed``: the
     position estimate and the speed before the news. ``floor``: the lowest the centre may
     go (the ground plus the shell radius plus ``controller.floor_margin``; ``-inf`` if
-    unknown), which the recovery controller's recovery point keeps above. Returns whether
-    it started."""
+    unknown), which the recovery controller's recovery point keeps above. ``rs.location``:
+    where the contact is (:func:`contact_location`; the accelerometer knows no vertex).
+    Returns whether it started."""
     if rs.reflex_on:
         return False
     fire = False
@@ -225,6 +236,8 @@ def reflex_trigger(rs, rp, trigger, event, active, Re, rod_dirs, accel, thrust_a
         lowest = max(lowest, floor)
     if fire and recovery_point(p, speed, rs.n_c, rp.alpha_gain, rp.level_retreat, lowest,
                                rs.p_rec):
+        contact_location(p, Re, vertices, active, trigger == 1, shell_radius, rs.n_c,
+                         rs.location)
         rs.reflex_on = True
         rs.holding = not rp.resume
         rs.settle = 0
@@ -234,13 +247,38 @@ def reflex_trigger(rs, rp, trigger, event, active, Re, rod_dirs, accel, thrust_a
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def reflex_progress(rs, rp, v, Re):
-    """One control step of a running reflex: count the steps settled (speed ``v`` and tilt
-    below the settle thresholds) and in all; it ends settled after ``settle_steps`` in a
-    row, or timed out. Returns :data:`REFLEX_SETTLED` or :data:`REFLEX_TIMEOUT` on the step
-    it ends, else :data:`REFLEX_RUNNING`."""
+def retreat_side(rs, p, margin):
+    """The retreat on the side the vehicle is on (``reflex.side_retreat``): a level retreat
+    (``n_c`` horizontal) whose vehicle at ``p`` is more than ``margin`` (the shell radius)
+    beyond the vertical plane through the contact's location facing ``n_c`` has gone around
+    what it touched -- against a wall the shell cannot get there --, so flying back to
+    ``p_rec`` would cross the obstacle: ``p_rec`` is mirrored across that plane and ``n_c``
+    turned round (the retreat from the far side, Eq. 11's distance kept). Returns whether it
+    turned."""
+    if rs.n_c[2] != 0.0:
+        return False
+    beyond = (p[0] - rs.location[0]) * rs.n_c[0] + (p[1] - rs.location[1]) * rs.n_c[1]
+    if not beyond > margin:  # (NaN: no position known)
+        return False
+    back = (rs.location[0] - rs.p_rec[0]) * rs.n_c[0] + (rs.location[1] - rs.p_rec[1]) * rs.n_c[1]
+    for i in range(2):
+        rs.p_rec[i] += 2.0 * back * rs.n_c[i]
+        rs.n_c[i] = -rs.n_c[i]
+    return True
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def reflex_progress(rs, rp, p, v, Re, margin):
+    """One control step of a running reflex: with ``rp.side_retreat`` the retreat turns to the
+    side the vehicle (at ``p``) is on (:func:`retreat_side`, ``margin`` the shell radius);
+    count the steps settled (speed ``v`` and tilt below the settle thresholds) and in all;
+    it ends settled after ``settle_steps`` in a row, or timed out. Returns
+    :data:`REFLEX_SETTLED` or :data:`REFLEX_TIMEOUT` on the step it ends, else
+    :data:`REFLEX_RUNNING`."""
     if not rs.reflex_on:
         return REFLEX_RUNNING
+    if rp.side_retreat:
+        retreat_side(rs, p, margin)
     rs.reflex_steps += 1
     rs.settle = settle_count(v, Re, rp.settle_speed, rp.cos_settle_tilt, rs.settle)
     settled = rs.settle >= rp.settle_steps
@@ -257,7 +295,7 @@ class Reflex:
     >>> reflex = Reflex(ReflexParams(trigger="tactile"), vehicle)
     >>> if reflex.trigger_tactile(p_est, speed_before, q_est, touched):   # a contact event
     ...     hold(reflex.p_rec)                                               # zero velocity
-    >>> if reflex.active and reflex.step(v_est, q_est, dt):                 # every step after
+    >>> if reflex.active and reflex.step(v_est, q_est, dt, p_est):          # every step after
     ...     field.add_contact(reflex.location) if reflex.outcome == "settled" else None
 
     ``q_est``: the attitude estimate, quaternion ``[w, x, y, z]`` body -> world;
@@ -276,13 +314,13 @@ class Reflex:
         self._rods = np.ascontiguousarray(veh.vertex_normals, dtype=float)
         self._shell = float(veh.shell_radius)
         self._state = np.zeros(1, dtype=REFLEX_STATE).view(np.recarray)
-        self.location = np.zeros(3)
         self.outcome = None  # "settled" | "timeout" once a reflex has ended
 
     # the reflex's state (copies)
     active = property(lambda self: bool(self._state.reflex_on[0]))
     p_rec = property(lambda self: self._state.p_rec[0].copy())
     n_c = property(lambda self: self._state.n_c[0].copy())
+    location = property(lambda self: self._state.location[0].copy())
 
     def _rot(self, q) -> np.ndarray:
         from ..math3d import quat_to_rotmat
@@ -299,10 +337,9 @@ class Reflex:
         Re = self._rot(q)
         p = np.asarray(p, dtype=float)
         if not reflex_trigger(self._state[0], self._rp, kind, True, touched, Re, self._rods,
-                              accel, thrust_accel, p, float(speed), -np.inf):
+                              self._vertices, self._shell, accel, thrust_accel, p, float(speed),
+                              -np.inf):
             return False
-        contact_location(p, Re, self._vertices, touched, self._shell, self._state.n_c[0],
-                         self.location)
         self.outcome = None
         return True
 
@@ -322,17 +359,23 @@ class Reflex:
         return self._trigger(2, p, speed_before, q, np.zeros(self._vertices.shape[0], dtype=bool),
                              np.asarray(accel, dtype=float), thrust / mass)
 
-    def step(self, v, q, dt: float) -> bool:
+    def step(self, v, q, dt: float, p=None) -> bool:
         """One control step ``dt`` of a running reflex; returns True when it ends
-        (``outcome``: "settled" after ``settle_time`` slow and level, else "timeout")."""
+        (``outcome``: "settled" after ``settle_time`` slow and level, else "timeout").
+        ``p``: the position estimate, which ``side_retreat`` (on by default with the upright
+        recovery) needs to turn the retreat to the side the vehicle is on (``p_rec`` and
+        ``n_c`` then change); without it the retreat stays as triggered."""
         if not self.active:
             return False
         if dt != self._dt:
             if not (np.isfinite(dt) and dt > 0):
                 raise ValueError(f"Reflex.step: dt must be a positive number, got {dt!r}")
             self._dt, self._rp = float(dt), self.params.record(float(dt))
-        outcome = reflex_progress(self._state[0], self._rp, np.asarray(v, dtype=float),
-                                  self._rot(q))
+        pa = np.full(3, np.nan) if p is None else np.asarray(p, dtype=float).reshape(-1)
+        if pa.shape != (3,) or (p is not None and not np.isfinite(pa).all()):
+            raise ValueError(f"Reflex.step: p must be a finite position [x, y, z], got {p!r}")
+        outcome = reflex_progress(self._state[0], self._rp, pa, np.asarray(v, dtype=float),
+                                  self._rot(q), self._shell)
         if outcome == REFLEX_RUNNING:
             return False
         self.outcome = "settled" if outcome == REFLEX_SETTLED else "timeout"

@@ -69,7 +69,7 @@ from ..control.cascade import (CONTROLLERS, RIGHTING_PREDICTED, STAGE_BRAKING,
                                acceleration_control, cascade_control, motor_model_step,
                                predict_righting, rates_control, recovery_control)
 from ..control.reflex import (RECOVERIES, REFLEX_RUNNING, REFLEX_SETTLED, REFLEX_STATE,
-                              contact_location, reflex_progress, reflex_trigger)
+                              reflex_progress, reflex_trigger)
 from ..estimation.kf import (EST_SIZE, JUMP_STATE, N_ERR, filter_predict, jump_start,
                              kf_update_pose, kf_update_rates, pose_gate)
 from ..math3d import quat_to_rotmat
@@ -174,7 +174,7 @@ def _finite(x):
 #: step, so one set serves any number of trials in turn -- one per trial in
 #: :func:`simulate_kernel`, one per chunk of trials in :func:`step_kernel`.
 Scratch = namedtuple("Scratch", "ws x_prev Rm Re p_ref v_ref T12 S6 K6 dx12 w_world dw_world "
-                     "fstep vfstep flstep no_vertex g1 g2 gm f_act x_start x_pred R_pred f_pred")
+                     "fstep vfstep flstep g1 g2 gm f_act x_start x_pred R_pred f_pred")
 
 
 @njit(cache=True, error_model="numpy")
@@ -184,7 +184,7 @@ def make_scratch(n_vertices, n_prims, n_groups):
                    np.empty((N_ERR, N_ERR)), np.empty((6, 6)), np.empty((N_ERR, 6)),
                    np.empty(N_ERR), np.empty(3), np.zeros(3), np.zeros(3),
                    np.zeros((n_vertices, 3)), np.zeros(n_vertices, dtype=np.int8),
-                   np.zeros(n_vertices, dtype=np.bool_), np.zeros(3), np.zeros(3), np.zeros(3),
+                   np.zeros(3), np.zeros(3), np.zeros(3),
                    np.zeros(4), np.empty(STATE_SIZE), np.empty(STATE_SIZE), np.empty((3, 3)),
                    np.empty(4))
 
@@ -248,7 +248,7 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
     L_jump, L_pfull, L_reflex, L_ref = logs.jump, logs.pfull, logs.reflex, logs.ref
     log_full_p = L_pfull.shape[0] == L_state.shape[0]
     (ws, x_prev, Rm, Re, p_ref, v_ref, T12, S6, K6, dx12, w_world, dw_world, fstep, vfstep,
-     flstep, no_vertex, g1, g2, gm, f_act, x_start, x_pred, R_pred, f_pred) = scratch
+     flstep, g1, g2, gm, f_act, x_start, x_pred, R_pred, f_pred) = scratch
     dt, n_steps, log_every, use_est = sim.dt, sim.n_steps, sim.log_every, sim.use_estimator
     actuated, h = sim.actuated, sim.dt / sim.substeps
     # the fastest turn one free-flight step of dt may take: Heun's rotation error per unit
@@ -407,8 +407,8 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
             # 3. reflex (Eq. 11): trigger, hold until settled; a settled one's contact location
             # joins the field (section 4.2.2) and on a path the reference restarts here, at rest
             if rp.trigger != 0 and actuated and reflex_trigger(
-                    st, rp, rp.trigger, event, touched, Re, rod_dirs, accel, st.thrust_cmd / mass,
-                    pc, speed_before, floor):
+                    st, rp, rp.trigger, event, touched, Re, rod_dirs, vertices, shell_radius, accel,
+                    st.thrust_cmd / mass, pc, speed_before, floor):
                 st.recovery_stage = 0
                 st.righting_law = 0  # the braked turn's own constants
                 st.replan_at = 0
@@ -425,13 +425,11 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
                     for i in range(3):
                         ev.n_c[i] = st.n_c[i]
                         ev.p_rec[i] = st.p_rec[i]
-                    # the touched vertices locate the contact (the accelerometer knows none)
-                    contact_location(pc, Re, vertices, touched if rp.trigger == 1 else no_vertex,
-                                     shell_radius, st.n_c, ev.location)
+                        ev.location[i] = st.location[i]
                     ev.t_end = np.nan
                     ev.outcome = 0.0
                 n_events[b] = e + 1
-            outcome = reflex_progress(st, rp, vc, Re)
+            outcome = reflex_progress(st, rp, pc, vc, Re, shell_radius)
             if outcome != REFLEX_RUNNING:
                 e = n_events[b] - 1
                 if e < max_ev:
