@@ -145,3 +145,41 @@ def test_wall_contact_flags_mark_the_touching_vertices():
                    options=SimOptions(duration=0.1), actuated=False)
     first = np.argmax(log.contact_flags[:, 0].any(axis=1))
     assert np.flatnonzero(log.contact_flags[first, 0]).tolist() == [3]  # the upper front one
+
+
+def _through_a_thin_pole(core_radius):
+    """Level and unactuated at 3 m/s along +x at a vertical pole of 2 cm radius, 2.75 cm
+    beside the centre: between the vertex columns at y = 0 and y = 0.055 m, so no vertex
+    meets it."""
+    from tactile_recovery import Cylinder
+
+    veh = VehicleParams(core_radius=core_radius)
+    x0 = hover_state(veh, [-0.3, -0.0275, 2.0], velocity=[3.0, 0.0, 0.0], yaw=0.0)
+    world = World([Cylinder([0.0, 0.0, 2.0], 0.02, 2.0)], ground=False)
+    return veh, simulate(x0, np.zeros(7), veh, world, options=SimOptions(duration=0.25),
+                         actuated=False)
+
+
+def test_a_pole_thinner_than_a_face_meets_the_core_instead_of_passing_through_the_vehicle():
+    veh, log = _through_a_thin_pole(0.0)  # the paper's model: contact at the vertices only
+    assert not log.contact_flags.any() and not np.abs(log.contact_force).any()
+    assert log.velocity[-1, 0, 0] == pytest.approx(3.0, abs=1e-9)  # it flew through
+    veh, log = _through_a_thin_pole(None)  # the default: the rods' cage, 0.25 rod lengths
+    assert veh.core_radius == pytest.approx(0.25 * veh.rod_length, abs=1e-12)
+    assert not log.contact_flags.any()  # no dome there
+    assert log.contact_force[..., 0].min() < -5.0 and log.contact_force[..., 0].max() <= 0.0
+    assert log.velocity[-1, 0, 0] < 0.0  # it bounced back off the pole
+    p = log.position[:, 0]
+    gap = np.hypot(p[:, 0], p[:, 1]) - 0.02 - veh.core_radius  # the core's clearance
+    assert gap.min() > -0.02  # the penalty's few centimetres, never the centre
+    # a wall reaches the vertices, never the core: Table 2's impact the same force for force
+    r0 = measure_impacts([8.0], "wall", vehicle=VehicleParams(core_radius=0.0))
+    r1 = measure_impacts([8.0], "wall")
+    np.testing.assert_array_equal(r0["log"].contact_force, r1["log"].contact_force)
+
+
+def test_the_core_must_sit_inside_the_shell():
+    from tactile_recovery.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="core_radius"):
+        VehicleParams(core_radius=0.2)

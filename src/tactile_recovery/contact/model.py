@@ -92,8 +92,9 @@ def contact_possible(p, v, dt, max_accel, shell_radius, kinds, prims):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def shell_contact(p, R, v, w_world, vertices, kinds, groups, prims, n_groups, shell_radius,
-                  cp, ground_group, force, torque, vertex_force, flags, near, best_d, best_n):
-    """Sum the contact forces and torques on the shell (Eq. 31).
+                  core_radius, cp, ground_group, force, torque, vertex_force, flags, near, best_d,
+                  best_n):
+    """Sum the contact forces and torques on the shell (Eq. 31), and on its core.
 
     ``p``, ``R``, ``v``, ``w_world``: pose, velocity and world-frame angular velocity.
     Writes ``force`` (3), ``torque`` (3, world frame, about the centre of mass),
@@ -102,7 +103,17 @@ def shell_contact(p, R, v, w_world, vertices, kinds, groups, prims, n_groups, sh
     Each obstacle (group) acts on a vertex at most once: for a compound, the part it
     penetrates deepest. Broad phase: a primitive farther than the shell radius from
     the centre cannot touch any vertex (the distances are exact, hence 1-Lipschitz).
-    Returns True when any vertex touches the ground group.
+
+    The core (``core_radius > 0``, ``vehicle.core_radius``): a sphere about the centre
+    standing for what the rods enclose -- an obstacle thin enough to pass between the
+    vertices (a pole under 0.075 m in radius fits through a face of the default shell)
+    meets it instead of passing through the vehicle. It touches like a vertex (the same
+    force law, at the point of the sphere facing the obstacle) but carries no dome: it adds
+    to ``force`` and ``torque``, not to ``vertex_force`` or ``flags``. A plane reaches it
+    only after a vertex has gone deeper than the shell's inradius less the core's (4.3 cm
+    for the default shell; an unactuated 8 m/s head-on impact presses 3.4 cm), so a wall
+    or the ground meets the vertices alone (docs/contact.md). Returns True when any vertex (or the core) touches the
+    ground group.
     """
     V = vertices.shape[0]
     P = kinds.shape[0]
@@ -165,4 +176,33 @@ def shell_contact(p, R, v, w_world, vertices, kinds, groups, prims, n_groups, sh
         torque[0] += r1 * fz - r2 * fy
         torque[1] += r2 * fx - r0 * fz
         torque[2] += r0 * fy - r1 * fx
+    if core_radius > 0.0:
+        for g in range(n_groups):
+            best_d[g] = 0.0
+        for j in range(P):
+            if near[j]:
+                d, n0, n1, n2 = primitive_sdf(kinds[j], prims, j, p[0], p[1], p[2])
+                d -= core_radius
+                g = groups[j]
+                if d < best_d[g]:
+                    best_d[g] = d
+                    best_n[g, 0] = n0
+                    best_n[g, 1] = n1
+                    best_n[g, 2] = n2
+        for g in range(n_groups):
+            if best_d[g] < 0.0:
+                n0, n1, n2 = best_n[g, 0], best_n[g, 1], best_n[g, 2]
+                r0, r1, r2 = -core_radius * n0, -core_radius * n1, -core_radius * n2
+                f0, f1, f2 = vertex_contact_force(
+                    -best_d[g], n0, n1, n2, v[0] + w_world[1] * r2 - w_world[2] * r1,
+                    v[1] + w_world[2] * r0 - w_world[0] * r2,
+                    v[2] + w_world[0] * r1 - w_world[1] * r0, cp)
+                force[0] += f0
+                force[1] += f1
+                force[2] += f2
+                torque[0] += r1 * f2 - r2 * f1
+                torque[1] += r2 * f0 - r0 * f2
+                torque[2] += r0 * f1 - r1 * f0
+                if g == ground_group:
+                    touched_ground = True
     return touched_ground

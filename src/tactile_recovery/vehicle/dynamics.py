@@ -46,13 +46,14 @@ class VehicleArrays:
         self.vertices = _c(vp.vertices)
         self.rod_dirs = _c(vp.vertex_normals)
         self.shell_radius = float(vp.shell_radius)
+        self.core_radius = float(vp.core_radius)
         self.thrust_min = _c(vp.thrust_min)
         self.thrust_max = _c(vp.thrust_max)
         self.motor_tau = float(vp.motor_time_constant)
 
     def record(self) -> np.record:
         """The vehicle's scalars as the kernels read them (the arrays are attributes)."""
-        return record(mass=self.mass, shell_radius=self.shell_radius,
+        return record(mass=self.mass, shell_radius=self.shell_radius, core_radius=self.core_radius,
                       motor_time_constant=self.motor_tau, gravity=GRAVITY,
                       max_accel=float(self.thrust_max.sum()) / self.mass + GRAVITY)
 
@@ -76,8 +77,8 @@ def rigid_body_derivative(x, f_cmd, scal, inertia, inertia_inv, alloc, vertices,
     wbuf[1] = R[1, 0] * w0 + R[1, 1] * w1 + R[1, 2] * w2
     wbuf[2] = R[2, 0] * w0 + R[2, 1] * w1 + R[2, 2] * w2
     ground = shell_contact(x[0:3], R, x[3:6], wbuf, vertices, kinds, groups, prims, n_groups,
-                           shell_radius, cp, ground_group, force, torque, vertex_force, flags,
-                           near, best_d, best_n)
+                           shell_radius, scal.core_radius, cp, ground_group, force, torque,
+                           vertex_force, flags, near, best_d, best_n)
     # motor wrench from the one allocation matrix: [thrust, tau_x, tau_y, tau_z]
     thrust = 0.0
     t0 = 0.0

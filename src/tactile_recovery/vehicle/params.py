@@ -50,6 +50,18 @@ def rod_directions(vertices: np.ndarray, rods) -> np.ndarray:
     return dirs
 
 
+def rod_cage_radius(vertices: np.ndarray, rods) -> float:
+    """The rods' least distance from the centre (m): the radius of the sphere about the centre
+    the rods enclose (0.25 of the rod length for the icosahedral tensegrity)."""
+    v = np.asarray(vertices, dtype=float)
+    best = np.inf
+    for a, b in rods:
+        d = v[b] - v[a]
+        t = np.clip(-(v[a] @ d) / (d @ d), 0.0, 1.0)  # the rod's point nearest the centre
+        best = min(best, float(np.linalg.norm(v[a] + t * d)))
+    return best
+
+
 def tensegrity_strings(vertices: np.ndarray, rods, per_vertex: int = 4) -> np.ndarray:
     """The strings of a tensegrity shell as vertex pairs ``(S, 2)``, from its geometry alone.
 
@@ -150,6 +162,13 @@ class VehicleParams:
                                     lo=0, hi=10, lo_open=True)
     motor_time_constant: float = param(0.02, "s", "first-order motor thrust lag",
                                        lo=0, hi=10, lo_open=True)
+    core_radius: float | None = param(None, "m", "a sphere about the centre that stands for "
+                                      "the interior in contact (the frame, motors and "
+                                      "propellers the rods enclose): an obstacle thin enough to "
+                                      "pass between the vertices meets it (default: the rods' "
+                                      "least distance from the centre, 0.055 m for the default "
+                                      "shell); 0 = contact at the vertices only (the paper)",
+                                      lo=0, hi=100, optional=True)
 
     def check(self) -> None:
         """The rules that join fields (the shell, the motors' range, the allocation)."""
@@ -166,6 +185,11 @@ class VehicleParams:
             if not all(0 <= i < len(self.vertices) for i in r):
                 raise ConfigError(f"vehicle.rods: {list(r)} is not a pair of vertex indices")
         rod_directions(self.vertices, self.rods)  # raises on vertices without a rod
+        if self.core_radius is None:
+            self.core_radius = rod_cage_radius(self.vertices, self.rods)
+        elif self.core_radius >= self.shell_radius:
+            raise ConfigError(f"vehicle.core_radius: {self.core_radius} m must be less than the "
+                              f"shell radius ({self.shell_radius:.3f} m)")
         if np.linalg.matrix_rank(self.allocation_matrix()) < 4:
             raise ConfigError("vehicle.rotor_positions/rotor_spin: allocation matrix is singular")
 
