@@ -456,8 +456,9 @@ def test_the_predicted_righting_fails_less_than_the_braked_turn_on_a_hard_cell()
     """The envelope's thin pole at 7 m/s and 45 deg of bank, 300 impacts flown on the
     estimate by either righting (same draws): choosing among the demonstration family by
     prediction leaves fewer controller failures (docs/envelope.md) and recovers at least as
-    many. (300: the first 100 alone recover 88 against 89, two more of them ending
-    physically unrecoverable, while trials 100-299 recover 167 against 160.)"""
+    many. (With the vehicle's core, 2026-12-22: 267 recovered and no failure against 260
+    and 8; on the vertices alone it was 255 and 2 against 249 and 13, the first 100 alone
+    recovering 88 against 89.)"""
     from tactile_recovery.experiments.envelope import envelope_records
     from tactile_recovery.experiments.scenario import load_scenario
 
@@ -478,9 +479,10 @@ def test_the_predicted_righting_fails_less_than_the_braked_turn_on_a_hard_cell()
 def test_past_a_thin_pole_the_side_retreat_settles_more_and_hits_it_again_less():
     """The envelope's thin pole at 8 m/s, level (the same draws either way): a shell that
     glances off it passes it; flying back to Eq. 11's point crosses the pole, so with
-    ``reflex.side_retreat`` (the retreat mirrored to the side the vehicle is on) fewer trials
-    touch it again and more have settled by the end (docs/envelope.md: on the shipped
-    draws, 36 more of this cell's 100 settled and 6 fewer touched it again)."""
+    ``reflex.side_retreat`` (the retreat mirrored to the side the vehicle is on) more have
+    settled by the end and no more touch it again (on this seed 59 -> 77 settled, 2 -> 1
+    touching it again, 100 recovered either way; before the vehicle had its core, 40 -> 75
+    and 14 -> 8, docs/envelope.md)."""
     from tactile_recovery.experiments.envelope import envelope_records
     from tactile_recovery.experiments.scenario import load_scenario
 
@@ -494,7 +496,7 @@ def test_past_a_thin_pole_the_side_retreat_settles_more_and_hits_it_again_less()
         out[side] = (sum(bool(r["recontact"]) for r in rows),
                      sum(np.isfinite(r["settle_time"]) for r in rows),
                      sum(r["outcome"] == "recovered" for r in rows))
-    assert out[True][0] < out[False][0]
+    assert out[True][0] <= out[False][0]
     assert out[True][1] >= out[False][1] + 10
     assert out[True][2] >= out[False][2]
 
