@@ -112,8 +112,8 @@ def shell_contact(p, R, v, w_world, vertices, kinds, groups, prims, n_groups, sh
     to ``force`` and ``torque``, not to ``vertex_force`` or ``flags``. A plane reaches it
     only after a vertex has gone deeper than the shell's inradius less the core's (4.3 cm
     for the default shell; an unactuated 8 m/s head-on impact presses 3.4 cm), so a wall
-    or the ground meets the vertices alone (docs/contact.md). Returns True when any vertex (or the core) touches the
-    ground group.
+    or the ground meets the vertices alone (docs/contact.md). Returns True when any vertex
+    (or the core) touches the ground group.
     """
     V = vertices.shape[0]
     P = kinds.shape[0]
@@ -136,73 +136,55 @@ def shell_contact(p, R, v, w_world, vertices, kinds, groups, prims, n_groups, sh
                 any_near = True
     if not any_near:
         return False
-    for i in range(V):
-        r0 = R[0, 0] * vertices[i, 0] + R[0, 1] * vertices[i, 1] + R[0, 2] * vertices[i, 2]
-        r1 = R[1, 0] * vertices[i, 0] + R[1, 1] * vertices[i, 1] + R[1, 2] * vertices[i, 2]
-        r2 = R[2, 0] * vertices[i, 0] + R[2, 1] * vertices[i, 1] + R[2, 2] * vertices[i, 2]
+    # the vertices, then (i = V, when core_radius > 0) the core: a point at the centre whose
+    # surface lies core_radius out, touching at the point of its sphere facing the obstacle
+    for i in range(V + 1 if core_radius > 0.0 else V):
+        rad = 0.0
+        r0 = r1 = r2 = 0.0
+        if i < V:
+            r0 = R[0, 0] * vertices[i, 0] + R[0, 1] * vertices[i, 1] + R[0, 2] * vertices[i, 2]
+            r1 = R[1, 0] * vertices[i, 0] + R[1, 1] * vertices[i, 1] + R[1, 2] * vertices[i, 2]
+            r2 = R[2, 0] * vertices[i, 0] + R[2, 1] * vertices[i, 1] + R[2, 2] * vertices[i, 2]
+        else:
+            rad = core_radius
         x0, x1, x2 = p[0] + r0, p[1] + r1, p[2] + r2
         for g in range(n_groups):
             best_d[g] = 0.0
         for j in range(P):
             if near[j]:
                 d, n0, n1, n2 = primitive_sdf(kinds[j], prims, j, x0, x1, x2)
+                d -= rad
                 g = groups[j]
                 if d < best_d[g]:
                     best_d[g] = d
                     best_n[g, 0] = n0
                     best_n[g, 1] = n1
                     best_n[g, 2] = n2
-        # vertex velocity v_i = v + w x (R r_i)  (Eq. 2)
-        vi0 = v[0] + w_world[1] * r2 - w_world[2] * r1
-        vi1 = v[1] + w_world[2] * r0 - w_world[0] * r2
-        vi2 = v[2] + w_world[0] * r1 - w_world[1] * r0
-        for g in range(n_groups):
-            if best_d[g] < 0.0:
-                f0, f1, f2 = vertex_contact_force(
-                    -best_d[g], best_n[g, 0], best_n[g, 1], best_n[g, 2], vi0, vi1, vi2, cp
-                )
-                vertex_force[i, 0] += f0
-                vertex_force[i, 1] += f1
-                vertex_force[i, 2] += f2
-                if g == ground_group:
-                    flags[i] = 2
-                    touched_ground = True
-                elif flags[i] == 0:
-                    flags[i] = 1
-        fx, fy, fz = vertex_force[i, 0], vertex_force[i, 1], vertex_force[i, 2]
-        force[0] += fx
-        force[1] += fy
-        force[2] += fz
-        torque[0] += r1 * fz - r2 * fy
-        torque[1] += r2 * fx - r0 * fz
-        torque[2] += r0 * fy - r1 * fx
-    if core_radius > 0.0:
-        for g in range(n_groups):
-            best_d[g] = 0.0
-        for j in range(P):
-            if near[j]:
-                d, n0, n1, n2 = primitive_sdf(kinds[j], prims, j, p[0], p[1], p[2])
-                d -= core_radius
-                g = groups[j]
-                if d < best_d[g]:
-                    best_d[g] = d
-                    best_n[g, 0] = n0
-                    best_n[g, 1] = n1
-                    best_n[g, 2] = n2
+        fx = fy = fz = 0.0
         for g in range(n_groups):
             if best_d[g] < 0.0:
                 n0, n1, n2 = best_n[g, 0], best_n[g, 1], best_n[g, 2]
-                r0, r1, r2 = -core_radius * n0, -core_radius * n1, -core_radius * n2
+                c0, c1, c2 = r0 - rad * n0, r1 - rad * n1, r2 - rad * n2  # the touching point
+                # its velocity v_i = v + w x (R r_i)  (Eq. 2)
                 f0, f1, f2 = vertex_contact_force(
-                    -best_d[g], n0, n1, n2, v[0] + w_world[1] * r2 - w_world[2] * r1,
-                    v[1] + w_world[2] * r0 - w_world[0] * r2,
-                    v[2] + w_world[0] * r1 - w_world[1] * r0, cp)
-                force[0] += f0
-                force[1] += f1
-                force[2] += f2
-                torque[0] += r1 * f2 - r2 * f1
-                torque[1] += r2 * f0 - r0 * f2
-                torque[2] += r0 * f1 - r1 * f0
+                    -best_d[g], n0, n1, n2, v[0] + w_world[1] * c2 - w_world[2] * c1,
+                    v[1] + w_world[2] * c0 - w_world[0] * c2,
+                    v[2] + w_world[0] * c1 - w_world[1] * c0, cp)
+                fx += f0
+                fy += f1
+                fz += f2
+                torque[0] += c1 * f2 - c2 * f1
+                torque[1] += c2 * f0 - c0 * f2
+                torque[2] += c0 * f1 - c1 * f0
                 if g == ground_group:
                     touched_ground = True
+                if i < V:
+                    flags[i] = 2 if g == ground_group else max(flags[i], 1)
+        if i < V:
+            vertex_force[i, 0] = fx
+            vertex_force[i, 1] = fy
+            vertex_force[i, 2] = fz
+        force[0] += fx
+        force[1] += fy
+        force[2] += fz
     return touched_ground
