@@ -78,7 +78,7 @@ def test_reflex_replays_the_simulators_reflex(flight):
     while not ended:
         k += 1
         ended = reflex.step(log.est_velocity[k, 0], log.est_quaternion[k, 0], dt,
-                        log.est_position[k, 0])
+                            log.est_position[k, 0])
     assert reflex.outcome == "settled"
     assert k * dt == pytest.approx(ev["t_end"], abs=1e-9)
 

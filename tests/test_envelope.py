@@ -476,7 +476,7 @@ def test_the_predicted_righting_fails_less_than_the_braked_turn_on_a_hard_cell()
     assert n["predicted"]["recovered"] >= n["braked"]["recovered"]
 
 
-def test_past_a_thin_pole_the_side_retreat_settles_more_and_hits_it_again_less():
+def test_past_a_thin_pole_the_side_retreat_settles_more_and_hits_it_again_no_more():
     """The envelope's thin pole at 8 m/s, level (the same draws either way): a shell that
     glances off it passes it; flying back to Eq. 11's point crosses the pole, so with
     ``reflex.side_retreat`` (the retreat mirrored to the side the vehicle is on) more have
