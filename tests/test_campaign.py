@@ -241,7 +241,7 @@ def test_ctrl_c_stops_the_pool_and_says_how_to_resume(files):
     _wait_for_a_part(proc, out)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130
+    assert proc.returncode == 130, err  # (what it said, should it ever end otherwise)
     assert "run the same command again to resume" in err
     assert len(_parts(out)) < 6
 
