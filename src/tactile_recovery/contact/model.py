@@ -10,6 +10,9 @@ Per vertex in contact (signed distance ``d < 0`` to an obstacle with outward nor
 * friction (Eq. 30): ``f_t = -mu |f_n| tanh(|v_t| / v_eps) v_t / |v_t|`` with ``v_t`` the
   tangential vertex velocity; the tanh regularises Coulomb friction near zero slip.
 * sums (Eq. 31): ``f_c = sum f_i``, ``tau_c = sum (R r_i) x f_i``.
+* the core (``vehicle.core_radius``, not in the paper): the same law at a sphere about the
+  centre, which obstacles thin enough to pass between the vertices meet
+  (:func:`shell_contact`; ``docs/contact.md``).
 
 The defaults were chosen so that an unactuated head-on impact of the tensegrity shell
 (two vertices touching) has an effective restitution near the estimator's ``e = 0.8`` and
