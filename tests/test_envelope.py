@@ -476,6 +476,36 @@ def test_the_predicted_righting_fails_less_than_the_braked_turn_on_a_hard_cell()
     assert n["predicted"]["recovered"] >= n["braked"]["recovered"]
 
 
+def test_a_thin_pole_that_meets_only_the_core_is_an_impact():
+    """A 0.05 m pole passes between the shell's vertices (a face's are 0.075 m from its
+    centre) and meets the core, which has no dome and so no contact flag: the envelope
+    still counts it an impact (its force is the contact force the vertices do not carry),
+    and "no impact" is left to trials in which nothing touched the pole at all."""
+    from tactile_recovery.experiments.envelope import core_contact_rows, envelope_records
+    from tactile_recovery.experiments.scenario import load_scenario
+
+    pole = {"type": "cylinder", "center": [0.05, 0.0, 1.5], "radius": 0.05, "length": 3.0}
+    sc = load_scenario("impact-envelope", {"reference.speed": 6.0, "reference.bank_deg": 0.0,
+                                           "obstacles[0]": pole, "seed": 7})
+    log = sc.run(60)
+    rows = envelope_records(log, sc)
+    core = core_contact_rows(log)
+    vertex = (log.contact_flags == 1).any(axis=2)
+    core_only = [b for b in range(60) if core[:, b].any() and not vertex[:, b].any()]
+    assert core_only  # the case exercised: the pole met the core alone
+    for b, r in enumerate(rows):
+        touched = core[:, b].any() or vertex[:, b].any()
+        assert (r["outcome"] != "no impact") == touched, b
+        if b in core_only:
+            assert r["core_touched"] and r["n_vertices_touched"] == 0
+            assert np.isfinite(r["collision_time"]) and r["collision_time"] > 0.0
+    # without the core, the vertices' forces are the whole contact force
+    sc0 = load_scenario("impact-envelope", {"reference.speed": 6.0, "reference.bank_deg": 0.0,
+                                            "obstacles[0]": pole, "seed": 7,
+                                            "vehicle.core_radius": 0.0})
+    assert not core_contact_rows(sc0.run(60)).any()
+
+
 def test_past_a_thin_pole_the_side_retreat_settles_more_and_hits_it_again_no_more():
     """The envelope's thin pole at 8 m/s, level (the same draws either way): a shell that
     glances off it passes it; flying back to Eq. 11's point crosses the pole, so with

@@ -15,7 +15,13 @@ obstacle, with each recovery controller (``reflex.recovery``). Per trial,
   that; ``proved_unrecoverable`` marks those for which the physical-limit bound
   (:func:`~tactile_recovery.vehicle.limits.impact_limits`) proves that no controller with
   this vehicle's motors could (the rest lie between the bound and the policies found);
-* ``no impact`` -- the trial never met the obstacle (left out of every rate).
+* ``no impact`` -- the trial never met the obstacle: no vertex and not the core
+  (``vehicle.core_radius``) touched it (left out of every rate).
+
+The obstacle contact read from the log is a vertex's flag or the core's touch: the core
+carries no dome, so it is in no flag; its force is the contact force the vertices do not
+carry (:func:`core_contact_rows`). A thin pole that passes between the vertices meets the
+core, and that is an impact like any other.
 
 Every trial also carries the outcome class of every impact campaign (``outcome_class``:
 recovered and hovering clear, unsettled, pinned, fell upright / slid down / flipped, ...;
@@ -55,6 +61,8 @@ OUTCOMES = ("recovered", "physically unrecoverable", "controller failure", "no i
 COLLISION_GAP = 0.02
 #: Settled: speed and tilt below these for :data:`SETTLE_HOLD`.
 SETTLE_SPEED, SETTLE_TILT_DEG, SETTLE_HOLD = 0.3, 10.0, 0.2
+#: A log row's contact force beyond its vertices' sum by more than this (N) is the core's.
+CORE_FORCE_TOL = 1e-6
 #: The recovery controllers, in the order the tables show them (``reflex.recovery``).
 RECOVERIES = ("upright", "paper")
 #: The grid columns an envelope campaign must have (its tables are keyed by them).
@@ -64,7 +72,7 @@ GRID_COLUMNS = ("recovery", "speed", "bank_deg", "obstacle")
 #: The impact's columns and their value where there was no impact.
 IMPACT_COLUMNS = {
     "bank_at_impact_deg": np.nan, "approach_yaw_deg": np.nan, "collision_time": np.nan,
-    "vertices_touched": "", "n_vertices_touched": 0, "recontact": False,
+    "vertices_touched": "", "n_vertices_touched": 0, "core_touched": False, "recontact": False,
     "altitude_lost": np.nan, "peak_tilt_after_deg": np.nan, "peak_rate": np.nan,
     "saturation_time": np.nan, "settle_time": np.nan, "post_height": np.nan,
     "post_tilt_deg": np.nan, "post_rate": np.nan, "post_vz": np.nan,
@@ -72,6 +80,15 @@ IMPACT_COLUMNS = {
     "proved_unrecoverable": False, "demonstrated_clearance": np.nan, "unrecoverable": False,
     "outcome": "no impact",
 }
+
+
+def core_contact_rows(log) -> np.ndarray:
+    """(T, B) bool: log rows in which the vehicle's core touched something -- the row's
+    contact force differs from the sum of its vertices' forces (the core's force is in the
+    first, not in the second). Where a trial ends at a ground contact (the envelope's) that
+    is an obstacle: a plane reaches the core only after a vertex has gone 4.3 cm deep."""
+    residual = log.contact_force - log.vertex_force.sum(axis=2)
+    return np.linalg.norm(residual, axis=-1) > CORE_FORCE_TOL
 
 
 def _settle_index(ok: np.ndarray, start: int, hold: int) -> int | None:
@@ -101,11 +118,13 @@ def envelope_records(log, scenario) -> list[dict]:
     gap = max(1, round(COLLISION_GAP / dt)) if dt else 1
     hold = max(1, round(SETTLE_HOLD / dt)) if dt else 1
     settled = (speed < SETTLE_SPEED) & (tilt < SETTLE_TILT_DEG)
+    core = core_contact_rows(log)
     post, rows = [], []
     for b, rec in enumerate(base):
         alive = alive_rows(log, b)
         n_alive = int(alive.sum())
-        on = (log.contact_flags[:n_alive, b] == 1).any(axis=1)
+        # obstacle contact: a vertex's flag, or the core (which has no dome, hence no flag)
+        on = (log.contact_flags[:n_alive, b] == 1).any(axis=1) | core[:n_alive, b]
         hits = np.flatnonzero(on)
         row = flat_record(rec)
         row.update(IMPACT_COLUMNS)
@@ -134,6 +153,7 @@ def envelope_records(log, scenario) -> list[dict]:
             collision_time=float((k1 + 1 - k0) * dt),
             vertices_touched=",".join(map(str, touched.tolist())),
             n_vertices_touched=int(touched.size),
+            core_touched=bool(core[k0:k1 + 1, b].any()),
             recontact=bool(on[k1 + gap + 1:].any()) if k1 + gap + 1 < n_alive else False,
             altitude_lost=float(log.position[kb, b, 2] - log.position[after, b, 2].min()),
             peak_tilt_after_deg=float(tilt[after, b].max()),
@@ -405,6 +425,9 @@ def run_envelope(out_dir, trials: int | None = None, workers: int | None = None,
                           f"{list(GRID_COLUMNS)}; missing {missing}")
     result = execute(camp, out, trials=trials, workers=workers, progress=progress)
     require_current_columns(result.table, out)
+    if "core_touched" not in result.table.column_names:  # parts from before the core counted
+        raise ConfigError(f"{out}: its trials were written by an older version (no "
+                          f"core_touched); run into a new folder")
     shell = scenario_from_dict(dict(camp.scenario_doc)).vehicle.shell_radius
     rows = tabulate(result.table, shell)
     n = trials if trials is not None else camp.trials
