@@ -480,7 +480,8 @@ def test_a_thin_pole_that_meets_only_the_core_is_an_impact():
     """A 0.05 m pole passes between the shell's vertices (a face's are 0.075 m from its
     centre) and meets the core, which has no dome and so no contact flag: the envelope
     still counts it an impact (its force is the contact force the vertices do not carry),
-    and "no impact" is left to trials in which nothing touched the pole at all."""
+    and "no impact" is left to trials in which nothing touched the pole at all; the
+    trial's own metrics (first contact, contact steps) read the same contact."""
     from tactile_recovery.experiments.envelope import core_contact_rows, envelope_records
     from tactile_recovery.experiments.scenario import load_scenario
 
@@ -499,6 +500,8 @@ def test_a_thin_pole_that_meets_only_the_core_is_an_impact():
         if b in core_only:
             assert r["core_touched"] and r["n_vertices_touched"] == 0
             assert np.isfinite(r["collision_time"]) and r["collision_time"] > 0.0
+            # the trial's own metrics read the same contact (metrics.obstacle_contact_rows)
+            assert r["first_contact_time"] is not None and r["contact_steps"] > 0
     # without the core, the vertices' forces are the whole contact force
     sc0 = load_scenario("impact-envelope", {"reference.speed": 6.0, "reference.bank_deg": 0.0,
                                             "obstacles[0]": pole, "seed": 7,

@@ -18,10 +18,11 @@ obstacle, with each recovery controller (``reflex.recovery``). Per trial,
 * ``no impact`` -- the trial never met the obstacle: no vertex and not the core
   (``vehicle.core_radius``) touched it (left out of every rate).
 
-The obstacle contact read from the log is a vertex's flag or the core's touch: the core
-carries no dome, so it is in no flag; its force is the contact force the vertices do not
-carry (:func:`core_contact_rows`). A thin pole that passes between the vertices meets the
-core, and that is an impact like any other.
+The obstacle contact read from the log is a vertex's flag or the core's touch
+(:func:`~tactile_recovery.experiments.metrics.obstacle_contact_rows`): the core carries no
+dome, so it is in no flag; its force is the contact force the vertices do not carry. A
+thin pole that passes between the vertices meets the core, and that is an impact like any
+other.
 
 Every trial also carries the outcome class of every impact campaign (``outcome_class``:
 recovered and hovering clear, unsettled, pinned, fell upright / slid down / flipped, ...;
@@ -51,7 +52,8 @@ from . import store
 from .bundled import CAMPAIGN_DIR
 from .campaign import Progress, execute, load_campaign
 from .metrics import OUTCOMES as OUTCOME_CLASSES
-from .metrics import alive_rows, flat_record, require_current_columns, trial_summaries
+from .metrics import (alive_rows, core_contact_rows, flat_record, obstacle_contact_rows,
+                      require_current_columns, trial_summaries)
 from .scenario import scenario_from_dict, turn_rate
 
 DEFAULT_CAMPAIGN = CAMPAIGN_DIR / "impact-envelope.toml"
@@ -61,8 +63,6 @@ OUTCOMES = ("recovered", "physically unrecoverable", "controller failure", "no i
 COLLISION_GAP = 0.02
 #: Settled: speed and tilt below these for :data:`SETTLE_HOLD`.
 SETTLE_SPEED, SETTLE_TILT_DEG, SETTLE_HOLD = 0.3, 10.0, 0.2
-#: A log row's contact force beyond its vertices' sum by more than this (N) is the core's.
-CORE_FORCE_TOL = 1e-6
 #: The recovery controllers, in the order the tables show them (``reflex.recovery``).
 RECOVERIES = ("upright", "paper")
 #: The grid columns an envelope campaign must have (its tables are keyed by them).
@@ -80,15 +80,6 @@ IMPACT_COLUMNS = {
     "proved_unrecoverable": False, "demonstrated_clearance": np.nan, "unrecoverable": False,
     "outcome": "no impact",
 }
-
-
-def core_contact_rows(log) -> np.ndarray:
-    """(T, B) bool: log rows in which the vehicle's core touched something -- the row's
-    contact force differs from the sum of its vertices' forces (the core's force is in the
-    first, not in the second). Where a trial ends at a ground contact (the envelope's) that
-    is an obstacle: a plane reaches the core only after a vertex has gone 4.3 cm deep."""
-    residual = log.contact_force - log.vertex_force.sum(axis=2)
-    return np.linalg.norm(residual, axis=-1) > CORE_FORCE_TOL
 
 
 def _settle_index(ok: np.ndarray, start: int, hold: int) -> int | None:
@@ -119,12 +110,12 @@ def envelope_records(log, scenario) -> list[dict]:
     hold = max(1, round(SETTLE_HOLD / dt)) if dt else 1
     settled = (speed < SETTLE_SPEED) & (tilt < SETTLE_TILT_DEG)
     core = core_contact_rows(log)
+    obstacle = obstacle_contact_rows(log)
     post, rows = [], []
     for b, rec in enumerate(base):
         alive = alive_rows(log, b)
         n_alive = int(alive.sum())
-        # obstacle contact: a vertex's flag, or the core (which has no dome, hence no flag)
-        on = (log.contact_flags[:n_alive, b] == 1).any(axis=1) | core[:n_alive, b]
+        on = obstacle[:n_alive, b]  # a vertex's flag, or the core (no dome, so no flag)
         hits = np.flatnonzero(on)
         row = flat_record(rec)
         row.update(IMPACT_COLUMNS)

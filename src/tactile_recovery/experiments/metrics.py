@@ -31,6 +31,31 @@ def alive_rows(log, b: int) -> np.ndarray:
     return alive_mask(log.time, log.t_end[b])
 
 
+#: A log row's contact force beyond its vertices' sum by more than this (N) is the core's.
+CORE_FORCE_TOL = 1e-6
+
+
+def core_contact_rows(log, b: int | None = None) -> np.ndarray:
+    """(T, B) bool (``(T,)`` for trial ``b`` alone): log rows in which the vehicle's core
+    (``vehicle.core_radius``) touched something. The core carries no dome, so it is in no contact flag; its force is the
+    row's contact force less the sum of its vertices' forces. A plane reaches the core only
+    after a vertex has gone 4.3 cm deep (docs/contact.md), so this is an obstacle -- a thin
+    pole between the vertices -- unless a vertex is that deep in the ground."""
+    if b is None:
+        residual = log.contact_force - log.vertex_force.sum(axis=2)
+    else:
+        residual = log.contact_force[:, b] - log.vertex_force[:, b].sum(axis=1)
+    return np.linalg.norm(residual, axis=-1) > CORE_FORCE_TOL
+
+
+def obstacle_contact_rows(log, b: int | None = None) -> np.ndarray:
+    """(T, B) bool (``(T,)`` for trial ``b``): log rows of obstacle contact -- a vertex's
+    flag 1, or the core's touch (:func:`core_contact_rows`). Every metric of obstacle
+    contact reads this."""
+    flags = log.contact_flags if b is None else log.contact_flags[:, b]
+    return (flags == 1).any(axis=-1) | core_contact_rows(log, b)
+
+
 def _first(mask: np.ndarray) -> int | None:
     idx = np.flatnonzero(mask)
     return int(idx[0]) if idx.size else None
@@ -144,7 +169,7 @@ def trial_summaries(log, vertices: np.ndarray) -> list[dict]:
     alive_all = alive_mask(np.asarray(log.time, dtype=float)[:, None], log.t_end)
     tilt = np.degrees(tilt_angle(log.quaternion))
     speed = np.linalg.norm(log.velocity, axis=-1)
-    on_obstacle = (log.contact_flags == 1).any(axis=2)
+    on_obstacle = obstacle_contact_rows(log)
     on_ground = (log.contact_flags == 2).any(axis=2)
     v_error = np.linalg.norm(log.est_velocity - log.velocity, axis=-1)
 
@@ -275,10 +300,11 @@ SETTLE_TIME = 3.0
 
 
 def collision_onsets(log, b: int) -> np.ndarray:
-    """Rows where trial ``b``'s collisions begin: runs of obstacle contact (any vertex),
-    runs less than :data:`COLLISION_MERGE` apart merged into one."""
+    """Rows where trial ``b``'s collisions begin: runs of obstacle contact (any vertex, or
+    the core: :func:`obstacle_contact_rows`), runs less than :data:`COLLISION_MERGE` apart
+    merged into one."""
     alive = log.time < log.t_end[b] - 1e-12
-    on = (log.contact_flags[:, b] == 1).any(axis=1) & alive
+    on = obstacle_contact_rows(log, b) & alive
     starts = np.flatnonzero(on & ~np.concatenate([[False], on[:-1]]))
     ends = np.flatnonzero(on & ~np.concatenate([on[1:], [False]]))
     dt = log.time[1] - log.time[0] if log.time.size > 1 else 1.0
