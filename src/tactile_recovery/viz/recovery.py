@@ -7,13 +7,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..experiments.metrics import alive_rows
+from ..experiments.metrics import alive_rows, obstacle_contact_rows
 from .plots import reflex_spans
 
 
 def _first_contact_row(log, b: int) -> int:
     """The first log row with an obstacle contact of trial ``b`` (0 if there is none)."""
-    hit = np.flatnonzero((log.contact_flags[:, b] == 1).any(axis=1))
+    hit = np.flatnonzero(obstacle_contact_rows(log, b))
     return int(hit[0]) if hit.size else 0
 
 
