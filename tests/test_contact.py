@@ -183,3 +183,44 @@ def test_the_core_must_sit_inside_the_shell():
 
     with pytest.raises(ConfigError, match="core_radius"):
         VehicleParams(core_radius=0.2)
+
+
+def test_the_shell_and_core_left_to_their_defaults_follow_a_changed_shell(tmp_path):
+    """vertices and core_radius left to None are derived from the shell's other fields; a
+    copy with another shell (dataclasses.replace, a scenario's [vehicle] table over the
+    preset) derives them again instead of keeping the old shell's (it kept them: a rod length
+    of 0.4 m flew the 0.22 m shell's core)."""
+    import dataclasses
+
+    from tactile_recovery.experiments.scenario import load_scenario
+    from tactile_recovery.vehicle.params import rod_cage_radius, tensegrity_vertices
+
+    base = VehicleParams()
+    big = dataclasses.replace(base, rod_length=0.4)
+    np.testing.assert_array_equal(big.vertices, tensegrity_vertices(0.4))
+    assert big.core_radius == pytest.approx(0.1, abs=1e-12)  # a quarter of the rod length
+    assert base.core_radius == pytest.approx(0.055, abs=1e-12)  # the original is untouched
+    other = dataclasses.replace(base, mass=0.4)  # the shell's inputs unchanged: the same values
+    np.testing.assert_array_equal(other.vertices, base.vertices)
+    assert other.core_radius == base.core_radius
+    # values given are kept
+    assert dataclasses.replace(VehicleParams(core_radius=0.03), rod_length=0.4).core_radius == 0.03
+    octa = np.array([[0.2, 0, 0], [-0.2, 0, 0], [0, 0.2, 0], [0, -0.2, 0], [0, 0, 0.2],
+                     [0, 0, -0.2]])
+    rods = ((0, 1), (2, 3), (4, 5))
+    assert dataclasses.replace(base, vertices=octa, rods=rods).core_radius == rod_cage_radius(
+        octa, rods) == 0.0  # rods through the centre enclose nothing
+    # the same from a scenario's [vehicle] table
+    (tmp_path / "a.toml").write_text('name = "a"\n[vehicle]\nrod_length = 0.4\n')
+    veh = load_scenario(tmp_path / "a.toml").vehicle
+    assert veh.shell_radius == pytest.approx(big.shell_radius)
+    assert veh.core_radius == pytest.approx(0.1, abs=1e-12)
+    (tmp_path / "b.toml").write_text(
+        'name = "b"\n[vehicle]\nvertices = ' + str(octa.tolist()) + '\nrods = '
+        + str([list(r) for r in rods]) + '\n[sensors]\ntactile_vertices = [0, 1, 2, 3, 4, 5]\n')
+    assert load_scenario(tmp_path / "b.toml").vehicle.core_radius == 0.0
+    # and validate() after a change derives them again too
+    veh = VehicleParams()
+    veh.rod_length = 0.3
+    veh.validate()
+    assert veh.core_radius == pytest.approx(0.075, abs=1e-12)

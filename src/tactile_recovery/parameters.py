@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import weakref
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -187,6 +188,28 @@ def param(default, unit: str = "", doc: str = "", **kw):
     return dataclasses.field(default=default, metadata={"param": p})
 
 
+#: The values blocks' ``check()`` derived for optional fields left to ``None`` (a default
+#: derived from other fields, such as the vehicle's vertices from its rod length), by id, each
+#: held while the block that derived it lives (:func:`derived`).
+_DERIVED: dict[int, object] = {}
+
+
+def derived(owner, value):
+    """Mark ``value`` as derived by ``owner.check()`` for a field given as ``None``, and
+    return it. A block handed such a value -- a copy made by ``dataclasses.replace``, or a
+    block built from another's fields -- derives it again from its own fields (``validate``)
+    instead of keeping one that belongs to other inputs (the shell of the old rod length)."""
+    key = id(value)
+    _DERIVED[key] = value
+    weakref.finalize(owner, _DERIVED.pop, key, None)
+    return value
+
+
+def is_derived(value) -> bool:
+    """Whether ``value`` is one a block's ``check()`` derived (:func:`derived`)."""
+    return value is not None and _DERIVED.get(id(value)) is value
+
+
 def block(section: str):
     """Make the decorated class a parameter block of scenario table ``[section]``."""
 
@@ -204,7 +227,10 @@ def block(section: str):
         def validate(self) -> None:
             """Read every field against its declaration (normalising it), then ``check()``."""
             for name, p in declared.items():
-                object.__setattr__(self, name, p.read(getattr(self, name), f"{section}.{name}"))
+                v = getattr(self, name)
+                if p.optional and is_derived(v):
+                    v = None  # derived for other inputs: check() derives it for these
+                object.__setattr__(self, name, p.read(v, f"{section}.{name}"))
             check = getattr(self, "check", None)
             if check is not None:
                 check()

@@ -385,9 +385,8 @@ def scenario_from_dict(d: dict, where: str = "scenario") -> Scenario:
     vt = V.get_table(d, "vehicle", p)
     preset = V.choice(vt.get("preset", "tensegrity"), f"{p}vehicle.preset", ["tensegrity"])
     base = vehicle_preset(preset)
-    vkw = {f.name: getattr(base, f.name) for f in fields(VehicleParams)}
-    if "rod_length" in vt and "vertices" not in vt:
-        vkw["vertices"] = None  # re-derive the shell from the new rod length
+    vkw = {f.name: getattr(base, f.name) for f in fields(VehicleParams)}  # (its derived
+    # vertices and core radius are derived again from the table's shell: parameters.derived)
     vehicle, _ = _read_block(d, "vehicle", p, **vkw)
     contact, _ = _read_block(d, "contact", p)
     controller, _ = _read_block(d, "controller", p)

@@ -13,7 +13,7 @@ import numpy as np
 from .. import validate as V
 from ..errors import ConfigError
 from ..math3d import GRAVITY
-from ..parameters import block, param
+from ..parameters import block, derived, param
 
 #: Vertex layout of the icosahedral tensegrity, in units of the rod length:
 #: vertex ``i`` sits at ``l * (U[i] - 0.5)``.
@@ -172,8 +172,10 @@ class VehicleParams:
 
     def check(self) -> None:
         """The rules that join fields (the shell, the motors' range, the allocation)."""
+        # vertices and core_radius left to None are derived (parameters.derived): a copy with
+        # another rod_length, vertices or rods derives them again
         if self.vertices is None:
-            self.vertices = tensegrity_vertices(self.rod_length)
+            self.vertices = derived(self, tensegrity_vertices(self.rod_length))
         if np.any(self.thrust_max <= self.thrust_min):
             raise ConfigError("vehicle.thrust_min/thrust_max: need thrust_min < thrust_max")
         if self.thrust_max.sum() <= self.mass * GRAVITY:
@@ -186,7 +188,7 @@ class VehicleParams:
                 raise ConfigError(f"vehicle.rods: {list(r)} is not a pair of vertex indices")
         rod_directions(self.vertices, self.rods)  # raises on vertices without a rod
         if self.core_radius is None:
-            self.core_radius = rod_cage_radius(self.vertices, self.rods)
+            self.core_radius = derived(self, rod_cage_radius(self.vertices, self.rods))
         elif self.core_radius >= self.shell_radius:
             raise ConfigError(f"vehicle.core_radius: {self.core_radius} m must be less than the "
                               f"shell radius ({self.shell_radius:.3f} m)")
