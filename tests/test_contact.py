@@ -217,8 +217,17 @@ def test_the_shell_and_core_left_to_their_defaults_follow_a_changed_shell(tmp_pa
     assert veh.core_radius == pytest.approx(0.1, abs=1e-12)
     (tmp_path / "b.toml").write_text(
         'name = "b"\n[vehicle]\nvertices = ' + str(octa.tolist()) + '\nrods = '
-        + str([list(r) for r in rods]) + '\n[sensors]\ntactile_vertices = [0, 1, 2, 3, 4, 5]\n')
-    assert load_scenario(tmp_path / "b.toml").vehicle.core_radius == 0.0
+        + str([list(r) for r in rods]) + '\n')
+    sc = load_scenario(tmp_path / "b.toml")
+    assert sc.vehicle.core_radius == 0.0
+    # the domes' default (every vertex) follows the shell too: its 6 here, its 20 below (a
+    # fixed list of the first 12 had refused the one and left 8 of the other without a dome)
+    assert sc.sensors.instrumented(sc.vehicle.n_vertices).tolist() == [True] * 6
+    d = np.random.default_rng(0).normal(size=(10, 3))
+    d *= 0.15 / np.linalg.norm(d, axis=1, keepdims=True)
+    ten = VehicleParams(vertices=np.repeat(d, 2, axis=0) * np.tile([[1.0], [-1.0]], (10, 1)),
+                        rods=tuple((2 * i, 2 * i + 1) for i in range(10)))
+    assert sc.sensors.instrumented(ten.n_vertices).sum() == 20
     # and validate() after a change derives them again too
     veh = VehicleParams()
     veh.rod_length = 0.3

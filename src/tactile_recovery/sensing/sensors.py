@@ -38,9 +38,10 @@ MAX_LATENCY = 0.25
 class SensorParams:
     """Noise, rates and latencies of the sensors (SI units; magnetic fields in mT)."""
 
-    tactile_vertices: tuple = param(tuple(range(12)), "", "vertices that carry a tactile "
-                                    "sensor (the prototype: [1, 3])", kind="ints",
-                                    lo=0, hi=10_000)
+    tactile_vertices: tuple | None = param(None, "", "vertices that carry a tactile sensor "
+                                           "(default: every vertex of the shell; the "
+                                           "prototype: [1, 3])", kind="ints", lo=0,
+                                           hi=10_000, optional=True)
     tactile_gain: float = param(1.0, "mT/N", "field deviation per newton of contact force",
                                 lo=0, hi=1e6, lo_open=True)
     tactile_noise_std: float = param(0.05, "mT", "Hall-sensor noise per axis", lo=0, hi=1e6)
@@ -64,7 +65,10 @@ class SensorParams:
         return tactile_false_positive_rate(self.tactile_threshold, self.tactile_noise_std)
 
     def instrumented(self, n_vertices: int) -> np.ndarray:
-        """Per vertex of a shell of ``n_vertices``: does it carry a tactile sensor."""
+        """Per vertex of a shell of ``n_vertices``: does it carry a tactile sensor (every
+        vertex when ``tactile_vertices`` is left to ``None``)."""
+        if self.tactile_vertices is None:
+            return np.ones(n_vertices, dtype=np.bool_)
         if max(self.tactile_vertices, default=0) >= n_vertices:
             raise ConfigError(f"sensors.tactile_vertices: must be distinct vertex indices in "
                               f"[0, {n_vertices - 1}] (the vehicle's {n_vertices}), got "
