@@ -436,7 +436,7 @@ def test_the_predicted_righting_keeps_its_row_where_it_clears_and_else_takes_the
     for x in high:
         assert predict_righting(x, 0, cpar, 0.0, 0.002, *args) == 0
         assert predict_righting(x, 17, cpar, 0.0, 0.002, *args) == 17
-    near = _tumbles(80, seed=4)
+    near = _tumbles(160, seed=4)
     near[:, 2] = np.random.default_rng(4).uniform(0.3, 1.2, len(near))
     switched = 0
     for x in near:

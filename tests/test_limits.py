@@ -276,3 +276,46 @@ def test_invalid_options_raise():
         impact_limits(x, VEH, horizon=0.0)
     with pytest.raises(ValueError, match="ground_height"):
         impact_limits(x, VEH, ground_height=np.nan)
+
+
+def test_the_time_optimal_turn_aims_at_the_attitude_its_rates_turn_the_body_to():
+    """``upright_command`` aims ``lead`` s ahead: world z seen from the body turned by
+    ``-|w| lead`` about the rates (exact for constant rates -- a 40 rad/s tumble turns the
+    body 1.6 rad in a 40 ms lead, where a first-order step is off by tens of degrees). With
+    the rates about a principal axis and the motors alike (no angular acceleration), its
+    command with the lead is its command without one at that turned attitude."""
+    from tactile_recovery.vehicle.limits import rate_per_thrust, upright_command
+
+    I = np.asarray(VEH.inertia, float)
+    I_inv, M = np.linalg.inv(I), rate_per_thrust(VEH)
+    f = np.full(4, 1.2)
+    rng = np.random.default_rng(11)
+    lead = 0.04
+    differ = 0
+    for k in range(90):
+        w = np.zeros(3)
+        w[k % 3] = rng.choice([-1.0, 1.0]) * rng.uniform(10.0, 60.0)
+        tilt, az = rng.uniform(0.2, 3.0), rng.uniform(-math.pi, math.pi)
+        g = np.array([math.sin(tilt) * math.cos(az), math.sin(tilt) * math.sin(az),
+                      math.cos(tilt)])
+        u = w / np.linalg.norm(w)
+
+        def turned(t):  # g after t s at the rates w: Rodrigues, by -|w| t about u
+            a = -np.linalg.norm(w) * t
+            return g * math.cos(a) + np.cross(u, g) * math.sin(a) + u * (u @ g) * (1 - math.cos(a))
+
+        # dg/dt = g x w (g = R^T e3, dR/dt = R [w]x): the turn's sense checked
+        np.testing.assert_allclose((turned(1e-6) - turned(-1e-6)) / 2e-6, np.cross(g, w),
+                                   atol=1e-6)
+        g_lead = turned(lead)
+        ahead, now = np.empty(4), np.empty(4)
+        upright_command(*g, w, f, lead, 200.0, 0.5, 1.0, M, I, I_inv, VEH.thrust_min,
+                        VEH.thrust_max, ahead)
+        upright_command(*g_lead, w, f, 0.0, 200.0, 0.5, 1.0, M, I, I_inv, VEH.thrust_min,
+                        VEH.thrust_max, now)
+        np.testing.assert_array_equal(ahead, now)
+        plain = np.empty(4)
+        upright_command(*g, w, f, 0.0, 200.0, 0.5, 1.0, M, I, I_inv, VEH.thrust_min,
+                        VEH.thrust_max, plain)
+        differ += not np.array_equal(plain, ahead)
+    assert differ > 20  # the lead matters: without it the command is another in many states

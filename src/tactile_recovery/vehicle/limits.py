@@ -253,7 +253,8 @@ def upright_command(g0, g1, g2, w, f, lead, gain, soft, top, M, inertia, inertia
                     fmax, f_cmd):
     """A time-optimal turn upright: bang-bang motor commands ``f_cmd`` toward the body rates
     of a braked turn (``|w_xy| = sqrt(2 gain theta)`` about the axis that rights the body),
-    aimed at the attitude and rates ``lead`` s ahead (the motors lag). ``g``: world z in the
+    aimed at the attitude and rates ``lead`` s ahead (the motors lag; the attitude turned by
+    the rates now, exactly, the rates by their acceleration now). ``g``: world z in the
     body frame (``R^T e3``), ``w`` the body rates, ``f`` the motor thrusts, ``M = I^-1`` times
     the allocation's torque rows. Within ``soft`` rad of upright the motors not pushing the
     turn stay at 60 % of their range; beyond 90 deg the ones pushing it go to ``top`` of it
@@ -278,9 +279,18 @@ def upright_command(g0, g1, g2, w, f, lead, gain, soft, top, M, inertia, inertia
     for i in range(4):
         dw1 += M[1, i] * f[i]
     p0, p1 = w0 + lead * dw0, w1 + lead * dw1  # the rates lead s ahead
-    q0 = g0 - lead * (w1 * g2 - w2 * g1)  # and world z seen from the body then
-    q1 = g1 - lead * (w2 * g0 - w0 * g2)
-    q2 = g2 - lead * (w0 * g1 - w1 * g0)
+    # and world z seen from the body then: g turned by -|w| lead about w (dg/dt = g x w,
+    # exact for constant rates; a tumble turns the body 1-2 rad within a 40 ms lead)
+    wn = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    if wn * lead > 1e-9:
+        u0, u1, u2 = w0 / wn, w1 / wn, w2 / wn
+        c, s = math.cos(wn * lead), math.sin(wn * lead)
+        ug = u0 * g0 + u1 * g1 + u2 * g2
+        q0 = g0 * c + (g1 * u2 - g2 * u1) * s + u0 * ug * (1.0 - c)
+        q1 = g1 * c + (g2 * u0 - g0 * u2) * s + u1 * ug * (1.0 - c)
+        q2 = g2 * c + (g0 * u1 - g1 * u0) * s + u2 * ug * (1.0 - c)
+    else:
+        q0, q1, q2 = g0, g1, g2
     n = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
     theta = math.acos(min(max(q2 / n, -1.0), 1.0))
     a0, a1 = -q1, q0  # e3 x g: the axis that turns body z toward world z
