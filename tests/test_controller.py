@@ -86,6 +86,30 @@ def test_mixer_keeps_roll_pitch_by_shifting_the_collective():
     assert np.all(f >= VEH.thrust_min - 1e-12) and np.all(f <= VEH.thrust_max + 1e-12)
 
 
+def test_the_mixer_with_the_thrust_first_keeps_the_collective_and_scales_roll_pitch():
+    """``thrust_first``: the collective asked for, then as much of the roll/pitch torque as
+    fits at it (direction kept), then yaw; the default keeps the torque and moves the
+    collective instead."""
+    def mixed(T, tx, ty, tz, first):
+        out = np.empty(4)
+        mix(T, tx, ty, tz, A_INV, VEH.thrust_min, VEH.thrust_max, out, first)
+        assert np.all(out >= VEH.thrust_min - 1e-12) and np.all(out <= VEH.thrust_max + 1e-12)
+        return A @ out
+    # near full thrust with a roll torque that fits only at a lower collective
+    first, default = mixed(9.5, 0.1, -0.05, 0.01, True), mixed(9.5, 0.1, -0.05, 0.01, False)
+    assert first[0] == pytest.approx(9.5, abs=1e-12) and default[0] < 9.4
+    assert 0.0 < first[1] < 0.1 and first[2] / first[1] == pytest.approx(-0.5)
+    np.testing.assert_allclose(default[1:3], [0.1, -0.05], atol=1e-12)
+    # near the bottom of the range alike; and what fits is exact either way
+    assert mixed(0.5, 0.05, 0.0, 0.0, True)[0] == pytest.approx(0.5, abs=1e-12)
+    for first_ in (True, False):
+        np.testing.assert_allclose(mixed(4.0, 0.01, -0.02, 0.003, first_),
+                                   [4.0, 0.01, -0.02, 0.003], atol=1e-12)
+    # beyond the collective range: its end, no torque left
+    np.testing.assert_allclose(mixed(20.0, 0.1, 0.0, 0.0, True)[:3],
+                               [VEH.thrust_max.sum(), 0.0, 0.0], atol=1e-12)
+
+
 def test_allocation_matrix_derives_from_rotor_geometry():
     # the front-left rotor pushes the left side up (+roll) and the nose up (-pitch about y)
     assert A[1, 0] > 0 and A[2, 0] < 0

@@ -594,6 +594,40 @@ def test_while_the_floor_asks_for_a_deceleration_the_thrust_is_vertical():
             assert acc[0] > 1.0
 
 
+def test_near_the_floor_or_near_upright_the_recovery_keeps_the_collective_before_the_torque():
+    """A vehicle spinning at 30 rad/s in yaw, its roll/pitch torque demand beyond the motors:
+    falling at 1.5 m/s 0.3 m up (the floor's barrier asks for a deceleration) at 20 or 40 deg
+    of tilt, or high up within half the tilt limit, the motors deliver the collective the
+    controller asks for and the torque gets what is left (the mixer's thrust first). High up
+    at 40 deg (beyond half the limit, the floor free) the torque keeps its priority."""
+    dt = 0.002
+    arr = VehicleArrays(VEH)
+    ctl = ControllerParams()
+    cpar = as_array(ctl.record(VEH.motor_time_constant + dt / 2, VEH, dt))[0]
+    floor = VEH.shell_radius + ctl.floor_margin
+    R = np.empty((3, 3))
+    A = VEH.allocation_matrix()
+    for z, tilt_deg, first in ((0.3, 20.0, True), (0.3, 40.0, True), (3.0, 20.0, True),
+                               (3.0, 40.0, False)):
+        x = hover_state(VEH, [0.0, 0.0, z], velocity=[0.0, 0.0, -1.5])
+        x[6:10] = quat_from_euler(math.radians(tilt_deg), 0.0, 0.0)
+        x[10:13] = [8.0, -6.0, 30.0]
+        quat_to_rotmat(x[6:10], R)
+        acc, rate, f = np.zeros(3), np.zeros(3), np.zeros(4)
+        T, _ = recovery_control(x[0:3], x[3:6], R, x[10:13], np.array([0.0, 0.0, z]),
+                                np.zeros(3), np.zeros(3), 0.0, cpar, VEH.mass, arr.inertia,
+                                arr.alloc_inv, arr.thrust_min, arr.thrust_max, floor,
+                                STAGE_NORMAL, x[13:17].copy(), cpar["righting_policies"][0],
+                                acc, rate, f)
+        assert np.all(f >= VEH.thrust_min - 1e-12) and np.all(f <= VEH.thrust_max + 1e-12)
+        saturated = np.isclose(f, VEH.thrust_min).any() or np.isclose(f, VEH.thrust_max).any()
+        assert saturated  # the torque asked for does not fit
+        if first:
+            assert (A @ f)[0] == pytest.approx(T, abs=1e-9)
+        else:
+            assert abs((A @ f)[0] - T) > 0.1
+
+
 def test_the_controllers_motor_model_follows_the_motors_lag():
     """motor_model_step (the controller's model of its motors) against the dynamics' own
     first-order lag, integrated by heun_step over bang-bang commands: within a part in

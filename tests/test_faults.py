@@ -150,8 +150,9 @@ def test_weak_motor_and_battery_sag_limit_the_thrust():
     assert log.motor_thrust[..., 0].max() <= 0.7 * top[0] + 1e-9
     assert {int(e["index"]) for e in _events(log, 0, "motor_scale")} == {0}
     sag = 0.3
-    sc = _scenario(preset="tactile", faults={"battery_sag": sag}, initial={"speed": 6.0},
-                   reference={"speed": 6.0})
+    # (8 m/s: the recovery asks for the top of the range; at 6 m/s it stays under the sag)
+    sc = _scenario(preset="tactile", faults={"battery_sag": sag}, initial={"speed": 8.0},
+                   reference={"speed": 8.0})
     log = sc.run()
     limit = top[None, None, :] * (1 - sag * log.time[:, None, None] / sc.sim.duration)
     # the motors lag their command: they never exceed the limit of a moment earlier

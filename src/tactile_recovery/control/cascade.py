@@ -170,15 +170,36 @@ def _wrap_pi(a):
 
 
 @njit(cache=True, error_model="numpy")
-def mix(T, tx, ty, tz, alloc_inv, fmin, fmax, out):
+def mix(T, tx, ty, tz, alloc_inv, fmin, fmax, out, thrust_first=False):
     """Motor thrusts for the wrench ``[T, tx, ty, tz]``: roll/pitch, then thrust, then yaw.
 
     ``f = a0 T' + s d_rp + s_y d_y`` with ``a0, d_rp, d_y`` the columns of the inverse
     allocation matrix, ``s`` the largest roll/pitch scale in [0, 1] for which some collective
     ``T'`` keeps every motor in its range, ``T'`` the feasible collective nearest ``T`` and
-    ``s_y`` the largest yaw scale in [0, 1] left at that ``T'``.
+    ``s_y`` the largest yaw scale in [0, 1] left at that ``T'``. ``thrust_first``: the
+    collective first (``T'`` the feasible collective nearest ``T`` with no roll/pitch), then
+    roll/pitch with the largest scale that fits at it, then yaw.
     """
     n = out.shape[0]
+    if thrust_first:
+        lo = -np.inf
+        hi = np.inf
+        for i in range(n):
+            lo = max(lo, fmin[i] / alloc_inv[i, 0])
+            hi = min(hi, fmax[i] / alloc_inv[i, 0])
+        Tc = min(max(T, lo), hi)
+        s = 1.0
+        for i in range(n):
+            di = alloc_inv[i, 1] * tx + alloc_inv[i, 2] * ty
+            base = alloc_inv[i, 0] * Tc
+            if di > 1e-15:
+                s = min(s, max(0.0, (fmax[i] - base) / di))
+            elif di < -1e-15:
+                s = min(s, max(0.0, (fmin[i] - base) / di))
+        for i in range(n):
+            out[i] = alloc_inv[i, 0] * Tc + s * (alloc_inv[i, 1] * tx + alloc_inv[i, 2] * ty)
+        _mix_yaw(tz, alloc_inv, fmin, fmax, out)
+        return
     # roll/pitch scale s: for all motor pairs (i, j), lower_i(s) <= upper_j(s), with each
     # motor's roll/pitch share and range ends per unit collective computed once (four motors)
     d = ((alloc_inv[0, 1] * tx + alloc_inv[0, 2] * ty) / alloc_inv[0, 0],
@@ -206,7 +227,14 @@ def mix(T, tx, ty, tz, alloc_inv, fmin, fmax, out):
     Tc = min(max(T, lo), hi)
     for i in range(n):
         out[i] = alloc_inv[i, 0] * Tc + s * (alloc_inv[i, 1] * tx + alloc_inv[i, 2] * ty)
-    # yaw scale with what is left
+    _mix_yaw(tz, alloc_inv, fmin, fmax, out)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _mix_yaw(tz, alloc_inv, fmin, fmax, out):
+    """The mixer's last part: the yaw torque ``tz`` added to ``out`` with the largest scale
+    in [0, 1] the motors' ranges leave."""
+    n = out.shape[0]
     sy = 1.0
     for i in range(n):
         dy = alloc_inv[i, 3] * tz
@@ -319,7 +347,7 @@ def accel_control(acc_cmd, r2, R, w, cpar, mass, inertia, alloc_inv, fmin, fmax,
 
 @njit(cache=True, error_model="numpy", inline="always")
 def thrust_vector_control(t0, t1, t2, r2, max_tilt_rate, R, w, cpar, mass, inertia, alloc_inv,
-                          fmin, fmax, rate_cmd, f_cmd):
+                          fmin, fmax, rate_cmd, f_cmd, thrust_first=False):
     """The end of step 2 and steps 3-5 from the thrust vector ``t`` (specific thrust,
     world, m/s^2; ``t2 > 0``, its limits applied) and the yaw rate ``r2``: the collective
     thrust the current attitude delivers of it, the reduced attitude onto ``t``'s
@@ -335,7 +363,7 @@ def thrust_vector_control(t0, t1, t2, r2, max_tilt_rate, R, w, cpar, mass, inert
     rate_cmd[0], rate_cmd[1], rate_cmd[2] = r0, r1, r2
     # 4. rate loop, 5. mixer
     tx, ty, tz = rate_torque(w, r0, r1, r2, cpar, inertia)
-    mix(T, tx, ty, tz, alloc_inv, fmin, fmax, f_cmd)
+    mix(T, tx, ty, tz, alloc_inv, fmin, fmax, f_cmd, thrust_first)
     return T
 
 
@@ -429,6 +457,15 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
       within the turn's soft zone its motors keep their differential but the collective
       drops, all four alike, to what arresting the fall and the floor's barrier need (the
       turn's full and 60 % motors climb at about 2 g near upright).
+
+    * The collective first (2026-12-24): while the floor's barrier asks for an upward
+      acceleration, and (braked or predicted righting) within half the tilt limit of
+      upright, the mixer keeps the collective asked for and gives roll and pitch what is
+      left (:func:`mix` with ``thrust_first``). A spinning body's rate loop asks for more
+      torque than the motors have (the gyroscopic terms, an intermediate axis of inertia);
+      with roll and pitch first the mixer then held the collective mid-range: 0.3 m above
+      the floor it cut a fall's arrest to less than the weight, and high up it climbed
+      away coning, unsettled.
 
     Otherwise the thrust vector's attitude, rate loop and mixer are the cascade's
     (:func:`thrust_vector_control`). Writes ``acc_cmd`` (the acceleration the
@@ -527,7 +564,8 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
     if braked and spin * cpar.max_rate > 0.5 * cpar.tilt_authority:
         max_tilt_rate = 0.5 * cpar.tilt_authority / spin
     T = thrust_vector_control(t0, t1, t2, r2, max_tilt_rate, R, w, cpar, mass, inertia,
-                              alloc_inv, fmin, fmax, rate_cmd, f_cmd)
+                              alloc_inv, fmin, fmax, rate_cmd, f_cmd,
+                              floor_first or (braked and tilt < 0.5 * cpar.max_tilt))
     return T, stage
 
 
