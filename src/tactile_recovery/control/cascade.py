@@ -463,9 +463,9 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
       upright, the mixer keeps the collective asked for and gives roll and pitch what is
       left (:func:`mix` with ``thrust_first``). A spinning body's rate loop asks for more
       torque than the motors have (the gyroscopic terms, an intermediate axis of inertia);
-      with roll and pitch first the mixer then held the collective mid-range: 0.3 m above
-      the floor it cut a fall's arrest to less than the weight, and high up it climbed
-      away coning, unsettled.
+      with roll and pitch first the mixer then moved the collective to wherever that torque
+      fits: 0.3 m above the floor once below the weight, high up to mid-range while the
+      body climbed away coning, unsettled.
 
     Otherwise the thrust vector's attitude, rate loop and mixer are the cascade's
     (:func:`thrust_vector_control`). Writes ``acc_cmd`` (the acceleration the
