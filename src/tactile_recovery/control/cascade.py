@@ -181,42 +181,26 @@ def mix(T, tx, ty, tz, alloc_inv, fmin, fmax, out, thrust_first=False):
     roll/pitch with the largest scale that fits at it, then yaw.
     """
     n = out.shape[0]
-    if thrust_first:
-        lo = -np.inf
-        hi = np.inf
-        for i in range(n):
-            lo = max(lo, fmin[i] / alloc_inv[i, 0])
-            hi = min(hi, fmax[i] / alloc_inv[i, 0])
-        Tc = min(max(T, lo), hi)
+    s = 0.0  # thrust first: the collective's range with no roll/pitch, the scale after it
+    if not thrust_first:
+        # roll/pitch scale s: for all motor pairs (i, j), lower_i(s) <= upper_j(s), with each
+        # motor's roll/pitch share and range ends per unit collective computed once (four
+        # motors)
+        d = ((alloc_inv[0, 1] * tx + alloc_inv[0, 2] * ty) / alloc_inv[0, 0],
+             (alloc_inv[1, 1] * tx + alloc_inv[1, 2] * ty) / alloc_inv[1, 0],
+             (alloc_inv[2, 1] * tx + alloc_inv[2, 2] * ty) / alloc_inv[2, 0],
+             (alloc_inv[3, 1] * tx + alloc_inv[3, 2] * ty) / alloc_inv[3, 0])
+        lo_end = (fmin[0] / alloc_inv[0, 0], fmin[1] / alloc_inv[1, 0],
+                  fmin[2] / alloc_inv[2, 0], fmin[3] / alloc_inv[3, 0])
+        hi_end = (fmax[0] / alloc_inv[0, 0], fmax[1] / alloc_inv[1, 0],
+                  fmax[2] / alloc_inv[2, 0], fmax[3] / alloc_inv[3, 0])
         s = 1.0
-        for i in range(n):
-            di = alloc_inv[i, 1] * tx + alloc_inv[i, 2] * ty
-            base = alloc_inv[i, 0] * Tc
-            if di > 1e-15:
-                s = min(s, max(0.0, (fmax[i] - base) / di))
-            elif di < -1e-15:
-                s = min(s, max(0.0, (fmin[i] - base) / di))
-        for i in range(n):
-            out[i] = alloc_inv[i, 0] * Tc + s * (alloc_inv[i, 1] * tx + alloc_inv[i, 2] * ty)
-        _mix_yaw(tz, alloc_inv, fmin, fmax, out)
-        return
-    # roll/pitch scale s: for all motor pairs (i, j), lower_i(s) <= upper_j(s), with each
-    # motor's roll/pitch share and range ends per unit collective computed once (four motors)
-    d = ((alloc_inv[0, 1] * tx + alloc_inv[0, 2] * ty) / alloc_inv[0, 0],
-         (alloc_inv[1, 1] * tx + alloc_inv[1, 2] * ty) / alloc_inv[1, 0],
-         (alloc_inv[2, 1] * tx + alloc_inv[2, 2] * ty) / alloc_inv[2, 0],
-         (alloc_inv[3, 1] * tx + alloc_inv[3, 2] * ty) / alloc_inv[3, 0])
-    lo_end = (fmin[0] / alloc_inv[0, 0], fmin[1] / alloc_inv[1, 0], fmin[2] / alloc_inv[2, 0],
-              fmin[3] / alloc_inv[3, 0])
-    hi_end = (fmax[0] / alloc_inv[0, 0], fmax[1] / alloc_inv[1, 0], fmax[2] / alloc_inv[2, 0],
-              fmax[3] / alloc_inv[3, 0])
-    s = 1.0
-    for i in range(4):
-        for j in range(4):
-            c = d[j] - d[i]
-            rhs = hi_end[j] - lo_end[i]
-            if c > 1e-15 and s * c > rhs:
-                s = max(0.0, rhs / c)
+        for i in range(4):
+            for j in range(4):
+                c = d[j] - d[i]
+                rhs = hi_end[j] - lo_end[i]
+                if c > 1e-15 and s * c > rhs:
+                    s = max(0.0, rhs / c)
     lo = -np.inf
     hi = np.inf
     for i in range(n):
@@ -225,16 +209,18 @@ def mix(T, tx, ty, tz, alloc_inv, fmin, fmax, out, thrust_first=False):
         lo = max(lo, (fmin[i] - di) / ai)
         hi = min(hi, (fmax[i] - di) / ai)
     Tc = min(max(T, lo), hi)
+    if thrust_first:  # the largest roll/pitch scale in [0, 1] that fits at that collective
+        s = 1.0
+        for i in range(n):
+            di = alloc_inv[i, 1] * tx + alloc_inv[i, 2] * ty
+            base = alloc_inv[i, 0] * Tc
+            if di > 1e-15:
+                s = min(s, max(0.0, (fmax[i] - base) / di))
+            elif di < -1e-15:
+                s = min(s, max(0.0, (fmin[i] - base) / di))
     for i in range(n):
         out[i] = alloc_inv[i, 0] * Tc + s * (alloc_inv[i, 1] * tx + alloc_inv[i, 2] * ty)
-    _mix_yaw(tz, alloc_inv, fmin, fmax, out)
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _mix_yaw(tz, alloc_inv, fmin, fmax, out):
-    """The mixer's last part: the yaw torque ``tz`` added to ``out`` with the largest scale
-    in [0, 1] the motors' ranges leave."""
-    n = out.shape[0]
+    # yaw scale with what is left
     sy = 1.0
     for i in range(n):
         dy = alloc_inv[i, 3] * tz
