@@ -13,10 +13,11 @@ from pathlib import Path
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "table2-wall.toml"
 
 
-@pytest.fixture(scope="module", params=[0.0, 0.004], ids=["no-latency", "4ms-latency"])
+@pytest.fixture(scope="module", params=[(0.0, 0.0), (0.004, 0.0), (0.004, 0.02)],
+                ids=["no-latency", "4ms-latency", "20ms-mocap"])
 def flight(request):
     sc = load_scenario(SCENARIO)  # tactile preset: collision-aware filter, tactile reflex
-    sc.sensors.tactile_latency = request.param
+    sc.sensors.tactile_latency, sc.sensors.mocap_latency = request.param  # (fused that late)
     sc.sim.log_rate = 500  # one row per control step: every input of the filter is logged
     sc.sim.duration = 2.5  # the reflex settles (trial 0 of the jittered draws: ~1.9 s)
     sc.sensors.mocap_position_std = 0.0  # the pose the filter saw = the logged truth
@@ -36,6 +37,7 @@ def test_filter_replays_the_simulators_estimate(flight):
     worst = 0.0
     jumps = []
     lat = int(round(sc.sensors.tactile_latency / dt))
+    late = int(round(sc.sensors.mocap_latency / dt))
     for s in range(n):
         if s >= 1 and log.contact_events[s, 0]:
             # read at the end of the step before, delivered lat steps late
@@ -44,9 +46,10 @@ def test_filter_replays_the_simulators_estimate(flight):
         if s > 0:
             f.predict(log.acc_cmd[s - 1, 0], log.rate_cmd[s - 1, 0])
         f.update_rates(log.gyro[s, 0])  # the gyroscope the step read
-        if np.floor(s * per_step) != np.floor((s - 1) * per_step):
+        c = s - late  # the pose arriving now was taken then
+        if c >= 0 and np.floor(c * per_step) != np.floor((c - 1) * per_step):
             # the gate is open while the reflex runs (the log's reflex state at the step's start)
-            f.update_pose(log.position[s, 0], log.quaternion[s, 0],
+            f.update_pose(log.position[c, 0], log.quaternion[c, 0],
                           reflex_active=bool(log.reflex_active[s, 0]))
         est = np.concatenate([log.est_position[s, 0], log.est_velocity[s, 0],
                               log.est_quaternion[s, 0], log.est_omega[s, 0]])

@@ -303,3 +303,51 @@ def test_the_gyroscope_keeps_the_attitude_through_a_tumble():
         errs[gyro] = (np.median(med), np.median(worst))
     assert errs[True][0] < 1.0 and errs[True][1] < 6.0
     assert errs[False][0] > 3 * errs[True][0] and errs[False][1] > 2 * errs[True][1]
+
+
+@pytest.mark.parametrize("fused_late", [True, False], ids=["delayed-fusion", "as-current"])
+def test_a_late_pose_is_fused_against_the_estimate_of_its_own_time(fused_late):
+    """The motion capture 30 ms late (sensors.mocap_latency), the vehicle cruising at 2 m/s
+    and spinning about its z axis at 30 rad/s (the yaw spin an impact leaves): the filter
+    fusing each pose against its estimate of 30 ms before (estimator.mocap_delay, by
+    default the latency) keeps position and attitude within the poses' noise. Fused as if
+    current (mocap_delay = 0) each pose drags the estimate back toward where the vehicle
+    was: centimetres behind, and the heading tens of degrees behind (30 rad/s x 30 ms is
+    52 deg)."""
+    from tactile_recovery.estimation.filter import CollisionAwareFilter
+
+    dt, lag, rate, speed = 0.002, 0.030, 30.0, 2.0
+    sensors = SensorParams(mocap_latency=lag)
+    est = EstimatorParams(mocap_delay=None if fused_late else 0.0)
+    f = CollisionAwareFilter(VehicleParams(), est, sensors, dt=dt)
+    D = int(round(lag / dt))
+    rng = np.random.default_rng(7)
+
+    def truth(s):
+        t = s * dt
+        yaw = rate * t
+        return (np.array([speed * t, 0.0, 1.0]),
+                np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]))
+
+    p0, q0 = truth(0)
+    f.reset(p0, q0, velocity=[speed, 0.0, 0.0], omega=[0.0, 0.0, rate])
+    per_step = sensors.mocap_rate * dt
+    pos_err, att_err = [], []
+    for s in range(500):
+        if s > 0:
+            f.predict([0.0, 0.0, 0.0], [0.0, 0.0, rate])
+        f.update_rates(np.array([0.0, 0.0, rate]) + rng.normal(0.0, sensors.gyro_noise_std, 3))
+        sc = s - D  # the step the pose arriving now was taken at
+        if sc >= 0 and np.floor(sc * per_step) != np.floor((sc - 1) * per_step):
+            p, q = truth(sc)
+            noise = Rotation.from_rotvec(rng.normal(0.0, np.radians(0.5), 3))
+            qn = (Rotation.from_quat(q[[1, 2, 3, 0]]) * noise).as_quat()[[3, 0, 1, 2]]
+            f.update_pose(p + rng.normal(0.0, sensors.mocap_position_std, 3), qn)
+        if s >= 250:  # after the start's transient
+            p, q = truth(s)
+            pos_err.append(np.linalg.norm(f.position - p))
+            att_err.append(2 * np.degrees(np.arccos(min(1.0, abs(float(f.quaternion @ q))))))
+    if fused_late:  # (measured: 4 mm and 0.4 deg at worst)
+        assert max(pos_err) < 0.01 and max(att_err) < 2.0
+    else:  # (measured: 6 cm and 52 deg, the whole lag)
+        assert np.median(pos_err) > 0.03 and np.median(att_err) > 30.0

@@ -151,8 +151,15 @@ def test_pose_residual_jacobian_is_the_selection_H():
         np.testing.assert_allclose(J, -H, atol=1e-8)
 
 
-def test_pose_update_is_the_dense_kalman_update_and_reset():
+@pytest.mark.parametrize("lag", [0.0, 0.03])
+def test_pose_update_is_the_dense_kalman_update_and_reset(lag):
+    """The pose update with the dense formulas; with a ``lag`` (a late pose carried to now,
+    ``kf_update_pose_delayed``) the measurement is of ``p - lag v`` and ``theta - lag
+    omega``: ``H = [I, -lag I]`` on each block."""
     rng = np.random.default_rng(4)
+    H = np.zeros((6, N_ERR))
+    for i in range(3):
+        H[i, i], H[i, 3 + i], H[3 + i, 6 + i], H[3 + i, 9 + i] = 1.0, -lag, 1.0, -lag
     for _ in range(5):
         xe, P = _state(rng), _spd_blocks(rng)
         z = np.concatenate([xe[0:3] + rng.normal(0, 0.05, 3),
@@ -169,7 +176,7 @@ def test_pose_update_is_the_dense_kalman_update_and_reset():
         x_want = _perturbed(xe, dx)
         x, Pk = xe.copy(), P.copy()
         nis = kf_update_pose(x, Pk, z, EP, np.empty((6, 6)), np.empty((N_ERR, 6)),
-                             np.empty(N_ERR))
+                             np.empty(N_ERR), -1.0, lag)
         assert nis == pytest.approx(r @ np.linalg.solve(S, r), rel=1e-9)
         np.testing.assert_allclose(Pk, 0.5 * (P_want + P_want.T), rtol=1e-9, atol=1e-14)
         np.testing.assert_allclose(x[0:6], x_want[0:6], rtol=1e-12, atol=1e-12)

@@ -1,7 +1,7 @@
 """The collision-aware Kalman filter (section 4.1) for one vehicle, for one's own loop.
 
 The simulator's estimate stage runs the same compiled functions (:func:`~.kf.jump_start`,
-:func:`~.kf.filter_predict`, :func:`~.kf.kf_update_rates`, :func:`~.kf.kf_update_pose`) on
+:func:`~.kf.filter_predict`, :func:`~.kf.kf_update_rates`, :func:`~.kf.kf_update_pose_delayed`) on
 every trial of its batch; this class holds one vehicle's state (its pending jump a
 :data:`~.kf.JUMP_STATE` record) and scratch arrays around them. Frames as everywhere:
 world z up, quaternion ``[w, x, y, z]`` body -> world, body rates.
@@ -14,8 +14,9 @@ import numpy as np
 from ..sensing.sensors import SensorParams
 from ..vehicle.dynamics import OMEGA, POS, QUAT, VEL
 from ..vehicle.params import VehicleParams
-from .kf import (EST_SIZE, JUMP_STATE, N_ERR, EstimatorParams, block_structured,
-                 filter_predict, jump_start, kf_update_pose, kf_update_rates, pose_gate)
+from .kf import (EST_SIZE, HISTORY_SIZE, JUMP_STATE, N_ERR, EstimatorParams, block_structured,
+                 filter_predict, jump_start, kf_update_pose_delayed, kf_update_rates, pose_gate,
+                 pose_history_store)
 
 
 def _vec(x, n: int, name: str) -> np.ndarray:
@@ -41,7 +42,10 @@ class CollisionAwareFilter:
     (:meth:`contact` then predicts nothing); ``params.gyro_update = False`` the paper's,
     which propagates the attitude on rates predicted from the commands alone (Eq. 9;
     :meth:`update_rates` then changes nothing). ``sensors`` sets the motion-capture and
-    gyroscope noise.
+    gyroscope noise, and its latency the delay a pose is fused at (``params.mocap_delay``,
+    its default): each pose is compared with the estimate of that many control steps
+    before, as the simulator's loop does -- call :meth:`update_pose` in the step the pose
+    arrives.
     ``P`` (12 x 12, error state ``[dp, dv, dtheta, domega]``) may be read and set; it keeps
     the filter's block structure (``kf.COVARIANCE_BLOCKS``: each axis' position with its
     velocity, the attitude with the rates), and one set outside it is refused.
@@ -66,6 +70,10 @@ class CollisionAwareFilter:
         self._R = np.empty((3, 3))
         self._w, self._dw_world = np.empty(3), np.empty(3)
         self._jump = np.zeros(1, dtype=JUMP_STATE).view(np.recarray)
+        # the estimate of the last delay_steps + 1 control steps (kf.pose_history_store)
+        self._hist = np.zeros((int(self._ep.delay_steps) + 1, HISTORY_SIZE))
+        self._zd = np.empty(7)
+        self._step, self._stored, self._began = 0, False, 0
         self.last_nis = float("nan")
         self._rejected = 0  # poses the gate rejected in a row (params.mocap_max_rejected)
 
@@ -86,11 +94,15 @@ class CollisionAwareFilter:
         self.P[:] = self.params.initial_covariance()
         self._jump.ramp_left[0] = 0
         self._rejected = 0
+        self._step, self._stored, self._began = 0, False, 0
 
     def predict(self, acc_cmd, rate_cmd) -> None:
         """One step of ``dt`` (Eqs. 6-10) on the previous step's commands: the world-frame
         acceleration and the body-rate command; a pending contact jump applies its share."""
         self._check_covariance()
+        self._store()  # the step that ends (the loop keeps it before any pose of its own)
+        self._step += 1
+        self._stored = False
         filter_predict(self.x, self.P, self._jump[0], _vec(acc_cmd, 3, "acc_cmd"),
                        _vec(rate_cmd, 3, "rate_cmd"), self._ep, self.dt, self._T)
 
@@ -112,15 +124,26 @@ class CollisionAwareFilter:
         ``params.mocap_max_rejected`` rejected in a row, while a contact's predicted jump is
         under way, or while the caller's reflex runs (``reflex_active``: pass
         ``Reflex.active``; unless ``params.mocap_gate_in_reflex``), a pose is accepted
-        whatever its NIS, as in the simulator's loop."""
+        whatever its NIS, as in the simulator's loop. The pose is taken to be
+        ``params.mocap_delay`` old (the sensors' latency by default) and compared with the
+        estimate of that time (:func:`~.kf.kf_update_pose_delayed`)."""
         z = np.concatenate([_vec(position, 3, "position"), _vec(quaternion, 4, "quaternion")])
         self._check_covariance()
         gate, _ = pose_gate(self._ep, self._rejected, self._jump.ramp_left[0] > 0,
                             bool(reflex_active))
-        nis = float(kf_update_pose(self.x, self.P, z, self._ep, self._S, self._K, self._dx, gate))
+        self._store()
+        nis = float(kf_update_pose_delayed(self.x, self.P, z, self._hist, self._step,
+                                           self._began, self._ep, self._S, self._K, self._dx,
+                                           self._zd, gate))
         self.last_nis = abs(nis)
         self._rejected = 0 if nis >= 0.0 else self._rejected + 1
         return nis >= 0.0
+
+    def _store(self) -> None:
+        """This step's estimate into the history, once, before any pose of the step."""
+        if not self._stored and self._ep.delay_steps > 0:
+            pose_history_store(self._hist, self._step, self.x)
+        self._stored = True
 
     def _check_covariance(self) -> None:
         P = self.P
@@ -146,4 +169,7 @@ class CollisionAwareFilter:
         jump_start(js, self.x, active, self._vertices, self._rods, self.vehicle.mass,
                    self._inertia_inv, self._ep, int(latency_steps), self._R, self._w,
                    self._dw_world)
+        # the step the contact began, as the loop counts it: the news is a step plus the
+        # latency late, and this step (predict comes next) is self._step + 1
+        self._began = self._step - int(latency_steps)
         return js.dv.copy(), js.dw_body.copy()

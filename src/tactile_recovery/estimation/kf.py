@@ -118,6 +118,13 @@ class EstimatorParams:
     stuck_time: float = param(0.1, "s", "a dome on for longer than this (~5 of the shell's "
                               "contacts) is taken for stuck and left out until it reads off; "
                               "0 = never, as the paper", lo=0, hi=1e6)
+    mocap_delay: float | None = param(None, "s", "how late a motion-capture pose is fused: "
+                                      "it is compared with the filter's own estimate of "
+                                      "that long ago and the correction carried to now (a "
+                                      "delayed-horizon fusion, as PX4's EKF2_EV_DELAY); "
+                                      "default: the motion capture's latency "
+                                      "(sensors.mocap_latency); 0 = every pose as current, "
+                                      "as the paper", lo=0, hi=0.25, optional=True)
 
     def record(self, dt: float, sensors) -> np.record:
         """What the filter's kernels read at control step ``dt``: discrete process noise,
@@ -125,7 +132,7 @@ class EstimatorParams:
         return record(
             collision_jump=self.collision_jump, restitution=self.restitution,
             friction=self.friction, simultaneous=self.impulse_model == "simultaneous",
-            omega_decay=math.exp(-dt / self.omega_tau),
+            dt=dt, omega_decay=math.exp(-dt / self.omega_tau),
             q_p=self.position_noise**2 * dt, q_v=self.accel_noise**2 * dt,
             q_theta=self.attitude_noise**2 * dt, q_omega=self.rate_noise**2 * dt,
             jump_uncertainty=self.jump_uncertainty,
@@ -137,7 +144,14 @@ class EstimatorParams:
             max_rejected=self.mocap_max_rejected, gate_in_reflex=self.mocap_gate_in_reflex,
             confirm_steps=int(math.ceil(self.touch_confirm / dt - 1e-9)),
             confirm_accel=self.touch_confirm_accel,
-            stuck_steps=int(math.ceil(self.stuck_time / dt - 1e-9)))
+            stuck_steps=int(math.ceil(self.stuck_time / dt - 1e-9)),
+            delay_steps=self.delay_steps(dt, sensors))
+
+    def delay_steps(self, dt: float, sensors) -> int:
+        """Control steps of ``dt`` a pose is fused late (``mocap_delay``; None: the
+        motion capture's latency in ``sensors``, rounded as the sensor rounds it)."""
+        d = sensors.mocap_latency if self.mocap_delay is None else self.mocap_delay
+        return int(round(d / dt))
 
     def initial_covariance(self) -> np.ndarray:
         s = np.repeat(np.asarray(self.initial_std), 3)
@@ -286,10 +300,11 @@ def _cholesky3(S, o):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _attitude_block_gain(P, S, o, row, K, y):
-    """The gain of a 3-row measurement of the error state's entries ``row .. row + 2`` on
-    the (theta, omega) block's columns: ``K[c, o:o+3] = P[row:row+3, c]^T S_3^-1`` for
-    ``c = 6..11``, through the factor in ``S[o:o+3, o:o+3]`` (:func:`_cholesky3`; forward
-    then back substitution). ``y``: scratch, indexed ``o .. o + 2``."""
+    """The gain of a 3-row measurement on the (theta, omega) block's columns, ``H P`` in
+    rows ``row .. row + 2`` of ``P`` (a measurement of error-state entries: those rows of
+    the covariance itself): ``K[c, o:o+3] = P[row:row+3, c]^T S_3^-1`` for ``c = 6..11``,
+    through the factor in ``S[o:o+3, o:o+3]`` (:func:`_cholesky3`; forward then back
+    substitution). ``y``: scratch, indexed ``o .. o + 2``."""
     for c in range(6, N_ERR):
         for i in range(o, o + 3):
             s = P[row - o + i, c]
@@ -317,14 +332,15 @@ def _nis3(S, o, r, u, nis):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _attitude_block_downdate(P, K, k0, row, mat):
-    """``P <- P - K H P`` on the (theta, omega) block for a 3-row measurement of the error
-    state's entries ``row .. row + 2`` (H P: those rows of P), its gain in ``K``'s columns
-    ``k0 .. k0 + 2``. ``mat``: (12, 12) scratch."""
+def _attitude_block_downdate(P, K, k0, HP, row, mat):
+    """``P <- P - K H P`` on the (theta, omega) block for a 3-row measurement, ``H P`` in
+    rows ``row .. row + 2`` of ``HP`` (a measurement of error-state entries: those rows of
+    ``P`` itself), its gain in ``K``'s columns ``k0 .. k0 + 2``. ``mat``: (12, 12) scratch
+    (``HP`` may be ``mat`` with ``row`` 0)."""
     Psel = mat[0:3]
     for a in range(3):
         for j in range(6, N_ERR):
-            Psel[a, j] = P[row + a, j]
+            Psel[a, j] = HP[row + a, j]
     for i in range(6, N_ERR):
         for j in range(6, N_ERR):
             s = 0.0
@@ -390,7 +406,7 @@ def kf_update_rates(xe, P, gyro, ep, S, K, dx, mat):
         for a in range(3):
             s += K[i, a] * r[a]
         dx[i] = s
-    _attitude_block_downdate(P, K, 0, 9, mat)  # P <- P - K H P (H P: the rates' rows)
+    _attitude_block_downdate(P, K, 0, P, 9, mat)  # P <- P - K H P (H P: the rates' rows)
     _symmetrize(P)
     for i in range(3):
         xe[10 + i] += dx[9 + i]
@@ -399,12 +415,15 @@ def kf_update_rates(xe, P, gyro, ep, S, K, dx, mat):
 
 
 @njit(cache=True, error_model="numpy")
-def kf_update_pose(xe, P, z, ep, S, K, dx, gate=-1.0):
+def kf_update_pose(xe, P, z, ep, S, K, dx, gate=-1.0, lag=0.0):
     """Motion-capture update on ``z = [p (3), q (4)]`` then the reset. Returns the NIS,
     negated when the motion-capture gate rejected the pose (nothing is then changed).
     ``gate``: the NIS gate to apply (default ``ep.mocap_gate``; 0 accepts the pose whatever
     its NIS: after ``mocap_max_rejected`` rejected in a row, and while a predicted jump is
-    under way).
+    under way). ``lag`` (s): ``z`` is the pose the estimate predicts ``lag`` ago, carried to
+    now by the estimate's own motion (:func:`kf_update_pose_delayed`), so it measures
+    ``p - lag v`` and ``theta - lag omega``: ``H = [I, -lag I]`` on each ``(p_i, v_i)`` and
+    on ``(theta, omega)`` (0: the pose of now, ``H`` selects ``dp`` and ``dtheta``).
 
     ``S`` (6, 6), ``K`` (12, 6) and ``dx`` (12) are scratch.
     """
@@ -413,6 +432,7 @@ def kf_update_pose(xe, P, z, ep, S, K, dx, gate=-1.0):
     vec = np.empty(18)
     r, y6, u = vec[0:6], vec[6:12], vec[12:18]
     mat = np.empty((12, N_ERR))
+    c = -lag
     # residual: position, and the body-frame rotation vector Log(q_hat^-1 z_q)
     for i in range(3):
         r[i] = z[i] - xe[i]
@@ -430,20 +450,28 @@ def kf_update_pose(xe, P, z, ep, S, K, dx, gate=-1.0):
     else:
         s = 2.0
     r[3], r[4], r[5] = s * e1, s * e2, s * e3
+    # H P on the blocks: each position's row (its two columns, in mat[3 + i, i] and
+    # mat[3 + i, 3 + i]) and the attitude's three rows on the (theta, omega) columns (mat[0:3])
+    for i in range(3):
+        mat[3 + i, i] = P[i, i] + c * P[3 + i, i]
+        mat[3 + i, 3 + i] = P[i, 3 + i] + c * P[3 + i, 3 + i]
+    for a in range(3):
+        for j in range(6, N_ERR):
+            mat[a, j] = P[6 + a, j] + c * P[9 + a, j]
     # S = H P H^T + R is block-diagonal: the positions' variances, then the attitude's 3 x 3.
     # Its Cholesky factor L (in S, lower): sqrt of the first, a 3 x 3 factor of the second
     for i in range(3):
-        S[i, i] = math.sqrt(P[i, i] + ep.r_p)
+        S[i, i] = math.sqrt(mat[3 + i, i] + c * mat[3 + i, 3 + i] + ep.r_p)
         for j in range(3):
-            S[3 + i, 3 + j] = P[6 + i, 6 + j]
+            S[3 + i, 3 + j] = mat[i, 6 + j] + c * mat[i, 9 + j]
         S[3 + i, 3 + i] += ep.r_theta
     _cholesky3(S, 3)
     # K = P H^T S^-1 on the blocks: K[c, i] for (p_i, v_i)'s columns c and position i; for
     # the attitude block's columns c = 6..11 and the attitude's rows of S
     for i in range(3):
-        for c in (i, 3 + i):
-            K[c, i] = P[i, c] / S[i, i] / S[i, i]
-    _attitude_block_gain(P, S, 3, 6, K, y6)
+        for col in (i, 3 + i):
+            K[col, i] = mat[3 + i, col] / S[i, i] / S[i, i]
+    _attitude_block_gain(mat, S, 3, 0, K, y6)
     # normalised innovation squared r^T S^-1 r (via the same factor)
     nis = 0.0
     for i in range(3):
@@ -463,13 +491,13 @@ def kf_update_pose(xe, P, z, ep, S, K, dx, gate=-1.0):
         for a in range(3, 6):
             s += K[i, a] * r[a]
         dx[i] = s
-    # P <- P - K H P on the blocks (H P: the position's and the attitude's rows)
+    # P <- P - K H P on the blocks
     for i in range(3):
-        hp_p, hp_v = P[i, i], P[i, 3 + i]
-        for c in (i, 3 + i):
-            P[c, i] -= K[c, i] * hp_p
-            P[c, 3 + i] -= K[c, i] * hp_v
-    _attitude_block_downdate(P, K, 3, 6, mat)
+        hp_p, hp_v = mat[3 + i, i], mat[3 + i, 3 + i]
+        for col in (i, 3 + i):
+            P[col, i] -= K[col, i] * hp_p
+            P[col, 3 + i] -= K[col, i] * hp_v
+    _attitude_block_downdate(P, K, 3, mat, 0, mat)
     _symmetrize(P)
     # inject the error into the nominal state
     for i in range(3):
@@ -477,6 +505,93 @@ def kf_update_pose(xe, P, z, ep, S, K, dx, gate=-1.0):
         xe[3 + i] += dx[3 + i]
         xe[10 + i] += dx[9 + i]
     attitude_reset(xe, P, dx, mat)
+    return nis
+
+
+#: The filter's history for a delayed fusion (``estimator.mocap_delay``): per control step
+#: of the last ``delay_steps + 1``, its position (3) and attitude (4) before that step's pose.
+HISTORY_SIZE = 7
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _quat_mul(a0, a1, a2, a3, b0, b1, b2, b3):
+    """The Hamilton product ``a (x) b`` as four numbers."""
+    return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3, a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1, a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def pose_history_store(hist, s, xe):
+    """Keep the estimate's position and attitude of control step ``s`` (before its pose)
+    in ``hist`` (``(delay_steps + 1, HISTORY_SIZE)``, a ring), for the poses taken now
+    and fused ``delay_steps`` later (:func:`kf_update_pose_delayed`)."""
+    row = hist[s % hist.shape[0]]
+    for i in range(3):
+        row[i] = xe[i]
+    for i in range(4):
+        row[3 + i] = xe[6 + i]
+
+
+@njit(cache=True, error_model="numpy")
+def kf_update_pose_delayed(xe, P, z, hist, s, began, ep, S, K, dx, zd, gate=-1.0):
+    """The motion-capture update at control step ``s`` of a pose taken ``ep.delay_steps``
+    earlier (a delayed-horizon fusion; ``ep.delay_steps`` 0: :func:`kf_update_pose` on
+    the pose as it is). The pose is carried forward by the estimate's own motion since it
+    was taken -- ``p_z + (p_now - p_then)``, ``q_z (x) q_then^-1 (x) q_now``, the
+    estimate's then from ``hist`` (:func:`pose_history_store`) -- so the innovation is the
+    pose against the estimate of its own time, in the body frame of now (the measurement
+    extrapolation of Larsen et al. 1998), and it measures the state of now as
+    ``H = [I, -lag I]`` (the gain from the current covariance): ``lag`` is the pose's age,
+    ``delay_steps dt``, or the time since the step ``began`` the last contact began if that
+    is shorter -- a velocity error the contact's jump brought does not move a position of
+    before it. An accepted update's correction is carried back over the history as that
+    ``H`` says (positions by ``dp - dv age``, attitudes by ``dtheta - domega age`` turned
+    into the world, ``age`` likewise at most the contact's), so the poses still in flight
+    are compared with the corrected past. Returns the NIS as :func:`kf_update_pose`;
+    ``zd`` (7) is scratch."""
+    D = ep.delay_steps
+    if D == 0:
+        return kf_update_pose(xe, P, z, ep, S, K, dx, gate)
+    n = hist.shape[0]
+    then = hist[max(s - D, 0) % n]
+    for i in range(3):
+        zd[i] = z[i] + xe[i] - then[i]
+    q0, q1, q2, q3 = xe[6], xe[7], xe[8], xe[9]
+    c0, c1, c2, c3 = _quat_mul(z[3], z[4], z[5], z[6], then[3], -then[4], -then[5], -then[6])
+    zd[3], zd[4], zd[5], zd[6] = _quat_mul(c0, c1, c2, c3, q0, q1, q2, q3)
+    since = max(s - began, 0)  # steps since the last contact began
+    nis = kf_update_pose(xe, P, zd, ep, S, K, dx, gate, min(D, since) * ep.dt)
+    if nis < 0.0:
+        return nis
+    # the correction's attitude part as a world-frame rotation (the attitude before it)
+    R00 = 1.0 - 2.0 * (q2 * q2 + q3 * q3)
+    R01 = 2.0 * (q1 * q2 - q0 * q3)
+    R02 = 2.0 * (q1 * q3 + q0 * q2)
+    R10 = 2.0 * (q1 * q2 + q0 * q3)
+    R11 = 1.0 - 2.0 * (q1 * q1 + q3 * q3)
+    R12 = 2.0 * (q2 * q3 - q0 * q1)
+    R20 = 2.0 * (q1 * q3 - q0 * q2)
+    R21 = 2.0 * (q2 * q3 + q0 * q1)
+    R22 = 1.0 - 2.0 * (q1 * q1 + q2 * q2)
+    for age in range(min(s, D) + 1):
+        # the estimate of age steps ago moves by the correction less age dt of its rate part
+        # (what H = [I, -lag I] says it predicts): positions in the world, attitudes by the
+        # world-frame rotation of the body-frame dtheta - age dt domega
+        row = hist[(s - age) % n]
+        back = min(age, since) * ep.dt
+        for i in range(3):
+            row[i] += dx[i] - back * dx[3 + i]
+        d0, d1, d2 = dx[6] - back * dx[9], dx[7] - back * dx[10], dx[8] - back * dx[11]
+        a0 = R00 * d0 + R01 * d1 + R02 * d2
+        a1 = R10 * d0 + R11 * d1 + R12 * d2
+        a2 = R20 * d0 + R21 * d1 + R22 * d2
+        ang = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+        e0, sh = math.cos(0.5 * ang), 0.5
+        if ang > 1e-12:
+            sh = math.sin(0.5 * ang) / ang
+        b0, b1, b2, b3 = _quat_mul(e0, a0 * sh, a1 * sh, a2 * sh, row[3], row[4], row[5], row[6])
+        m = math.sqrt(b0 * b0 + b1 * b1 + b2 * b2 + b3 * b3)
+        row[3], row[4], row[5], row[6] = b0 / m, b1 / m, b2 / m, b3 / m
     return nis
 
 

@@ -39,8 +39,9 @@ the compiled rules it is made of (the same ones the Python classes for one's own
 2. estimate (when on): ``jump_start`` when a contact event rises -- the instrumented
    vertices' OR signal going from none to some --, ``filter_predict`` from the previous
    step's commands (Eqs. 6-10), ``kf_update_rates`` on the gyroscope (unless
-   ``estimator.gyro_update = false``, the paper's filter), ``kf_update_pose`` on a
-   motion-capture pose (``CollisionAwareFilter``);
+   ``estimator.gyro_update = false``, the paper's filter), ``kf_update_pose_delayed`` on a
+   motion-capture pose, against the estimate of the time it was taken
+   (``estimator.mocap_delay``; ``CollisionAwareFilter``);
 3. reflex (Eq. 11): ``reflex_trigger``, ``reflex_progress`` (``Reflex``); a settled one's
    contact point joins the field (section 4.2.2);
 4. reference: the held recovery point, ``reference_step`` on the path's vector field
@@ -71,7 +72,8 @@ from ..control.cascade import (CONTROLLERS, RIGHTING_PREDICTED, STAGE_BRAKING,
 from ..control.reflex import (RECOVERIES, REFLEX_RUNNING, REFLEX_SETTLED, REFLEX_STATE,
                               reflex_progress, reflex_trigger)
 from ..estimation.kf import (EST_SIZE, JUMP_STATE, N_ERR, filter_predict, jump_start,
-                             kf_update_pose, kf_update_rates, pose_gate)
+                             kf_update_pose_delayed, kf_update_rates, pose_gate,
+                             pose_history_store)
 from ..math3d import quat_to_rotmat
 from ..planning.clearance import learn_point
 from ..planning.field import reference_step
@@ -117,6 +119,7 @@ LOOP_STATE = np.dtype([("step", np.int64)] + JUMP_STATE.descr + REFLEX_STATE.des
     ("touch_pending", np.int64),  # steps left for the accelerometer to confirm a touch
     ("rejected", np.int64),  # motion-capture poses the gate rejected in a row
     ("mocap_last", np.int64),  # the step the last pose sent arrives at (faults.mocap_jitter)
+    ("contact_began", np.int64),  # the step the last contact jump's contact began (est.)
 ])
 
 #: The kernel's view of the vehicle: its scalar record and its arrays. (Records sit in
@@ -133,8 +136,8 @@ ParamsKernel = namedtuple("ParamsKernel", "sim contact controller sensors estima
 RouteKernel = namedtuple("RouteKernel", "on_path ref paths")
 #: Everything a trial owns and carries from step to step (leading batch axis).
 TrialArrays = namedtuple("TrialArrays", "x xe P rng loop status t_end gyro accel command "
-                         "tact_now tact_ring active mocap_ring mocap_due vforce_sum flags_max "
-                         "events n_events known known_meta n_known fault_events "
+                         "tact_now tact_ring active mocap_ring mocap_due pose_hist vforce_sum "
+                         "flags_max events n_events known known_meta n_known fault_events "
                          "n_fault_events fault_counts tact_on_steps tact_dropped touch_set")
 #: The log, one row per log interval (``SimLog`` names them for the user).
 LOG_FIELDS = ("state", "acc", "rate", "thrust", "fcmd", "flags", "vforce", "force", "status",
@@ -174,7 +177,7 @@ def _finite(x):
 #: step, so one set serves any number of trials in turn -- one per trial in
 #: :func:`simulate_kernel`, one per chunk of trials in :func:`step_kernel`.
 Scratch = namedtuple("Scratch", "ws x_prev Rm Re p_ref v_ref T12 S6 K6 dx12 w_world dw_world "
-                     "fstep vfstep flstep g1 g2 gm f_act x_start x_pred R_pred f_pred")
+                     "fstep vfstep flstep g1 g2 gm f_act x_start x_pred R_pred f_pred zd")
 
 
 @njit(cache=True, error_model="numpy")
@@ -186,7 +189,7 @@ def make_scratch(n_vertices, n_prims, n_groups):
                    np.zeros((n_vertices, 3)), np.zeros(n_vertices, dtype=np.int8),
                    np.zeros(3), np.zeros(3), np.zeros(3),
                    np.zeros(4), np.empty(STATE_SIZE), np.empty(STATE_SIZE), np.empty((3, 3)),
-                   np.empty(4))
+                   np.empty(4), np.empty(7))
 
 
 @njit(cache=True, error_model="numpy")
@@ -248,7 +251,7 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
     L_jump, L_pfull, L_reflex, L_ref = logs.jump, logs.pfull, logs.reflex, logs.ref
     log_full_p = L_pfull.shape[0] == L_state.shape[0]
     (ws, x_prev, Rm, Re, p_ref, v_ref, T12, S6, K6, dx12, w_world, dw_world, fstep, vfstep,
-     flstep, g1, g2, gm, f_act, x_start, x_pred, R_pred, f_pred) = scratch
+     flstep, g1, g2, gm, f_act, x_start, x_pred, R_pred, f_pred, zd) = scratch
     dt, n_steps, log_every, use_est = sim.dt, sim.n_steps, sim.log_every, sim.use_estimator
     actuated, h = sim.actuated, sim.dt / sim.substeps
     # the fastest turn one free-flight step of dt may take: Heun's rotation error per unit
@@ -268,7 +271,7 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
         xe_p, xe_v, xe_q = xe[0:3], xe[3:6], xe[6:10]
         gyro, accel, command = tr.gyro[b], tr.accel[b], tr.command[b]
         tact_now, tact_ring, active = tr.tact_now[b], tr.tact_ring[b], tr.active[b]
-        mocap_ring, mocap_due = tr.mocap_ring[b], tr.mocap_due[b]
+        mocap_ring, mocap_due, pose_hist = tr.mocap_ring[b], tr.mocap_due[b], tr.pose_hist[b]
         vforce_sum, flags_max, events, known = tr.vforce_sum[b], tr.flags_max[b], tr.events[b], tr.known[b]
         known_meta = tr.known_meta[b]
         # the lowest the recovery controller lets the centre fall: the shell on the ground,
@@ -368,6 +371,7 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
                 if event and ep.collision_jump:
                     jump_start(st, xe, touched, vertices, rod_dirs, mass, inertia_inv, ep, tact_delay,
                                Re, w_world, dw_world)
+                    st.contact_began = s - tact_delay - 1
                     for i in range(3):
                         L_jump[k, b, i] += st.dv[i]
                         L_jump[k, b, 3 + i] += st.dw_body[i]
@@ -375,10 +379,14 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
                     filter_predict(xe, P, st, st.acc, st.rate, ep, dt, T12)
                 if ep.gyro_update:
                     kf_update_rates(xe, P, gyro, ep, S6, K6, dx12, T12)
+                if ep.delay_steps > 0:  # (the estimate before this step's pose, for later poses)
+                    pose_history_store(pose_hist, s, xe)
                 if have_mocap:
-                    # the gate, open while a jump is under way or a reflex runs (kf.pose_gate)
+                    # the gate, open while a jump is under way or a reflex runs (kf.pose_gate);
+                    # the pose against the estimate of the time it was taken
                     gate, forced = pose_gate(ep, st.rejected, st.ramp_left > 0, st.reflex_on)
-                    nis = kf_update_pose(xe, P, mocap_ring[mdel], ep, S6, K6, dx12, gate)
+                    nis = kf_update_pose_delayed(xe, P, mocap_ring[mdel], pose_hist, s,
+                                                 st.contact_began, ep, S6, K6, dx12, zd, gate)
                     if nis >= 0.0:
                         if forced:
                             log_fault(f_events, n_f_events, b, t, POSE_RESET, -1, nis, f_counts)

@@ -15,7 +15,7 @@ from ..contact.model import ContactParams
 from ..control.cascade import ControllerParams
 from ..control.reflex import REFLEX_EVENT, ReflexParams, empty_events
 from ..errors import ConfigError
-from ..estimation.kf import EST_SIZE, EstimatorParams
+from ..estimation.kf import EST_SIZE, HISTORY_SIZE, EstimatorParams
 from ..parameters import as_array, block, param, record
 from ..planning.clearance import empty_meta
 from ..planning.field import FieldParams, learn_points
@@ -350,7 +350,9 @@ def trial_arrays(x, xe, P, rng, pr: ParamsKernel, n_vertices: int, known, known_
         accel=np.zeros((B, 3)), command=command,
         tact_now=np.zeros((B, V), dtype=np.bool_), tact_ring=np.zeros((B, td, V), dtype=np.bool_),
         active=np.zeros((B, V), dtype=np.bool_), mocap_ring=np.zeros((B, md, 7)),
-        mocap_due=np.zeros((B, md), dtype=np.bool_), vforce_sum=np.zeros((B, V, 3)),
+        mocap_due=np.zeros((B, md), dtype=np.bool_),
+        pose_hist=np.zeros((B, int(pr.estimator[0]["delay_steps"]) + 1, HISTORY_SIZE)),
+        vforce_sum=np.zeros((B, V, 3)),
         flags_max=np.zeros((B, V), dtype=np.int8),
         events=empty_events(B), n_events=np.zeros(B, dtype=np.int64),
         known=known, known_meta=known_meta, n_known=n_known,
