@@ -351,3 +351,50 @@ def test_a_late_pose_is_fused_against_the_estimate_of_its_own_time(fused_late):
         assert max(pos_err) < 0.01 and max(att_err) < 2.0
     else:  # (measured: 6 cm and 52 deg, the whole lag)
         assert np.median(pos_err) > 0.03 and np.median(att_err) > 30.0
+
+
+@pytest.mark.parametrize("stamped", [True, False], ids=["stamped", "unstamped"])
+def test_a_pose_of_varying_age_is_fused_at_its_stamp(stamped):
+    """The motion capture's latency varying pose by pose, 0-30 ms (faults.mocap_jitter's
+    kind), cruising at 2 m/s and spinning at 30 rad/s: a filter that reads each pose's stamp
+    (estimator.mocap_stamped, the default) fuses it at its own age and stays within the
+    poses' noise; without stamps it can only assume the nominal latency (here 0) and lags by
+    the jitter's mean."""
+    from tactile_recovery.estimation.filter import CollisionAwareFilter
+
+    dt, rate, speed = 0.002, 30.0, 2.0
+    sensors = SensorParams()
+    f = CollisionAwareFilter(VehicleParams(), EstimatorParams(mocap_stamped=stamped),
+                             sensors, dt=dt)
+    rng = np.random.default_rng(11)
+
+    def truth(s):
+        t = s * dt
+        return (np.array([speed * t, 0.0, 1.0]),
+                np.array([np.cos(rate * t / 2), 0.0, 0.0, np.sin(rate * t / 2)]))
+
+    p0, q0 = truth(0)
+    f.reset(p0, q0, velocity=[speed, 0.0, 0.0], omega=[0.0, 0.0, rate])
+    per_step = sensors.mocap_rate * dt
+    arrivals, last = {}, -1  # arrival step -> capture step, in order (as the loop's jitter)
+    for c in range(500):
+        if np.floor(c * per_step) != np.floor((c - 1) * per_step):
+            last = max(c + int(rng.integers(0, 16)), last + 1)
+            arrivals[last] = c
+    pos_err, att_err = [], []
+    for s in range(500):
+        if s > 0:
+            f.predict([0.0, 0.0, 0.0], [0.0, 0.0, rate])
+        f.update_rates(np.array([0.0, 0.0, rate]) + rng.normal(0.0, sensors.gyro_noise_std, 3))
+        if s in arrivals:
+            p, q = truth(arrivals[s])
+            f.update_pose(p + rng.normal(0.0, sensors.mocap_position_std, 3), q,
+                          age=(s - arrivals[s]) * dt)
+        if s >= 250:
+            p, q = truth(s)
+            pos_err.append(np.linalg.norm(f.position - p))
+            att_err.append(2 * np.degrees(np.arccos(min(1.0, abs(float(f.quaternion @ q))))))
+    if stamped:  # (measured: 5 mm and 0.02 deg at worst)
+        assert max(pos_err) < 0.01 and max(att_err) < 2.0
+    else:  # (measured: a median 4.5 cm and 40 deg behind)
+        assert np.median(pos_err) > 0.02 and np.median(att_err) > 20.0

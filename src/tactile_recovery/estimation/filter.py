@@ -15,8 +15,12 @@ from ..sensing.sensors import SensorParams
 from ..vehicle.dynamics import OMEGA, POS, QUAT, VEL
 from ..vehicle.params import VehicleParams
 from .kf import (EST_SIZE, HISTORY_SIZE, JUMP_STATE, N_ERR, EstimatorParams, block_structured,
-                 filter_predict, jump_start, kf_update_pose_delayed, kf_update_rates, pose_gate,
-                 pose_history_store)
+                 filter_predict, history_rows, jump_start, kf_update_pose_delayed,
+                 kf_update_rates, pose_gate, pose_history_store)
+
+#: The oldest pose :meth:`CollisionAwareFilter.update_pose` takes (s): the motion capture's
+#: latency limit (``sensors.mocap_latency``, ``estimator.mocap_delay``).
+MAX_POSE_AGE = 0.25
 
 
 def _vec(x, n: int, name: str) -> np.ndarray:
@@ -42,10 +46,10 @@ class CollisionAwareFilter:
     (:meth:`contact` then predicts nothing); ``params.gyro_update = False`` the paper's,
     which propagates the attitude on rates predicted from the commands alone (Eq. 9;
     :meth:`update_rates` then changes nothing). ``sensors`` sets the motion-capture and
-    gyroscope noise, and its latency the delay a pose is fused at (``params.mocap_delay``,
-    its default): each pose is compared with the estimate of that many control steps
-    before, as the simulator's loop does -- call :meth:`update_pose` in the step the pose
-    arrives.
+    gyroscope noise, and its latency the age of a pose given without one
+    (``params.mocap_delay``'s default): each pose is compared with the estimate of the time
+    it was taken, as the simulator's loop does -- call :meth:`update_pose` in the step the
+    pose arrives, with its ``age`` when it carries a stamp.
     ``P`` (12 x 12, error state ``[dp, dv, dtheta, domega]``) may be read and set; it keeps
     the filter's block structure (``kf.COVARIANCE_BLOCKS``: each axis' position with its
     velocity, the attitude with the rates), and one set outside it is refused.
@@ -70,8 +74,11 @@ class CollisionAwareFilter:
         self._R = np.empty((3, 3))
         self._w, self._dw_world = np.empty(3), np.empty(3)
         self._jump = np.zeros(1, dtype=JUMP_STATE).view(np.recarray)
-        # the estimate of the last delay_steps + 1 control steps (kf.pose_history_store)
-        self._hist = np.zeros((int(self._ep.delay_steps) + 1, HISTORY_SIZE))
+        # the estimate of the last control steps (kf.pose_history_store): as far back as the
+        # oldest pose it takes
+        self._max_age = int(round(MAX_POSE_AGE / self.dt))
+        self._hist = np.zeros((history_rows(self.params.mocap_stamped, self._ep.delay_steps,
+                                            self._max_age), HISTORY_SIZE))
         self._zd = np.empty(7)
         self._step, self._stored, self._began = 0, False, 0
         self.last_nis = float("nan")
@@ -118,21 +125,30 @@ class CollisionAwareFilter:
         return float(kf_update_rates(self.x, self.P, w, self._ep, self._S, self._K, self._dx,
                                      self._T))
 
-    def update_pose(self, position, quaternion, reflex_active: bool = False) -> bool:
+    def update_pose(self, position, quaternion, reflex_active: bool = False,
+                    age: float | None = None) -> bool:
         """Motion-capture update on a pose. Returns False when ``params.mocap_gate`` rejected
         it as an outlier (``last_nis`` holds its normalised innovation squared); after
         ``params.mocap_max_rejected`` rejected in a row, while a contact's predicted jump is
         under way, or while the caller's reflex runs (``reflex_active``: pass
         ``Reflex.active``; unless ``params.mocap_gate_in_reflex``), a pose is accepted
-        whatever its NIS, as in the simulator's loop. The pose is taken to be
-        ``params.mocap_delay`` old (the sensors' latency by default) and compared with the
+        whatever its NIS, as in the simulator's loop. ``age`` (s): how long ago the pose
+        was taken (now minus its stamp; ``params.mocap_stamped``), else
+        ``params.mocap_delay`` (the sensors' latency by default); it is compared with the
         estimate of that time (:func:`~.kf.kf_update_pose_delayed`)."""
         z = np.concatenate([_vec(position, 3, "position"), _vec(quaternion, 4, "quaternion")])
+        steps = int(self._ep.delay_steps)
+        if age is not None and self.params.mocap_stamped:
+            a = float(age)
+            if not (np.isfinite(a) and 0.0 <= a <= MAX_POSE_AGE):
+                raise ValueError(f"CollisionAwareFilter.update_pose: age must be in "
+                                 f"[0, {MAX_POSE_AGE}] s, got {age!r}")
+            steps = int(round(a / self.dt))
         self._check_covariance()
         gate, _ = pose_gate(self._ep, self._rejected, self._jump.ramp_left[0] > 0,
                             bool(reflex_active))
         self._store()
-        nis = float(kf_update_pose_delayed(self.x, self.P, z, self._hist, self._step,
+        nis = float(kf_update_pose_delayed(self.x, self.P, z, self._hist, self._step, steps,
                                            self._began, self._ep, self._S, self._K, self._dx,
                                            self._zd, gate))
         self.last_nis = abs(nis)
@@ -141,7 +157,7 @@ class CollisionAwareFilter:
 
     def _store(self) -> None:
         """This step's estimate into the history, once, before any pose of the step."""
-        if not self._stored and self._ep.delay_steps > 0:
+        if not self._stored and self._hist.shape[0] > 1:
             pose_history_store(self._hist, self._step, self.x)
         self._stored = True
 

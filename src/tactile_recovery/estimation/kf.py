@@ -118,13 +118,18 @@ class EstimatorParams:
     stuck_time: float = param(0.1, "s", "a dome on for longer than this (~5 of the shell's "
                               "contacts) is taken for stuck and left out until it reads off; "
                               "0 = never, as the paper", lo=0, hi=1e6)
-    mocap_delay: float | None = param(None, "s", "how late a motion-capture pose is fused: "
-                                      "it is compared with the filter's own estimate of "
-                                      "that long ago and the correction carried to now (a "
-                                      "delayed-horizon fusion, as PX4's EKF2_EV_DELAY); "
-                                      "default: the motion capture's latency "
-                                      "(sensors.mocap_latency); 0 = every pose as current, "
-                                      "as the paper", lo=0, hi=0.25, optional=True)
+    mocap_stamped: bool = param(True, "", "each motion-capture pose carries the time it was "
+                                "taken (the frame's stamp) and is fused at its own age, its "
+                                "latency's jitter included (false: every pose at mocap_delay)",
+                                kind="bool")
+    mocap_delay: float | None = param(None, "s", "how late an unstamped pose (mocap_stamped = "
+                                      "false) is taken to be: it is compared with the "
+                                      "filter's own estimate of that long ago and the "
+                                      "correction carried to now (a delayed-horizon fusion, "
+                                      "as PX4's EKF2_EV_DELAY); default: the motion capture's "
+                                      "latency (sensors.mocap_latency); 0 with mocap_stamped "
+                                      "= false: every pose as current, as the paper",
+                                      lo=0, hi=0.25, optional=True)
 
     def record(self, dt: float, sensors) -> np.record:
         """What the filter's kernels read at control step ``dt``: discrete process noise,
@@ -145,11 +150,11 @@ class EstimatorParams:
             confirm_steps=int(math.ceil(self.touch_confirm / dt - 1e-9)),
             confirm_accel=self.touch_confirm_accel,
             stuck_steps=int(math.ceil(self.stuck_time / dt - 1e-9)),
-            delay_steps=self.delay_steps(dt, sensors))
+            stamped=self.mocap_stamped, delay_steps=self.delay_steps(dt, sensors))
 
     def delay_steps(self, dt: float, sensors) -> int:
-        """Control steps of ``dt`` a pose is fused late (``mocap_delay``; None: the
-        motion capture's latency in ``sensors``, rounded as the sensor rounds it)."""
+        """Control steps of ``dt`` an unstamped pose is fused late (``mocap_delay``; None:
+        the motion capture's latency in ``sensors``, rounded as the sensor rounds it)."""
         d = sensors.mocap_latency if self.mocap_delay is None else self.mocap_delay
         return int(round(d / dt))
 
@@ -508,9 +513,19 @@ def kf_update_pose(xe, P, z, ep, S, K, dx, gate=-1.0, lag=0.0):
     return nis
 
 
-#: The filter's history for a delayed fusion (``estimator.mocap_delay``): per control step
-#: of the last ``delay_steps + 1``, its position (3) and attitude (4) before that step's pose.
+#: The filter's history for a late pose (``estimator.mocap_stamped``, ``mocap_delay``): per
+#: control step of the last :func:`history_rows`, its position (3) and attitude (4) before that
+#: step's pose.
 HISTORY_SIZE = 7
+
+
+def history_rows(stamped: bool, delay_steps: int, oldest: int) -> int:
+    """The control steps of estimate the filter keeps for late poses (the history's rows):
+    a stamped pose is at most ``oldest`` steps old (the motion capture's latency and its
+    largest jitter), an unstamped one is fused ``delay_steps`` late
+    (:meth:`EstimatorParams.delay_steps`); 1 -- no history -- when every pose is fused as
+    current."""
+    return 1 + max(0, int(oldest) if stamped else int(delay_steps))
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -523,8 +538,8 @@ def _quat_mul(a0, a1, a2, a3, b0, b1, b2, b3):
 @njit(cache=True, error_model="numpy", inline="always")
 def pose_history_store(hist, s, xe):
     """Keep the estimate's position and attitude of control step ``s`` (before its pose)
-    in ``hist`` (``(delay_steps + 1, HISTORY_SIZE)``, a ring), for the poses taken now
-    and fused ``delay_steps`` later (:func:`kf_update_pose_delayed`)."""
+    in ``hist`` (``(history_rows, HISTORY_SIZE)``, a ring), for the poses taken now and
+    fused later (:func:`kf_update_pose_delayed`)."""
     row = hist[s % hist.shape[0]]
     for i in range(3):
         row[i] = xe[i]
@@ -533,34 +548,36 @@ def pose_history_store(hist, s, xe):
 
 
 @njit(cache=True, error_model="numpy")
-def kf_update_pose_delayed(xe, P, z, hist, s, began, ep, S, K, dx, zd, gate=-1.0):
-    """The motion-capture update at control step ``s`` of a pose taken ``ep.delay_steps``
-    earlier (a delayed-horizon fusion; ``ep.delay_steps`` 0: :func:`kf_update_pose` on
-    the pose as it is). The pose is carried forward by the estimate's own motion since it
-    was taken -- ``p_z + (p_now - p_then)``, ``q_z (x) q_then^-1 (x) q_now``, the
-    estimate's then from ``hist`` (:func:`pose_history_store`) -- so the innovation is the
+def kf_update_pose_delayed(xe, P, z, hist, s, age, began, ep, S, K, dx, zd, gate=-1.0):
+    """The motion-capture update at control step ``s`` of a pose taken ``age`` steps
+    earlier (a delayed-horizon fusion; a history of one row, ``hist.shape[0] == 1``:
+    :func:`kf_update_pose` on the pose as it is, every pose as current). The pose is
+    carried forward by the estimate's own motion since it was taken -- ``p_z + (p_now -
+    p_then)``, ``q_z (x) q_then^-1 (x) q_now``, the estimate's then from ``hist``
+    (:func:`pose_history_store`; ``age`` at most its length) -- so the innovation is the
     pose against the estimate of its own time, in the body frame of now (the measurement
     extrapolation of Larsen et al. 1998), and it measures the state of now as
     ``H = [I, -lag I]`` (the gain from the current covariance): ``lag`` is the pose's age,
-    ``delay_steps dt``, or the time since the step ``began`` the last contact began if that
-    is shorter -- a velocity error the contact's jump brought does not move a position of
-    before it. An accepted update's correction is carried back over the history as that
-    ``H`` says (positions by ``dp - dv age``, attitudes by ``dtheta - domega age`` turned
-    into the world, ``age`` likewise at most the contact's), so the poses still in flight
-    are compared with the corrected past. Returns the NIS as :func:`kf_update_pose`;
-    ``zd`` (7) is scratch."""
-    D = ep.delay_steps
-    if D == 0:
-        return kf_update_pose(xe, P, z, ep, S, K, dx, gate)
+    or the time since the step ``began`` the last contact began if that is shorter -- a
+    velocity error the contact's jump brought does not move a position of before it. An
+    accepted update's correction is carried back over the whole history as that ``H``
+    says (positions by ``dp - dv age``, attitudes by ``dtheta - domega age`` turned into
+    the world, ``age`` likewise at most the contact's), so the poses still in flight are
+    compared with the corrected past. Returns the NIS as :func:`kf_update_pose`; ``zd``
+    (7) is scratch."""
     n = hist.shape[0]
-    then = hist[max(s - D, 0) % n]
+    if n == 1:
+        return kf_update_pose(xe, P, z, ep, S, K, dx, gate)
+    kept = min(s, n - 1)  # the history's oldest row
+    age = min(max(age, 0), kept)
+    then = hist[(s - age) % n]
     for i in range(3):
         zd[i] = z[i] + xe[i] - then[i]
     q0, q1, q2, q3 = xe[6], xe[7], xe[8], xe[9]
     c0, c1, c2, c3 = _quat_mul(z[3], z[4], z[5], z[6], then[3], -then[4], -then[5], -then[6])
     zd[3], zd[4], zd[5], zd[6] = _quat_mul(c0, c1, c2, c3, q0, q1, q2, q3)
     since = max(s - began, 0)  # steps since the last contact began
-    nis = kf_update_pose(xe, P, zd, ep, S, K, dx, gate, min(D, since) * ep.dt)
+    nis = kf_update_pose(xe, P, zd, ep, S, K, dx, gate, min(age, since) * ep.dt)
     if nis < 0.0:
         return nis
     # the correction's attitude part as a world-frame rotation (the attitude before it)
@@ -573,12 +590,12 @@ def kf_update_pose_delayed(xe, P, z, hist, s, began, ep, S, K, dx, zd, gate=-1.0
     R20 = 2.0 * (q1 * q3 - q0 * q2)
     R21 = 2.0 * (q2 * q3 + q0 * q1)
     R22 = 1.0 - 2.0 * (q1 * q1 + q2 * q2)
-    for age in range(min(s, D) + 1):
-        # the estimate of age steps ago moves by the correction less age dt of its rate part
+    for k in range(kept + 1):
+        # the estimate of k steps ago moves by the correction less k dt of its rate part
         # (what H = [I, -lag I] says it predicts): positions in the world, attitudes by the
-        # world-frame rotation of the body-frame dtheta - age dt domega
-        row = hist[(s - age) % n]
-        back = min(age, since) * ep.dt
+        # world-frame rotation of the body-frame dtheta - k dt domega
+        row = hist[(s - k) % n]
+        back = min(k, since) * ep.dt
         for i in range(3):
             row[i] += dx[i] - back * dx[3 + i]
         d0, d1, d2 = dx[6] - back * dx[9], dx[7] - back * dx[10], dx[8] - back * dx[11]

@@ -41,7 +41,7 @@ the compiled rules it is made of (the same ones the Python classes for one's own
    step's commands (Eqs. 6-10), ``kf_update_rates`` on the gyroscope (unless
    ``estimator.gyro_update = false``, the paper's filter), ``kf_update_pose_delayed`` on a
    motion-capture pose, against the estimate of the time it was taken
-   (``estimator.mocap_delay``; ``CollisionAwareFilter``);
+   (``estimator.mocap_stamped``, ``mocap_delay``; ``CollisionAwareFilter``);
 3. reflex (Eq. 11): ``reflex_trigger``, ``reflex_progress`` (``Reflex``); a settled one's
    contact point joins the field (section 4.2.2);
 4. reference: the held recovery point, ``reference_step`` on the path's vector field
@@ -353,6 +353,7 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
                     st.mocap_last = arrive
                 wslot = arrive % n_mocap_slots
                 mocap_read(x, sp, rng, mocap_ring[wslot])
+                mocap_ring[wslot, 7] = s  # its stamp
                 if faults_on:
                     mocap_faults(t, fr, rng, st, mocap_ring[wslot], f_events, n_f_events, b, f_counts)
                 mocap_due[wslot] = True
@@ -379,13 +380,15 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
                     filter_predict(xe, P, st, st.acc, st.rate, ep, dt, T12)
                 if ep.gyro_update:
                     kf_update_rates(xe, P, gyro, ep, S6, K6, dx12, T12)
-                if ep.delay_steps > 0:  # (the estimate before this step's pose, for later poses)
+                if pose_hist.shape[0] > 1:  # (the estimate before this step's pose, for later ones)
                     pose_history_store(pose_hist, s, xe)
                 if have_mocap:
                     # the gate, open while a jump is under way or a reflex runs (kf.pose_gate);
-                    # the pose against the estimate of the time it was taken
+                    # the pose against the estimate of the time it was taken: its stamp's, or
+                    # estimator.mocap_delay ago
                     gate, forced = pose_gate(ep, st.rejected, st.ramp_left > 0, st.reflex_on)
-                    nis = kf_update_pose_delayed(xe, P, mocap_ring[mdel], pose_hist, s,
+                    age = s - int(mocap_ring[mdel, 7]) if ep.stamped else ep.delay_steps
+                    nis = kf_update_pose_delayed(xe, P, mocap_ring[mdel], pose_hist, s, age,
                                                  st.contact_began, ep, S6, K6, dx12, zd, gate)
                     if nis >= 0.0:
                         if forced:

@@ -15,7 +15,7 @@ from ..contact.model import ContactParams
 from ..control.cascade import ControllerParams
 from ..control.reflex import REFLEX_EVENT, ReflexParams, empty_events
 from ..errors import ConfigError
-from ..estimation.kf import EST_SIZE, HISTORY_SIZE, EstimatorParams
+from ..estimation.kf import EST_SIZE, HISTORY_SIZE, EstimatorParams, history_rows
 from ..parameters import as_array, block, param, record
 from ..planning.clearance import empty_meta
 from ..planning.field import FieldParams, learn_points
@@ -341,7 +341,8 @@ def trial_arrays(x, xe, P, rng, pr: ParamsKernel, n_vertices: int, known, known_
     V = n_vertices
     td = int(pr.sensors[0]["tactile_delay_steps"]) + 1
     # the motion-capture ring: a slot per step a pose can be in flight (latency + the most
-    # jitter any trial can draw: the ring is the same for every batch of the scenario)
+    # jitter any trial can draw: the ring is the same for every batch of the scenario), each
+    # the pose (7) and the step it was taken at (its stamp)
     md = int(pr.sensors[0]["mocap_delay_steps"]) + max(
         int(max_jitter_steps), int(pr.faults["jitter_steps"].max())) + 1
     return TrialArrays(
@@ -349,9 +350,11 @@ def trial_arrays(x, xe, P, rng, pr: ParamsKernel, n_vertices: int, known, known_
         status=np.zeros(B, dtype=np.int8), t_end=np.zeros(B), gyro=np.zeros((B, 3)),
         accel=np.zeros((B, 3)), command=command,
         tact_now=np.zeros((B, V), dtype=np.bool_), tact_ring=np.zeros((B, td, V), dtype=np.bool_),
-        active=np.zeros((B, V), dtype=np.bool_), mocap_ring=np.zeros((B, md, 7)),
+        active=np.zeros((B, V), dtype=np.bool_), mocap_ring=np.zeros((B, md, 8)),
         mocap_due=np.zeros((B, md), dtype=np.bool_),
-        pose_hist=np.zeros((B, int(pr.estimator[0]["delay_steps"]) + 1, HISTORY_SIZE)),
+        pose_hist=np.zeros((B, history_rows(bool(pr.estimator[0]["stamped"]),
+                                            int(pr.estimator[0]["delay_steps"]), md - 1),
+                            HISTORY_SIZE)),
         vforce_sum=np.zeros((B, V, 3)),
         flags_max=np.zeros((B, V), dtype=np.int8),
         events=empty_events(B), n_events=np.zeros(B, dtype=np.int64),
