@@ -49,6 +49,13 @@ def quat_normalize(q):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def quat_mul(a0, a1, a2, a3, b0, b1, b2, b3):
+    """The Hamilton product ``a (x) b`` of two quaternions given as numbers, as four."""
+    return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3, a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1, a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def quat_mul_exp(q, a0, a1, a2, out):
     """``out <- q (x) Exp(a)``, renormalised: ``q`` turned by the body-frame rotation vector
     ``a``. ``out`` may be ``q`` itself."""

@@ -150,7 +150,7 @@ class CollisionAwareFilter:
         self._store()
         nis = float(kf_update_pose_delayed(self.x, self.P, z, self._hist, self._step, steps,
                                            self._began, self._ep, self._S, self._K, self._dx,
-                                           self._zd, gate))
+                                           self._zd, self._R, gate))
         self.last_nis = abs(nis)
         self._rejected = 0 if nis >= 0.0 else self._rejected + 1
         return nis >= 0.0

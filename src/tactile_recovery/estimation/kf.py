@@ -43,7 +43,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ..math3d import quat_mul_exp, quat_to_rotmat
+from ..math3d import quat_mul, quat_mul_exp, quat_normalize, quat_to_rotmat
 from ..parameters import block, param, record
 from .impulse import IMPULSE_MODELS, predict_impulse
 
@@ -529,13 +529,6 @@ def history_rows(stamped: bool, delay_steps: int, oldest: int) -> int:
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _quat_mul(a0, a1, a2, a3, b0, b1, b2, b3):
-    """The Hamilton product ``a (x) b`` as four numbers."""
-    return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3, a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
-            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1, a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
-
-
-@njit(cache=True, error_model="numpy", inline="always")
 def pose_history_store(hist, s, xe):
     """Keep the estimate's position and attitude of control step ``s`` (before its pose)
     in ``hist`` (``(history_rows, HISTORY_SIZE)``, a ring), for the poses taken now and
@@ -548,7 +541,7 @@ def pose_history_store(hist, s, xe):
 
 
 @njit(cache=True, error_model="numpy")
-def kf_update_pose_delayed(xe, P, z, hist, s, age, began, ep, S, K, dx, zd, gate=-1.0):
+def kf_update_pose_delayed(xe, P, z, hist, s, age, began, ep, S, K, dx, zd, R, gate=-1.0):
     """The motion-capture update at control step ``s`` of a pose taken ``age`` steps
     earlier (a delayed-horizon fusion; a history of one row, ``hist.shape[0] == 1``:
     :func:`kf_update_pose` on the pose as it is, every pose as current). The pose is
@@ -564,7 +557,7 @@ def kf_update_pose_delayed(xe, P, z, hist, s, age, began, ep, S, K, dx, zd, gate
     says (positions by ``dp - dv age``, attitudes by ``dtheta - domega age`` turned into
     the world, ``age`` likewise at most the contact's), so the poses still in flight are
     compared with the corrected past. Returns the NIS as :func:`kf_update_pose`; ``zd``
-    (7) is scratch."""
+    (7) and ``R`` (3, 3) are scratch."""
     n = hist.shape[0]
     if n == 1:
         return kf_update_pose(xe, P, z, ep, S, K, dx, gate)
@@ -573,23 +566,15 @@ def kf_update_pose_delayed(xe, P, z, hist, s, age, began, ep, S, K, dx, zd, gate
     then = hist[(s - age) % n]
     for i in range(3):
         zd[i] = z[i] + xe[i] - then[i]
-    q0, q1, q2, q3 = xe[6], xe[7], xe[8], xe[9]
-    c0, c1, c2, c3 = _quat_mul(z[3], z[4], z[5], z[6], then[3], -then[4], -then[5], -then[6])
-    zd[3], zd[4], zd[5], zd[6] = _quat_mul(c0, c1, c2, c3, q0, q1, q2, q3)
+    q = xe[6:10]
+    c0, c1, c2, c3 = quat_mul(z[3], z[4], z[5], z[6], then[3], -then[4], -then[5], -then[6])
+    zd[3], zd[4], zd[5], zd[6] = quat_mul(c0, c1, c2, c3, q[0], q[1], q[2], q[3])
+    quat_to_rotmat(q, R)  # the attitude before the correction
     since = max(s - began, 0)  # steps since the last contact began
     nis = kf_update_pose(xe, P, zd, ep, S, K, dx, gate, min(age, since) * ep.dt)
     if nis < 0.0:
         return nis
-    # the correction's attitude part as a world-frame rotation (the attitude before it)
-    R00 = 1.0 - 2.0 * (q2 * q2 + q3 * q3)
-    R01 = 2.0 * (q1 * q2 - q0 * q3)
-    R02 = 2.0 * (q1 * q3 + q0 * q2)
-    R10 = 2.0 * (q1 * q2 + q0 * q3)
-    R11 = 1.0 - 2.0 * (q1 * q1 + q3 * q3)
-    R12 = 2.0 * (q2 * q3 - q0 * q1)
-    R20 = 2.0 * (q1 * q3 - q0 * q2)
-    R21 = 2.0 * (q2 * q3 + q0 * q1)
-    R22 = 1.0 - 2.0 * (q1 * q1 + q2 * q2)
+    e = zd[0:4]
     for k in range(kept + 1):
         # the estimate of k steps ago moves by the correction less k dt of its rate part
         # (what H = [I, -lag I] says it predicts): positions in the world, attitudes by the
@@ -599,16 +584,13 @@ def kf_update_pose_delayed(xe, P, z, hist, s, age, began, ep, S, K, dx, zd, gate
         for i in range(3):
             row[i] += dx[i] - back * dx[3 + i]
         d0, d1, d2 = dx[6] - back * dx[9], dx[7] - back * dx[10], dx[8] - back * dx[11]
-        a0 = R00 * d0 + R01 * d1 + R02 * d2
-        a1 = R10 * d0 + R11 * d1 + R12 * d2
-        a2 = R20 * d0 + R21 * d1 + R22 * d2
-        ang = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
-        e0, sh = math.cos(0.5 * ang), 0.5
-        if ang > 1e-12:
-            sh = math.sin(0.5 * ang) / ang
-        b0, b1, b2, b3 = _quat_mul(e0, a0 * sh, a1 * sh, a2 * sh, row[3], row[4], row[5], row[6])
-        m = math.sqrt(b0 * b0 + b1 * b1 + b2 * b2 + b3 * b3)
-        row[3], row[4], row[5], row[6] = b0 / m, b1 / m, b2 / m, b3 / m
+        e[0], e[1], e[2], e[3] = 1.0, 0.0, 0.0, 0.0
+        quat_mul_exp(e, R[0, 0] * d0 + R[0, 1] * d1 + R[0, 2] * d2,
+                     R[1, 0] * d0 + R[1, 1] * d1 + R[1, 2] * d2,
+                     R[2, 0] * d0 + R[2, 1] * d1 + R[2, 2] * d2, e)  # Exp of it, world frame
+        qr = row[3:7]
+        qr[0], qr[1], qr[2], qr[3] = quat_mul(e[0], e[1], e[2], e[3], qr[0], qr[1], qr[2], qr[3])
+        quat_normalize(qr)
     return nis
 
 

@@ -389,7 +389,7 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
                     gate, forced = pose_gate(ep, st.rejected, st.ramp_left > 0, st.reflex_on)
                     age = s - int(mocap_ring[mdel, 7]) if ep.stamped else ep.delay_steps
                     nis = kf_update_pose_delayed(xe, P, mocap_ring[mdel], pose_hist, s, age,
-                                                 st.contact_began, ep, S6, K6, dx12, zd, gate)
+                                                 st.contact_began, ep, S6, K6, dx12, zd, Re, gate)
                     if nis >= 0.0:
                         if forced:
                             log_fault(f_events, n_f_events, b, t, POSE_RESET, -1, nis, f_counts)
