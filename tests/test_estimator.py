@@ -155,6 +155,8 @@ def test_noise_of_a_trial_depends_on_seed_and_index_only():
     (dict(restitution=1.5), "estimator.restitution"),
     (dict(impulse_model="guess"), "estimator.impulse_model"),
     (dict(jump_duration=-0.1), "estimator.jump_duration"),
+    (dict(mocap_delay=0.5), "estimator.mocap_delay"),
+    (dict(mocap_stamped="yes"), "estimator.mocap_stamped"),
 ])
 def test_bad_estimator_parameters_are_rejected(bad, match):
     with pytest.raises(ValueError, match=match):
@@ -398,3 +400,13 @@ def test_a_pose_of_varying_age_is_fused_at_its_stamp(stamped):
         assert max(pos_err) < 0.01 and max(att_err) < 2.0
     else:  # (measured: a median 4.5 cm and 40 deg behind)
         assert np.median(pos_err) > 0.02 and np.median(att_err) > 20.0
+
+
+@pytest.mark.parametrize("age", [-0.01, 0.3, float("nan")])
+def test_a_pose_age_outside_the_latency_range_is_refused(age):
+    from tactile_recovery.estimation.filter import CollisionAwareFilter
+
+    f = CollisionAwareFilter(VehicleParams())
+    f.reset([0.0, 0.0, 1.0])
+    with pytest.raises(ValueError, match="update_pose: age must be in"):
+        f.update_pose([0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0], age=age)

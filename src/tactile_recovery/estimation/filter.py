@@ -11,16 +11,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..sensing.sensors import SensorParams
+from ..sensing.sensors import MAX_LATENCY, SensorParams
 from ..vehicle.dynamics import OMEGA, POS, QUAT, VEL
 from ..vehicle.params import VehicleParams
 from .kf import (EST_SIZE, HISTORY_SIZE, JUMP_STATE, N_ERR, EstimatorParams, block_structured,
                  filter_predict, history_rows, jump_start, kf_update_pose_delayed,
                  kf_update_rates, pose_gate, pose_history_store)
-
-#: The oldest pose :meth:`CollisionAwareFilter.update_pose` takes (s): the motion capture's
-#: latency limit (``sensors.mocap_latency``, ``estimator.mocap_delay``).
-MAX_POSE_AGE = 0.25
 
 
 def _vec(x, n: int, name: str) -> np.ndarray:
@@ -76,7 +72,7 @@ class CollisionAwareFilter:
         self._jump = np.zeros(1, dtype=JUMP_STATE).view(np.recarray)
         # the estimate of the last control steps (kf.pose_history_store): as far back as the
         # oldest pose it takes
-        self._max_age = int(round(MAX_POSE_AGE / self.dt))
+        self._max_age = int(round(MAX_LATENCY / self.dt))
         self._hist = np.zeros((history_rows(self.params.mocap_stamped, self._ep.delay_steps,
                                             self._max_age), HISTORY_SIZE))
         self._zd = np.empty(7)
@@ -140,9 +136,9 @@ class CollisionAwareFilter:
         steps = int(self._ep.delay_steps)
         if age is not None and self.params.mocap_stamped:
             a = float(age)
-            if not (np.isfinite(a) and 0.0 <= a <= MAX_POSE_AGE):
+            if not (np.isfinite(a) and 0.0 <= a <= MAX_LATENCY):
                 raise ValueError(f"CollisionAwareFilter.update_pose: age must be in "
-                                 f"[0, {MAX_POSE_AGE}] s, got {age!r}")
+                                 f"[0, {MAX_LATENCY}] s, got {age!r}")
             steps = int(round(a / self.dt))
         self._check_covariance()
         gate, _ = pose_gate(self._ep, self._rejected, self._jump.ramp_left[0] > 0,

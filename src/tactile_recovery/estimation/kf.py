@@ -45,6 +45,7 @@ from numba import njit
 
 from ..math3d import quat_mul, quat_mul_exp, quat_normalize, quat_to_rotmat
 from ..parameters import block, param, record
+from ..sensing.sensors import MAX_LATENCY
 from .impulse import IMPULSE_MODELS, predict_impulse
 
 EST_SIZE = 13
@@ -129,7 +130,7 @@ class EstimatorParams:
                                       "as PX4's EKF2_EV_DELAY); default: the motion capture's "
                                       "latency (sensors.mocap_latency); 0 with mocap_stamped "
                                       "= false: every pose as current, as the paper",
-                                      lo=0, hi=0.25, optional=True)
+                                      lo=0, hi=MAX_LATENCY, optional=True)
 
     def record(self, dt: float, sensors) -> np.record:
         """What the filter's kernels read at control step ``dt``: discrete process noise,
