@@ -76,6 +76,30 @@ def test_filter_is_consistent_in_free_flight(gyro):
         assert rms < 1.5 * SensorParams().gyro_noise_std
 
 
+def test_the_filter_stays_consistent_with_the_motion_capture_30_ms_late():
+    """The free-flight consistency run of the test above with every pose 30 ms late: fused
+    at its own time (the default) each block's NEES stays where it is without latency
+    (position 0.6, velocity 0.8, attitude 0.6, rates 1.0 per dof measured); fused as current
+    (mocap_delay = 0, unstamped) the filter believes poses of where the vehicle was and its
+    position error is hundreds of times what its covariance says (282 measured)."""
+    B = 100
+    x0 = np.array([hover_state(VEH, [0, 0, 1.5], velocity=[0.5, 0, 0])] * B)
+    ref = np.tile([0.0, 0.0, 1.5, 0.5, 0.0, 0.0, 0.0], (B, 1))
+    per_dim = {}
+    for late in (True, False):
+        est = EstimatorParams(mocap_stamped=late, mocap_delay=None if late else 0.0)
+        opts = SimOptions(duration=3.0, log_rate=50, log_covariance=True,
+                          disturbance_accel=est.accel_noise, disturbance_angular=1.0)
+        log = simulate(x0, ref, VEH, World(), options=opts, estimator=est,
+                       sensors=SensorParams(mocap_latency=0.03), seed=5)
+        e, P = error_state(log)[10:], log.est_cov[10:]
+        per_dim[late] = [np.einsum("tbi,tbij,tbj->tb", e[..., b], np.linalg.inv(P[..., b, b]),
+                                   e[..., b]).mean() / 3
+                         for b in (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12))]
+    assert all(0.3 < v < 1.3 for v in per_dim[True]), per_dim[True]
+    assert per_dim[False][0] > 30.0 and per_dim[False][2] > 3.0, per_dim[False]
+
+
 def test_reset_keeps_the_attitude_a_unit_quaternion():
     log = wall_flight(EstimatorParams(), duration=1.0)
     norms = np.linalg.norm(log.est_quaternion[:, 0], axis=1)
