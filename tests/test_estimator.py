@@ -434,3 +434,74 @@ def test_a_pose_age_outside_the_latency_range_is_refused(age):
     f.reset([0.0, 0.0, 1.0])
     with pytest.raises(ValueError, match="update_pose: age must be in"):
         f.update_pose([0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0], age=age)
+
+
+def test_a_late_pose_in_a_tumble_about_all_three_axes():
+    """The attitude's frames (quaternion order, body against world) show only when the
+    rotation within the latency does not commute with itself: tumbling at (8, -12, 20)
+    rad/s (2.5 rad in the 100 ms the poses are late), starting 20 deg and 0.6 m/s off, with
+    noisy poses, the filter fusing each pose at its own time converges to within 1 deg and
+    1.5 cm (0.3 deg and 6 mm measured; with the pose carried and the history shifted on the
+    other side, a variant that holds at 30 ms, it ends 170 deg off); fused as current it
+    stays tens of degrees off (142 measured)."""
+    from tactile_recovery.estimation.filter import CollisionAwareFilter
+
+    dt, lag, n = 0.002, 0.1, 600
+    w, v = np.array([8.0, -12.0, 20.0]), np.array([2.0, -1.0, 0.5])
+    att = [Rotation.identity()]
+    for _ in range(n):
+        att.append(att[-1] * Rotation.from_rotvec(w * dt))
+
+    def quat(r):
+        return r.as_quat()[[3, 0, 1, 2]]
+
+    worst = {}
+    for late in (True, False):
+        sensors = SensorParams(mocap_latency=lag)
+        f = CollisionAwareFilter(VehicleParams(), EstimatorParams(
+            mocap_stamped=late, mocap_delay=None if late else 0.0), sensors, dt=dt)
+        rng = np.random.default_rng(3)
+        f.reset([0.0, 0.0, 1.0], quat(att[0] * Rotation.from_rotvec([0.35, 0.0, 0.0])),
+                velocity=v + [0.5, -0.3, 0.2], omega=w)
+        D, per = int(round(lag / dt)), sensors.mocap_rate * dt
+        pos, ang = [], []
+        for s in range(n):
+            if s > 0:
+                f.predict([0.0, 0.0, 0.0], w)
+            f.update_rates(w + rng.normal(0.0, sensors.gyro_noise_std, 3))
+            c = s - D
+            if c >= 0 and np.floor(c * per) != np.floor((c - 1) * per):
+                noisy = att[c] * Rotation.from_rotvec(rng.normal(0.0, np.radians(0.5), 3))
+                f.update_pose(np.array([0.0, 0.0, 1.0]) + v * c * dt
+                              + rng.normal(0.0, sensors.mocap_position_std, 3), quat(noisy),
+                              age=D * dt)
+            if s >= 250:
+                pos.append(np.linalg.norm(f.position - ([0.0, 0.0, 1.0] + v * s * dt)))
+                ang.append(np.degrees((Rotation.from_quat(f.quaternion[[1, 2, 3, 0]]).inv()
+                                       * att[s]).magnitude()))
+        worst[late] = (max(pos), max(ang))
+    assert worst[True][0] < 0.015 and worst[True][1] < 1.0, worst[True]
+    assert worst[False][1] > 10.0, worst[False]
+
+
+def test_the_loop_reads_each_pose_stamp():
+    """The simulator's loop: the motion capture 10 ms late plus a jitter of 0-20 ms
+    (faults.mocap_jitter), cruising at 2 m/s with disturbances. Reading each pose's stamp
+    (the default) the estimate's position error stays at a few mm; taking every pose for
+    the nominal 10 ms (mocap_stamped = false) it is several times larger (7 against 29 mm,
+    medians, measured)."""
+    from tactile_recovery.simulation.faults import FaultParams
+
+    B = 20
+    x0 = np.array([hover_state(VEH, [0, 0, 1.5], velocity=[2.0, 0, 0])] * B)
+    ref = np.tile([0.0, 0.0, 1.5, 2.0, 0.0, 0.0, 0.0], (B, 1))
+    err = {}
+    for stamped in (True, False):
+        opts = SimOptions(duration=2.0, log_rate=100, disturbance_accel=1.0,
+                          disturbance_angular=3.0)
+        log = simulate(x0, ref, VEH, World(), options=opts,
+                       estimator=EstimatorParams(mocap_stamped=stamped),
+                       sensors=SensorParams(mocap_latency=0.01),
+                       faults=FaultParams(mocap_jitter=0.02), seed=2)
+        err[stamped] = np.median(np.linalg.norm(log.est_position - log.position, axis=-1)[50:])
+    assert err[True] < 0.012 and err[False] > 2.5 * err[True], err

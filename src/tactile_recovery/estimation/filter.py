@@ -128,18 +128,21 @@ class CollisionAwareFilter:
         ``params.mocap_max_rejected`` rejected in a row, while a contact's predicted jump is
         under way, or while the caller's reflex runs (``reflex_active``: pass
         ``Reflex.active``; unless ``params.mocap_gate_in_reflex``), a pose is accepted
-        whatever its NIS, as in the simulator's loop. ``age`` (s): how long ago the pose
-        was taken (now minus its stamp; ``params.mocap_stamped``), else
-        ``params.mocap_delay`` (the sensors' latency by default); it is compared with the
-        estimate of that time (:func:`~.kf.kf_update_pose_delayed`)."""
+        whatever its NIS, as in the simulator's loop. ``age`` (s, in ``[0, MAX_LATENCY]``):
+        how long ago the pose was taken (now minus its stamp), used when
+        ``params.mocap_stamped``; without it, or unstamped, the pose is taken to be
+        ``params.mocap_delay`` old (the sensors' latency by default). It is compared with
+        the estimate of that time, at most as far back as the last :meth:`reset`
+        (:func:`~.kf.kf_update_pose_delayed`)."""
         z = np.concatenate([_vec(position, 3, "position"), _vec(quaternion, 4, "quaternion")])
         steps = int(self._ep.delay_steps)
-        if age is not None and self.params.mocap_stamped:
+        if age is not None:
             a = float(age)
             if not (np.isfinite(a) and 0.0 <= a <= MAX_LATENCY):
                 raise ValueError(f"CollisionAwareFilter.update_pose: age must be in "
                                  f"[0, {MAX_LATENCY}] s, got {age!r}")
-            steps = int(round(a / self.dt))
+            if self.params.mocap_stamped:  # (an unstamped filter takes every pose as
+                steps = int(round(a / self.dt))  # mocap_delay old, as the loop does)
         self._check_covariance()
         gate, _ = pose_gate(self._ep, self._rejected, self._jump.ramp_left[0] > 0,
                             bool(reflex_active))

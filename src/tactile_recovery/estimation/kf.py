@@ -565,11 +565,15 @@ def kf_update_pose_delayed(xe, P, z, hist, s, age, began, ep, S, K, dx, zd, R, g
     kept = min(s, n - 1)  # the history's oldest row
     age = min(max(age, 0), kept)
     then = hist[(s - age) % n]
-    for i in range(3):
-        zd[i] = z[i] + xe[i] - then[i]
     q = xe[6:10]
-    c0, c1, c2, c3 = quat_mul(z[3], z[4], z[5], z[6], then[3], -then[4], -then[5], -then[6])
-    zd[3], zd[4], zd[5], zd[6] = quat_mul(c0, c1, c2, c3, q[0], q[1], q[2], q[3])
+    if age == 0:  # a pose of now (its "then" is the estimate itself): the pose as it is
+        for i in range(7):
+            zd[i] = z[i]
+    else:
+        for i in range(3):
+            zd[i] = z[i] + xe[i] - then[i]
+        c0, c1, c2, c3 = quat_mul(z[3], z[4], z[5], z[6], then[3], -then[4], -then[5], -then[6])
+        zd[3], zd[4], zd[5], zd[6] = quat_mul(c0, c1, c2, c3, q[0], q[1], q[2], q[3])
     quat_to_rotmat(q, R)  # the attitude before the correction
     since = max(s - began, 0)  # steps since the last contact began
     nis = kf_update_pose(xe, P, zd, ep, S, K, dx, gate, min(age, since) * ep.dt)
