@@ -65,11 +65,7 @@ def quat_mul_exp(q, a0, a1, a2, out):
         e0, e1, e2, e3 = math.cos(0.5 * ang), a0 * sh, a1 * sh, a2 * sh
     else:
         e0, e1, e2, e3 = 1.0, 0.5 * a0, 0.5 * a1, 0.5 * a2
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    out[0] = w * e0 - x * e1 - y * e2 - z * e3
-    out[1] = w * e1 + x * e0 + y * e3 - z * e2
-    out[2] = w * e2 - x * e3 + y * e0 + z * e1
-    out[3] = w * e3 + x * e2 - y * e1 + z * e0
+    out[0], out[1], out[2], out[3] = quat_mul(q[0], q[1], q[2], q[3], e0, e1, e2, e3)
     quat_normalize(out)
 
 

@@ -72,9 +72,8 @@ class CollisionAwareFilter:
         self._jump = np.zeros(1, dtype=JUMP_STATE).view(np.recarray)
         # the estimate of the last control steps (kf.pose_history_store): as far back as the
         # oldest pose it takes
-        self._max_age = int(round(MAX_LATENCY / self.dt))
         self._hist = np.zeros((history_rows(self.params.mocap_stamped, self._ep.delay_steps,
-                                            self._max_age), HISTORY_SIZE))
+                                            int(round(MAX_LATENCY / self.dt))), HISTORY_SIZE))
         self._zd = np.empty(7)
         self._step, self._stored, self._began = 0, False, 0
         self.last_nis = float("nan")

@@ -442,12 +442,7 @@ def kf_update_pose(xe, P, z, ep, S, K, dx, gate=-1.0, lag=0.0):
     # residual: position, and the body-frame rotation vector Log(q_hat^-1 z_q)
     for i in range(3):
         r[i] = z[i] - xe[i]
-    w, x, y, zz = xe[6], -xe[7], -xe[8], -xe[9]  # conjugate of q_hat
-    a0, a1, a2, a3 = z[3], z[4], z[5], z[6]
-    e0 = w * a0 - x * a1 - y * a2 - zz * a3
-    e1 = w * a1 + x * a0 + y * a3 - zz * a2
-    e2 = w * a2 - x * a3 + y * a0 + zz * a1
-    e3 = w * a3 + x * a2 - y * a1 + zz * a0
+    e0, e1, e2, e3 = quat_mul(xe[6], -xe[7], -xe[8], -xe[9], z[3], z[4], z[5], z[6])
     if e0 < 0.0:
         e0, e1, e2, e3 = -e0, -e1, -e2, -e3
     vn = math.sqrt(e1 * e1 + e2 * e2 + e3 * e3)
