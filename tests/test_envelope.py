@@ -110,7 +110,7 @@ def test_a_held_reflex_stops_the_turns_yaw():
     # the reference's yaw stops turning at the trigger (the turn's rate is 3.3 rad/s) ...
     for b in np.flatnonzero(done):
         t0 = log.reflex_events[b, 0]["t"]
-        held = log.ref_yaw[log.time > t0 + 0.01, b]
+        held = log.ref_yaw[(log.time > t0 + 0.01) & (log.time < log.t_end[b]), b]
         assert np.ptp(held) < 1e-9
     # ... and the vehicles end at rest in yaw -- but for an impact that leaves a fast yaw
     # spin the cascade does not arrest (1 of these 4: 17.7 rad/s to the end; the impact

@@ -304,7 +304,7 @@ def test_the_gyroscope_keeps_the_attitude_through_a_tumble():
     doc["reference"].update(speed=6.0, bank_deg=45.0)
     doc["obstacles"] = [{"type": "cylinder", "center": [0.05, 0.0, 1.5], "radius": 0.05,
                          "length": 3.0}]
-    doc["sim"]["duration"] = 1.0
+    doc["sim"].update(duration=1.0, window_after_contact=0.0)
     errs = {}
     for gyro in (True, False):
         d = copy.deepcopy(doc)

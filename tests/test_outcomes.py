@@ -241,3 +241,52 @@ def test_a_folder_written_without_the_classes_is_refused(tmp_path):
     with pytest.raises(ConfigError, match="outcome_class"):
         require_current_columns(mixed, tmp_path)
     require_current_columns(mixed.slice(0, 1), tmp_path)  # current: no error
+
+
+def _wall(preset="tactile", speed=4.0, trials=6, seed=3, **sim):
+    doc = tomllib.loads((ROOT / "scenarios" / "table2-wall.toml").read_text())
+    doc.update(preset=preset, trials=trials, seed=seed)
+    doc["initial"]["speed"] = doc["reference"]["speed"] = speed
+    doc["initial"]["position_jitter"] = [0.3, 0.3, 0.3]  # the wall met at different times
+    doc.setdefault("sim", {}).update(sim)
+    return scenario_from_dict(doc)
+
+
+def test_the_window_after_contact_ends_each_trial_the_same_time_after_its_impact():
+    """``sim.window_after_contact``: every trial completes that long after its own first
+    obstacle contact -- the impact the metrics find in its log -- and flies the same
+    trajectory as without the window until then; a trial that touches nothing ends that
+    long before its duration."""
+    base = _wall(duration=3.5, log_rate=500.0).run()
+    win = _wall(duration=3.5, log_rate=500.0, window_after_contact=1.25)
+    log = win.run()
+    recs = trial_summaries(log, win.vehicle.vertices)
+    firsts = set()
+    for b, r in enumerate(recs):
+        t0 = r["first_contact_time"]
+        assert t0 is not None and r["status"] == "completed"
+        firsts.add(round(t0, 6))
+        assert log.t_end[b] == pytest.approx(t0 + 1.25, abs=1e-9)
+        k = int(np.flatnonzero(np.isclose(base.time, log.t_end[b]))[0])
+        np.testing.assert_array_equal(log.position[:k + 1, b], base.position[:k + 1, b])
+        # its final state is the state the unwindowed trial had then
+        np.testing.assert_array_equal(log.final_state[b, 0:3], base.position[k, b])
+    assert len(firsts) > 1  # the impacts came at different times, and so did the ends
+    # the rows after every trial's end dropped (the log is sized for the duration): the same
+    # records
+    cut = log.until(float(log.t_end.max()))
+    assert cut.time.size < log.time.size and cut.time[-1] <= log.t_end.max() + 1e-12
+    assert trial_summaries(cut, win.vehicle.vertices) == recs
+    # nothing to touch: hovering, it ends window_after_contact before its duration
+    doc = tomllib.loads((ROOT / "scenarios" / "hover.toml").read_text())
+    doc.update(trials=2)
+    doc.setdefault("sim", {}).update(duration=2.0, window_after_contact=0.5)
+    log = scenario_from_dict(doc).run()
+    assert np.allclose(log.t_end, 1.5) and set(log.status_names) == {"completed"}
+
+
+def test_the_window_after_contact_is_checked():
+    for bad, word in ((3.5, "less than duration"), (0.001, "at least dt"), (-1.0, "")):
+        with pytest.raises(ConfigError, match="sim.window_after_contact" + (
+                f".*{word}" if word else "")):
+            _wall(duration=3.5, window_after_contact=bad)

@@ -32,6 +32,9 @@ from ..world.sdf import KIND_NONE, primitive_sdf
 
 DAMPING_MODELS = ("kelvin-voigt", "printed")
 
+#: A contact force beyond the sum of the vertices' by more than this (N) is the core's.
+CORE_FORCE_TOL = 1e-6
+
 
 @block("contact")
 class ContactParams:
@@ -191,3 +194,40 @@ def shell_contact(p, R, v, w_world, vertices, kinds, groups, prims, n_groups, sh
         force[1] += fy
         force[2] += fz
     return touched_ground
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def core_touched(force, vertex_force):
+    """Whether the core touched something: the contact ``force`` (3) beyond the sum of the
+    vertices' ``vertex_force`` (V, 3) by more than :data:`CORE_FORCE_TOL` (the core has no
+    dome, so it is in no flag; :func:`shell_contact`). A plane reaches the core only after a
+    vertex has gone 4.3 cm deep (docs/contact.md), so this is an obstacle -- a thin pole
+    between the vertices -- unless a vertex is that deep in the ground."""
+    r0, r1, r2 = 0.0, 0.0, 0.0
+    for i in range(vertex_force.shape[0]):
+        r0 += vertex_force[i, 0]
+        r1 += vertex_force[i, 1]
+        r2 += vertex_force[i, 2]
+    r0, r1, r2 = force[0] - r0, force[1] - r1, force[2] - r2
+    return math.sqrt(r0 * r0 + r1 * r1 + r2 * r2) > CORE_FORCE_TOL
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def obstacle_touched(force, vertex_force, flags):
+    """Obstacle contact -- anything but the ground pushing the shell: a vertex's flag 1
+    (:func:`shell_contact`), or the core (:func:`core_touched`). The simulator's
+    ``sim.window_after_contact`` and every metric of obstacle contact read this."""
+    for i in range(flags.shape[0]):
+        if flags[i] == 1:
+            return True
+    return core_touched(force, vertex_force)
+
+
+@njit(cache=True, error_model="numpy")
+def contact_rows(force, vertex_force, flags, core, obstacle):
+    """Per log row (``force (T, B, 3)``, ``vertex_force (T, B, V, 3)``, ``flags (T, B, V)``):
+    ``core (T, B)`` :func:`core_touched`, ``obstacle (T, B)`` :func:`obstacle_touched`."""
+    for k in range(force.shape[0]):
+        for b in range(force.shape[1]):
+            core[k, b] = core_touched(force[k, b], vertex_force[k, b])
+            obstacle[k, b] = obstacle_touched(force[k, b], vertex_force[k, b], flags[k, b])

@@ -99,6 +99,7 @@ def envelope_records(log, scenario) -> list[dict]:
     motor saturation time, time to settle, vertices touched, the oracle's bound from the
     state after the collision and the outcome (:data:`OUTCOMES`)."""
     vehicle = scenario.vehicle
+    log = log.until(float(log.t_end.max()))  # (the window's log is sized for the latest impact)
     base = trial_summaries(log, vehicle.vertices)
     dt = float(log.time[1] - log.time[0]) if log.time.size > 1 else 0.0
     tilt = np.degrees(tilt_angle(log.quaternion))

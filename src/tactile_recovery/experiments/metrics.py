@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from ..contact.model import contact_rows
 from ..math3d import rotmat, tilt_angle
 from ..simulation.faults import FAULT_KINDS
 from ..simulation.loop import STATUS_NAMES
@@ -31,29 +32,32 @@ def alive_rows(log, b: int) -> np.ndarray:
     return alive_mask(log.time, log.t_end[b])
 
 
-#: A log row's contact force beyond its vertices' sum by more than this (N) is the core's.
-CORE_FORCE_TOL = 1e-6
+def _contact_rows(log, b):
+    force, vforce, flags = log.contact_force, log.vertex_force, log.contact_flags
+    if b is not None:
+        force, vforce, flags = force[:, b:b + 1], vforce[:, b:b + 1], flags[:, b:b + 1]
+    core = np.empty(force.shape[:2], dtype=bool)
+    obstacle = np.empty(force.shape[:2], dtype=bool)
+    contact_rows(np.ascontiguousarray(force, dtype=float),
+                 np.ascontiguousarray(vforce, dtype=float), np.ascontiguousarray(flags),
+                 core, obstacle)
+    return (core, obstacle) if b is None else (core[:, 0], obstacle[:, 0])
 
 
 def core_contact_rows(log, b: int | None = None) -> np.ndarray:
     """(T, B) bool (``(T,)`` for trial ``b`` alone): log rows in which the vehicle's core
-    (``vehicle.core_radius``) touched something. The core carries no dome, so it is in no contact flag; its force is the
-    row's contact force less the sum of its vertices' forces. A plane reaches the core only
-    after a vertex has gone 4.3 cm deep (docs/contact.md), so this is an obstacle -- a thin
-    pole between the vertices -- unless a vertex is that deep in the ground."""
-    if b is None:
-        residual = log.contact_force - log.vertex_force.sum(axis=2)
-    else:
-        residual = log.contact_force[:, b] - log.vertex_force[:, b].sum(axis=1)
-    return np.linalg.norm(residual, axis=-1) > CORE_FORCE_TOL
+    (``vehicle.core_radius``) touched something (:func:`~..contact.model.core_touched`: the
+    row's contact force less the sum of its vertices' forces; the core has no dome, so it is
+    in no contact flag)."""
+    return _contact_rows(log, b)[0]
 
 
 def obstacle_contact_rows(log, b: int | None = None) -> np.ndarray:
     """(T, B) bool (``(T,)`` for trial ``b``): log rows of obstacle contact -- a vertex's
-    flag 1, or the core's touch (:func:`core_contact_rows`). Every metric of obstacle
-    contact reads this."""
-    flags = log.contact_flags if b is None else log.contact_flags[:, b]
-    return (flags == 1).any(axis=-1) | core_contact_rows(log, b)
+    flag 1, or the core's touch (:func:`~..contact.model.obstacle_touched`, the rule the
+    simulator's ``sim.window_after_contact`` reads too). Every metric of obstacle contact
+    reads this."""
+    return _contact_rows(log, b)[1]
 
 
 def _first(mask: np.ndarray) -> int | None:

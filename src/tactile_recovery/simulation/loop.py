@@ -23,6 +23,9 @@ out_of_bounds 3     the centre of mass left the bounds box
 non_finite    4     the state became NaN/inf; the last finite state is kept
 ============= ===== ===========================================================
 
+With ``sim.window_after_contact`` a trial also completes that long after its first obstacle
+contact (or, without one, that long before its duration).
+
 The default control step is 2 ms (500 Hz, the prototype's onboard rate) with 4 physics
 substeps of 0.5 ms. A default contact (k = 7000 N/m per vertex, the two front vertices of a
 head-on impact sharing the 0.321 kg) oscillates at about 210 rad/s, so one substep spans
@@ -65,7 +68,7 @@ from collections import namedtuple
 import numpy as np
 from numba import njit, prange
 
-from ..contact.model import contact_possible
+from ..contact.model import contact_possible, obstacle_touched
 from ..control.cascade import (CONTROLLERS, RIGHTING_PREDICTED, STAGE_BRAKING,
                                acceleration_control, cascade_control, motor_model_step,
                                predict_righting, rates_control, recovery_control)
@@ -120,6 +123,7 @@ LOOP_STATE = np.dtype([("step", np.int64)] + JUMP_STATE.descr + REFLEX_STATE.des
     ("rejected", np.int64),  # motion-capture poses the gate rejected in a row
     ("mocap_last", np.int64),  # the step the last pose sent arrives at (faults.mocap_jitter)
     ("contact_began", np.int64),  # the step the last contact jump's contact began (est.)
+    ("window_end", np.int64),  # sim.window_after_contact: the step the trial ends at (0: no contact yet)
 ])
 
 #: The kernel's view of the vehicle: its scalar record and its arrays. (Records sit in
@@ -614,6 +618,14 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
                 for i in range(3):
                     if x[i] < bounds[0, i] or x[i] > bounds[1, i]:
                         status[b] = OUT_OF_BOUNDS
+            if status[b] == RUNNING and sim.window_steps > 0:
+                # sim.window_after_contact: each trial ends the same time after its first
+                # obstacle contact; one without any by duration less that ends then
+                if st.window_end == 0 and obstacle_touched(fstep, vfstep, flstep):
+                    st.window_end = s + sim.window_steps
+                if s + 1 >= (st.window_end if st.window_end > 0
+                             else n_steps - sim.window_steps):
+                    status[b] = COMPLETED
             if status[b] != RUNNING:
                 t_end[b] = (s + 1) * dt
 

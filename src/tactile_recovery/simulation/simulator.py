@@ -61,6 +61,11 @@ class SimOptions:
                                     "every obstacle farther from the centre than the shell "
                                     "radius plus the farthest the centre can travel in dt); "
                                     "false: always substeps", kind="bool")
+    window_after_contact: float = param(
+        0.0, "s", "end a trial this long after its first obstacle contact (anything but the "
+        "ground pushing the shell: a vertex, or the core), and a trial with no obstacle "
+        "contact by duration less this at that time, so that every impact gets the same "
+        "window; 0: every trial runs its duration", lo=0, hi=3600)
     log_rate: float = param(500.0, "Hz", "log rows per second; must divide the control "
                             "rate (a row aggregates the steps it covers)",
                             lo=0, hi=1e6, lo_open=True)
@@ -83,6 +88,11 @@ class SimOptions:
         if self.duration < self.dt:
             raise ConfigError(f"sim.duration: must be at least dt = {self.dt:g} s, "
                               f"got {self.duration}")
+        if self.window_after_contact > 0.0 and not (
+                self.dt <= self.window_after_contact < self.duration):
+            raise ConfigError(f"sim.window_after_contact: must be 0 (no window) or at least dt = "
+                              f"{self.dt:g} s and less than duration = {self.duration:g} s, "
+                              f"got {self.window_after_contact:g}")
         rate = 1.0 / self.dt
         if self.log_rate > rate:
             raise ConfigError(f"sim.log_rate: at most the control rate {rate:g} Hz, "
@@ -103,7 +113,9 @@ class SimOptions:
 
     def record(self, actuated: bool, use_estimator: bool) -> np.record:
         """What the loop reads: steps, the disturbance kicks' standard deviations per step."""
-        return record(dt=self.dt, n_steps=self.n_steps, substeps=self.substeps,
+        return record(dt=self.dt, n_steps=self.n_steps,
+                      window_steps=int(round(self.window_after_contact / self.dt)),
+                      substeps=self.substeps,
                       adaptive=self.adaptive_substeps,
                       log_every=self.log_every, end_on_ground=self.end_on_ground_contact,
                       actuated=bool(actuated), use_estimator=bool(use_estimator),
@@ -260,6 +272,22 @@ class SimLog:
                 kw[name] = a[b : b + 1]
             else:
                 kw[name] = a[:, b : b + 1]
+        return SimLog(**kw, meta=dict(self.meta))
+
+    def until(self, t: float) -> SimLog:
+        """The log's rows up to time ``t`` (views; a row starting at ``t`` kept): e.g.
+        ``log.until(log.t_end.max())`` drops the rows after every trial has ended (with
+        ``sim.window_after_contact`` the log is sized for the longest window)."""
+        k = int(np.searchsorted(self.time, t + 1e-12, side="right"))
+        if k >= self.time.shape[0]:
+            return self
+        kw = {}
+        for name in self.ARRAYS:
+            if name in self.META or getattr(self, name) is None:
+                continue
+            a = getattr(self, name)
+            kw[name] = a if name in self.PER_TRIAL or (
+                name in self.SHARED and name != "time") else a[:max(k, 1)]
         return SimLog(**kw, meta=dict(self.meta))
 
     def save(self, path) -> None:
@@ -624,7 +652,8 @@ class Batch:
     ...     batch.last["tact"]            # what the step logged (row 0 of simulate's log)
 
     Takes :func:`simulate`'s arguments; ``options.duration`` is the trials' length (a trial
-    completes after ``options.n_steps`` steps). The arrays are the batch's own: read them,
+    completes after ``options.n_steps`` steps, or ``options.window_after_contact`` after its
+    first obstacle contact). The arrays are the batch's own: read them,
     copy them before changing them.
     """
 
