@@ -254,24 +254,30 @@ def _wall(preset="tactile", speed=4.0, trials=6, seed=3, **sim):
 
 def test_the_window_after_contact_ends_each_trial_the_same_time_after_its_impact():
     """``sim.window_after_contact``: every trial completes that long after its own first
-    obstacle contact -- the impact the metrics find in its log -- and flies the same
-    trajectory as without the window until then; a trial that touches nothing ends that
-    long before its duration."""
-    base = _wall(duration=3.5, log_rate=500.0).run()
-    win = _wall(duration=3.5, log_rate=500.0, window_after_contact=1.25)
-    log = win.run()
-    recs = trial_summaries(log, win.vehicle.vertices)
-    firsts = set()
-    for b, r in enumerate(recs):
-        t0 = r["first_contact_time"]
-        assert t0 is not None and r["status"] == "completed"
-        firsts.add(round(t0, 6))
-        assert log.t_end[b] == pytest.approx(t0 + 1.25, abs=1e-9)
-        k = int(np.flatnonzero(np.isclose(base.time, log.t_end[b]))[0])
-        np.testing.assert_array_equal(log.position[:k + 1, b], base.position[:k + 1, b])
-        # its final state is the state the unwindowed trial had then
-        np.testing.assert_array_equal(log.final_state[b, 0:3], base.position[k, b])
-    assert len(firsts) > 1  # the impacts came at different times, and so did the ends
+    obstacle contact -- the impact the metrics find in its log, at the control rate and at
+    a coarser log -- and flies the same trajectory as without the window until then; a
+    trial that touches nothing ends that long before its duration."""
+    for rate in (500.0, 250.0):
+        base = _wall(duration=3.5, log_rate=rate).run()
+        win = _wall(duration=3.5, log_rate=rate, window_after_contact=1.252)
+        log = win.run()
+        recs = trial_summaries(log, win.vehicle.vertices)
+        firsts = set()
+        for b, r in enumerate(recs):
+            t0 = r["first_contact_time"]
+            assert t0 is not None and r["status"] == "completed"
+            firsts.add(round(t0, 6))
+            assert log.t_end[b] == pytest.approx(t0 + 1.252, abs=1e-9), (rate, b)
+            k = int(np.flatnonzero(np.isclose(base.time, log.t_end[b]))[0])
+            np.testing.assert_array_equal(log.position[:k + 1, b], base.position[:k + 1, b])
+            # its final state is the state the unwindowed trial had then
+            np.testing.assert_array_equal(log.final_state[b, 0:3], base.position[k, b])
+        assert len(firsts) > 1  # the impacts came at different times, and so did the ends
+    # stepped one control step at a time: the same ends and final states
+    batch = win.batch()
+    while batch.running.any():
+        batch.step()
+    np.testing.assert_array_equal(batch.state, log.final_state)
     # the rows after every trial's end dropped (the log is sized for the duration): the same
     # records
     cut = log.until(float(log.t_end.max()))
@@ -286,7 +292,8 @@ def test_the_window_after_contact_ends_each_trial_the_same_time_after_its_impact
 
 
 def test_the_window_after_contact_is_checked():
-    for bad, word in ((3.5, "less than duration"), (0.001, "at least dt"), (-1.0, "")):
-        with pytest.raises(ConfigError, match="sim.window_after_contact" + (
-                f".*{word}" if word else "")):
+    # table2-wall logs at 250 Hz: the window a whole number of 4 ms rows, within the duration
+    for bad in (3.5, 3.4999, 0.002, 0.006, -1.0, float("nan")):
+        with pytest.raises(ConfigError, match=r"sim\.window_after_contact"):
             _wall(duration=3.5, window_after_contact=bad)
+    _wall(duration=3.5, window_after_contact=0.004)  # one row

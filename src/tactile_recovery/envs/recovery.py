@@ -38,7 +38,8 @@ OBS_PARTS = (("position_error", 3), ("velocity", 3), ("velocity_error", 3), ("at
              ("reflex", 1))
 #: Appended with ``privileged=True``: the true state ``[p, v, q (w, x, y, z), omega]``.
 PRIVILEGED_PART = ("true_state", 13)
-#: The statuses that terminate an episode (``sim.duration`` truncates: ``COMPLETED``).
+#: The statuses that terminate an episode (``sim.duration``, or ``sim.window_after_contact``
+#: after the first obstacle contact, truncates: ``COMPLETED``).
 TERMINAL = (GROUND, OUT_OF_BOUNDS, NON_FINITE)
 _IS_TERMINAL = np.isin(np.arange(len(STATUS_NAMES)), TERMINAL)  # by status code
 _STATUS = np.array(STATUS_NAMES)
@@ -176,7 +177,8 @@ def step_results(status, stepped, is_terminal, ref_logged, flags, ref, terminate
                  contact):
     """After a step of the drones that ``stepped``: their references (what the step logged,
     ``ref_logged``), whether their episode terminated (a status of ``is_terminal``) or was
-    truncated (``COMPLETED``: the scenario's duration), and whether an obstacle touched
+    truncated (``COMPLETED``: the scenario's duration, or its window after the first
+    obstacle contact), and whether an obstacle touched
     them (a vertex's contact flag 1)."""
     for b in range(status.shape[0]):
         terminated[b] = stepped[b] and is_terminal[status[b]]
@@ -238,7 +240,8 @@ class RecoveryVectorEnv(VectorEnv):
     ``action_mode``: one of :data:`ACTION_MODES`. ``privileged``: append the true state to
     the observation. ``frame_stack``: observations of the last ``k`` steps, oldest first.
     ``reward``: :class:`RewardWeights` (or a dict of them). Episodes end as the scenario's
-    trials do (``sim.duration`` truncates; ground contact, leaving ``sim.bounds`` and a
+    trials do (``sim.duration`` truncates, and ``sim.window_after_contact`` after the first
+    obstacle contact; ground contact, leaving ``sim.bounds`` and a
     non-finite state terminate). Autoreset: Gymnasium's next-step mode, or with
     ``autoreset=False`` its disabled mode (``reset(options={"reset_mask": m})`` restarts
     the drones of ``m``). Every episode is a new trial of the scenario (its jitter, noise

@@ -620,9 +620,11 @@ def run_steps(b0, b1, n_more, one_row, pr, veh, world, route, tr, logs, scratch)
                         status[b] = OUT_OF_BOUNDS
             if status[b] == RUNNING and sim.window_steps > 0:
                 # sim.window_after_contact: each trial ends the same time after its first
-                # obstacle contact; one without any by duration less that ends then
+                # obstacle contact, counted from the start of the log row it falls in (where
+                # the metrics find it; stepped or run whole alike); one without any by
+                # duration less the window ends then
                 if st.window_end == 0 and obstacle_touched(fstep, vfstep, flstep):
-                    st.window_end = s + sim.window_steps
+                    st.window_end = s - s % log_every + sim.window_steps
                 if s + 1 >= (st.window_end if st.window_end > 0
                              else n_steps - sim.window_steps):
                     status[b] = COMPLETED

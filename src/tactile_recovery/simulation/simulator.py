@@ -62,10 +62,11 @@ class SimOptions:
                                     "radius plus the farthest the centre can travel in dt); "
                                     "false: always substeps", kind="bool")
     window_after_contact: float = param(
-        0.0, "s", "end a trial this long after its first obstacle contact (anything but the "
-        "ground pushing the shell: a vertex, or the core), and a trial with no obstacle "
-        "contact by duration less this at that time, so that every impact gets the same "
-        "window; 0: every trial runs its duration", lo=0, hi=3600)
+        0.0, "s", "end a trial this long after its first obstacle contact (as the metrics "
+        "count it: a vertex touching anything but the ground, or the core; from the start of "
+        "the log row it falls in), and a trial with none by duration less this at that time, "
+        "so that every impact gets the same window; a whole number of log intervals less "
+        "than duration; 0: every trial runs its duration", lo=0, hi=3600)
     log_rate: float = param(500.0, "Hz", "log rows per second; must divide the control "
                             "rate (a row aggregates the steps it covers)",
                             lo=0, hi=1e6, lo_open=True)
@@ -88,11 +89,6 @@ class SimOptions:
         if self.duration < self.dt:
             raise ConfigError(f"sim.duration: must be at least dt = {self.dt:g} s, "
                               f"got {self.duration}")
-        if self.window_after_contact > 0.0 and not (
-                self.dt <= self.window_after_contact < self.duration):
-            raise ConfigError(f"sim.window_after_contact: must be 0 (no window) or at least dt = "
-                              f"{self.dt:g} s and less than duration = {self.duration:g} s, "
-                              f"got {self.window_after_contact:g}")
         rate = 1.0 / self.dt
         if self.log_rate > rate:
             raise ConfigError(f"sim.log_rate: at most the control rate {rate:g} Hz, "
@@ -102,6 +98,16 @@ class SimOptions:
             raise ConfigError(
                 f"sim.log_rate: {self.log_rate:g} Hz must divide the control rate {rate:g} Hz"
             )
+        w = self.window_after_contact
+        if w > 0.0:
+            rows = w * self.log_rate  # the window in log rows: whole ones, so that it ends
+            # at a row's end, the window's start being the start of a row (the loop)
+            if rows < 1.0 - 1e-9 or abs(rows - round(rows)) > 1e-9 * rows or (
+                    round(w / self.dt) >= self.n_steps):
+                raise ConfigError(
+                    f"sim.window_after_contact: must be 0 (no window) or a whole number of log "
+                    f"intervals (1 / log_rate = {1.0 / self.log_rate:g} s) less than duration = "
+                    f"{self.duration:g} s, got {w:g}")
 
     @property
     def n_steps(self) -> int:
@@ -272,6 +278,8 @@ class SimLog:
                 kw[name] = a[b : b + 1]
             else:
                 kw[name] = a[:, b : b + 1]
+        if self.est_cov is not None:
+            kw["est_cov"] = self.est_cov[:, b : b + 1]
         return SimLog(**kw, meta=dict(self.meta))
 
     def until(self, t: float) -> SimLog:
@@ -288,6 +296,8 @@ class SimLog:
             a = getattr(self, name)
             kw[name] = a if name in self.PER_TRIAL or (
                 name in self.SHARED and name != "time") else a[:max(k, 1)]
+        if self.est_cov is not None:
+            kw["est_cov"] = self.est_cov[:max(k, 1)]
         return SimLog(**kw, meta=dict(self.meta))
 
     def save(self, path) -> None:
