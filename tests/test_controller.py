@@ -110,6 +110,33 @@ def test_the_mixer_with_the_thrust_first_keeps_the_collective_and_scales_roll_pi
                                [VEH.thrust_max.sum(), 0.0, 0.0], atol=1e-12)
 
 
+def test_shedding_the_collective_keeps_roll_and_pitch_at_the_least_collective():
+    """``shed_collective`` (the recovery controller's righting upside down): the same roll
+    and pitch torque, every motor in its range, and the least collective any motor command
+    with that torque has -- checked against scipy's linear programme over all four motors."""
+    from scipy.optimize import linprog
+
+    from tactile_recovery.control.cascade import shed_collective
+
+    rng = np.random.default_rng(11)
+    lo, hi = VEH.thrust_min, VEH.thrust_max
+    for _ in range(300):
+        f = rng.uniform(lo, hi)
+        if rng.random() < 0.3:  # some motors at an end, as the mixer leaves them
+            k = rng.integers(4)
+            f[k] = lo[k] if rng.random() < 0.5 else hi[k]
+        g = f.copy()
+        shed_collective(g, A_INV, lo, hi)
+        before, after = A @ f, A @ g
+        np.testing.assert_allclose(after[1:3], before[1:3], atol=1e-9)
+        assert np.all(g >= lo - 1e-12) and np.all(g <= hi + 1e-12)
+        # the least collective with this roll and pitch torque: min sum(f) s.t. A[1:3] f = tau
+        lp = linprog(np.ones(4), A_eq=A[1:3], b_eq=before[1:3], bounds=list(zip(lo, hi)))
+        assert lp.status == 0
+        assert after[0] == pytest.approx(lp.fun, abs=1e-7)
+        assert after[0] <= before[0] + 1e-12
+
+
 def test_allocation_matrix_derives_from_rotor_geometry():
     # the front-left rotor pushes the left side up (+roll) and the nose up (-pitch about y)
     assert A[1, 0] > 0 and A[2, 0] < 0

@@ -10,7 +10,8 @@ import pytest
 
 from tactile_recovery.cli import main
 from tactile_recovery.contact.model import ContactParams
-from tactile_recovery.control.cascade import (STAGE_BRAKING, STAGE_NORMAL, ControllerParams,
+from tactile_recovery.control.cascade import (STAGE_BRAKING, STAGE_NORMAL, STAGE_RIGHTING,
+                                              ControllerParams,
                                               motor_model_step, predict_righting,
                                               recovery_control)
 from tactile_recovery.errors import ConfigError
@@ -215,6 +216,49 @@ def _recovery_call(cpar, arr, x, stage=STAGE_NORMAL, floor=-np.inf):
                              arr.thrust_min, arr.thrust_max, floor, stage, x[13:17].copy(),
                              cpar["righting_policies"][0], acc, rate, f)
     return T, st, f
+
+
+def test_righting_upside_down_gives_the_torque_at_the_least_collective():
+    """A slow tip (under the rate limit) righted upside down: the thrust points toward the
+    ground, so the motors get the roll/pitch torque the rate loop asks for at the least
+    collective any command with that torque has (scipy's linear programme over the four
+    motors); right way up, and with the ``"cascade"`` righting, the mixer's own command."""
+    from scipy.optimize import linprog
+
+    A = VEH.allocation_matrix()
+    bounds = list(zip(VEH.thrust_min, VEH.thrust_max))
+    arr = VehicleArrays(VEH)
+
+    def once(righting, tilt_deg, rate, axis_deg):
+        """Tilted ``tilt_deg`` about the horizontal axis at ``axis_deg`` from body x, turning
+        about it at ``rate``: (motor commands, stage)."""
+        cpar = as_array(ControllerParams(righting=righting).record(
+            VEH.motor_time_constant + 0.001, VEH, 0.002))[0]
+        x = hover_state(VEH, [0.0, 0.0, 1.0])
+        a = math.radians(axis_deg)
+        u = np.array([math.cos(a), math.sin(a), 0.0])
+        h = math.radians(tilt_deg) / 2
+        x[6:10] = [math.cos(h), *(math.sin(h) * u)]
+        x[10:13] = rate * u
+        _, st, f = _recovery_call(cpar, arr, x, STAGE_RIGHTING)
+        return f, st
+
+    gain = []
+    for tilt, rate, axis in ((110.0, 10.0, 45.0), (100.0, -15.0, 30.0), (135.0, 5.0, 0.0),
+                             (95.0, 19.0, 60.0), (120.0, 8.0, -45.0)):
+        f, st = once("predicted", tilt, rate, axis)
+        assert st == STAGE_RIGHTING
+        w = A @ f
+        lp = linprog(np.ones(4), A_eq=A[1:3], b_eq=w[1:3], bounds=bounds)
+        assert lp.status == 0 and w[0] == pytest.approx(lp.fun, abs=1e-7)
+        f_cascade, _ = once("cascade", tilt, rate, axis)
+        np.testing.assert_allclose((A @ f_cascade)[1:3], w[1:3], atol=1e-12)  # same torque
+        assert f.sum() <= f_cascade.sum() + 1e-12
+        gain.append(f_cascade.sum() - f.sum())
+    assert max(gain) > 1.0  # off a motor pair's axis the mixer held some motors mid-range
+    # right way up the mixer's command stands
+    np.testing.assert_array_equal(once("predicted", 70.0, 10.0, 45.0)[0],
+                                  once("cascade", 70.0, 10.0, 45.0)[0])
 
 
 def test_the_predicted_righting_brakes_a_tumble_the_cascade_cannot_hold():

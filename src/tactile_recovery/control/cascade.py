@@ -232,6 +232,47 @@ def mix(T, tx, ty, tz, alloc_inv, fmin, fmax, out, thrust_first=False):
         out[i] = min(max(out[i] + sy * alloc_inv[i, 3] * tz, fmin[i]), fmax[i])
 
 
+@njit(cache=True, error_model="numpy")
+def shed_collective(f, alloc_inv, fmin, fmax):
+    """The motor thrusts ``f`` (in place) with the least collective that keeps their roll and
+    pitch torque, the yaw torque free: ``f + alpha a0 + beta a3`` (``a0``, ``a3`` the inverse
+    allocation's collective and yaw columns, which move neither roll nor pitch), ``alpha`` as
+    low as the motors' ranges allow with some ``beta`` -- a two-variable linear programme,
+    solved at the vertices of its feasible polygon (pairs of the motors' range ends). For a
+    body upside down, whose thrust pushes it toward the ground: the demonstration turn's
+    motors off the turn go to the bottom of their range the same way."""
+    n = f.shape[0]
+    best_a, best_b = 0.0, 0.0
+    best = 0.0  # the collective's change: alpha (a0 carries unit collective)
+    for p in range(2 * n):
+        i = p // 2
+        ci = (fmax[i] if p % 2 else fmin[i]) - f[i]
+        for q in range(p + 1, 2 * n):
+            j = q // 2
+            if j == i:
+                continue
+            cj = (fmax[j] if q % 2 else fmin[j]) - f[j]
+            # alpha a0_i + beta a3_i = ci, alpha a0_j + beta a3_j = cj
+            det = alloc_inv[i, 0] * alloc_inv[j, 3] - alloc_inv[j, 0] * alloc_inv[i, 3]
+            if abs(det) < 1e-12:
+                continue
+            a = (ci * alloc_inv[j, 3] - cj * alloc_inv[i, 3]) / det
+            b = (alloc_inv[i, 0] * cj - alloc_inv[j, 0] * ci) / det
+            if a >= best:
+                continue
+            ok = True
+            for k in range(n):
+                fk = f[k] + a * alloc_inv[k, 0] + b * alloc_inv[k, 3]
+                if fk < fmin[k] - 1e-9 or fk > fmax[k] + 1e-9:
+                    ok = False
+                    break
+            if ok:
+                best, best_a, best_b = a, a, b
+    for k in range(n):
+        f[k] = min(max(f[k] + best_a * alloc_inv[k, 0] + best_b * alloc_inv[k, 3], fmin[k]),
+                   fmax[k])
+
+
 @njit(cache=True, error_model="numpy", inline="always")
 def clip_collective(T, fmin, fmax):
     """The collective thrust ``T`` kept within the motors' collective range."""
@@ -453,6 +494,13 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
       fits: 0.3 m above the floor once below the weight, high up to mid-range while the
       body climbed away coning, unsettled.
 
+    * Upside down, the least collective (2026-12-25; braked and predicted rightings): while
+      righting with body z pointing below the horizon, the motors get the roll/pitch torque
+      the mixer gave at the least collective their ranges allow, the yaw torque free
+      (:func:`shed_collective`). The mixer, roll and pitch first, had held the motors off
+      the torque's axis mid-range to fit it, and their thrust pushed the vehicle toward the
+      ground.
+
     Otherwise the thrust vector's attitude, rate loop and mixer are the cascade's
     (:func:`thrust_vector_control`). Writes ``acc_cmd`` (the acceleration the
     thrust vector asks for), ``rate_cmd``, ``f_cmd``; returns the collective thrust and the
@@ -552,6 +600,10 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
     T = thrust_vector_control(t0, t1, t2, r2, max_tilt_rate, R, w, cpar, mass, inertia,
                               alloc_inv, fmin, fmax, rate_cmd, f_cmd,
                               floor_first or (braked and tilt < 0.5 * cpar.max_tilt))
+    if braked and stage == STAGE_RIGHTING and R[2, 2] < 0.0:
+        # upside down the thrust pushes toward the ground, and the mixer had raised the
+        # collective to where the torque fits (mid-range): the torque at the least collective
+        shed_collective(f_cmd, alloc_inv, fmin, fmax)
     return T, stage
 
 
