@@ -192,16 +192,20 @@ def _fly_recovery(x0, duration=3.0, dt=0.002, substeps=4, controller=None):
     return np.array(out).transpose(1, 0, 2), np.array(cmds)
 
 
-def _recovery_once(righting, roll_deg, roll_rate, vz=0.0, stage=STAGE_NORMAL, floor=-np.inf):
+def _recovery_once(righting, roll_deg, roll_rate, vz=0.0, stage=STAGE_NORMAL, floor=-np.inf,
+                   axis_deg=0.0):
     """One call of recovery_control on a body rolled ``roll_deg`` and rolling at
-    ``roll_rate`` (rad/s), motors at hover: (collective, stage, motor commands)."""
+    ``roll_rate`` (rad/s) about the horizontal body axis ``axis_deg`` from body x (0: a
+    roll), motors at hover: (collective, stage, motor commands)."""
     dt = 0.002
     arr = VehicleArrays(VEH)
     cpar = as_array(ControllerParams(righting=righting).record(
         VEH.motor_time_constant + dt / 2, VEH, dt))[0]
     x = hover_state(VEH, [0.0, 0.0, 1.0], velocity=[0.0, 0.0, vz])
-    x[6:10] = quat_from_euler(math.radians(roll_deg), 0.0, 0.0)
-    x[10] = roll_rate
+    a, h = math.radians(axis_deg), math.radians(roll_deg) / 2
+    u = np.array([math.cos(a), math.sin(a), 0.0])
+    x[6:10] = [math.cos(h), *(math.sin(h) * u)]
+    x[10:13] = roll_rate * u
     return _recovery_call(cpar, arr, x, stage, floor)
 
 
@@ -227,20 +231,10 @@ def test_righting_upside_down_gives_the_torque_at_the_least_collective():
 
     A = VEH.allocation_matrix()
     bounds = list(zip(VEH.thrust_min, VEH.thrust_max))
-    arr = VehicleArrays(VEH)
 
     def once(righting, tilt_deg, rate, axis_deg):
-        """Tilted ``tilt_deg`` about the horizontal axis at ``axis_deg`` from body x, turning
-        about it at ``rate``: (motor commands, stage)."""
-        cpar = as_array(ControllerParams(righting=righting).record(
-            VEH.motor_time_constant + 0.001, VEH, 0.002))[0]
-        x = hover_state(VEH, [0.0, 0.0, 1.0])
-        a = math.radians(axis_deg)
-        u = np.array([math.cos(a), math.sin(a), 0.0])
-        h = math.radians(tilt_deg) / 2
-        x[6:10] = [math.cos(h), *(math.sin(h) * u)]
-        x[10:13] = rate * u
-        _, st, f = _recovery_call(cpar, arr, x, STAGE_RIGHTING)
+        _, st, f = _recovery_once(righting, tilt_deg, rate, stage=STAGE_RIGHTING,
+                                  axis_deg=axis_deg)
         return f, st
 
     gain = []
@@ -526,7 +520,8 @@ def test_a_thin_pole_that_meets_only_the_core_is_an_impact():
     still counts it an impact (its force is the contact force the vertices do not carry),
     and "no impact" is left to trials in which nothing touched the pole at all; the
     trial's own metrics (first contact, contact steps) read the same contact."""
-    from tactile_recovery.experiments.envelope import core_contact_rows, envelope_records
+    from tactile_recovery.experiments.envelope import envelope_records
+    from tactile_recovery.experiments.metrics import core_contact_rows
     from tactile_recovery.experiments.scenario import load_scenario
 
     pole = {"type": "cylinder", "center": [0.05, 0.0, 1.5], "radius": 0.05, "length": 3.0}

@@ -99,11 +99,19 @@ def test_estimate_recovery_on_fabricated_errors():
     assert math.isnan(estimate_recovery(t, err, 2.0, alive)[0])
 
 
-def _run(preset: str, speed: float, trials: int = 6, seed: int = 3):
+def _wall(preset="tactile", speed=4.0, trials=6, seed=3, position_jitter=None, **sim):
+    """Table 2's wall scenario at ``speed`` (``position_jitter``, ``sim`` keys overridden)."""
     doc = tomllib.loads((ROOT / "scenarios" / "table2-wall.toml").read_text())
     doc.update(preset=preset, trials=trials, seed=seed)
     doc["initial"]["speed"] = doc["reference"]["speed"] = speed
-    sc = scenario_from_dict(doc)
+    if position_jitter is not None:
+        doc["initial"]["position_jitter"] = position_jitter
+    doc.setdefault("sim", {}).update(sim)
+    return scenario_from_dict(doc)
+
+
+def _run(preset: str, speed: float, trials: int = 6, seed: int = 3):
+    sc = _wall(preset, speed, trials, seed)
     log = sc.run()
     return sc, log, trial_summaries(log, sc.vehicle.vertices)
 
@@ -243,13 +251,7 @@ def test_a_folder_written_without_the_classes_is_refused(tmp_path):
     require_current_columns(mixed.slice(0, 1), tmp_path)  # current: no error
 
 
-def _wall(preset="tactile", speed=4.0, trials=6, seed=3, **sim):
-    doc = tomllib.loads((ROOT / "scenarios" / "table2-wall.toml").read_text())
-    doc.update(preset=preset, trials=trials, seed=seed)
-    doc["initial"]["speed"] = doc["reference"]["speed"] = speed
-    doc["initial"]["position_jitter"] = [0.3, 0.3, 0.3]  # the wall met at different times
-    doc.setdefault("sim", {}).update(sim)
-    return scenario_from_dict(doc)
+JITTER = [0.3, 0.3, 0.3]
 
 
 def test_the_window_after_contact_ends_each_trial_the_same_time_after_its_impact():
@@ -258,8 +260,10 @@ def test_the_window_after_contact_ends_each_trial_the_same_time_after_its_impact
     a coarser log -- and flies the same trajectory as without the window until then; a
     trial that touches nothing ends that long before its duration."""
     for rate in (500.0, 250.0):
-        base = _wall(duration=3.5, log_rate=rate).run()
-        win = _wall(duration=3.5, log_rate=rate, window_after_contact=1.252)
+        # the wall met at different times: the start jittered along the approach too
+        base = _wall(position_jitter=JITTER, duration=3.5, log_rate=rate).run()
+        win = _wall(position_jitter=JITTER, duration=3.5, log_rate=rate,
+                    window_after_contact=1.252)
         log = win.run()
         recs = trial_summaries(log, win.vehicle.vertices)
         firsts = set()
@@ -295,5 +299,5 @@ def test_the_window_after_contact_is_checked():
     # table2-wall logs at 250 Hz: the window a whole number of 4 ms rows, within the duration
     for bad in (3.5, 3.4999, 0.002, 0.006, -1.0, float("nan")):
         with pytest.raises(ConfigError, match=r"sim\.window_after_contact"):
-            _wall(duration=3.5, window_after_contact=bad)
-    _wall(duration=3.5, window_after_contact=0.004)  # one row
+            _wall(position_jitter=JITTER, duration=3.5, window_after_contact=bad)
+    _wall(position_jitter=JITTER, duration=3.5, window_after_contact=0.004)  # one row

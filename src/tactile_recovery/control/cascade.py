@@ -242,8 +242,7 @@ def shed_collective(f, alloc_inv, fmin, fmax):
     body upside down, whose thrust pushes it toward the ground: the demonstration turn's
     motors off the turn go to the bottom of their range the same way."""
     n = f.shape[0]
-    best_a, best_b = 0.0, 0.0
-    best = 0.0  # the collective's change: alpha (a0 carries unit collective)
+    best_a, best_b = 0.0, 0.0  # alpha: the collective's change (a0 carries unit collective)
     for p in range(2 * n):
         i = p // 2
         ci = (fmax[i] if p % 2 else fmin[i]) - f[i]
@@ -258,7 +257,7 @@ def shed_collective(f, alloc_inv, fmin, fmax):
                 continue
             a = (ci * alloc_inv[j, 3] - cj * alloc_inv[i, 3]) / det
             b = (alloc_inv[i, 0] * cj - alloc_inv[j, 0] * ci) / det
-            if a >= best:
+            if a >= best_a:
                 continue
             ok = True
             for k in range(n):
@@ -267,7 +266,7 @@ def shed_collective(f, alloc_inv, fmin, fmax):
                     ok = False
                     break
             if ok:
-                best, best_a, best_b = a, a, b
+                best_a, best_b = a, b
     for k in range(n):
         f[k] = min(max(f[k] + best_a * alloc_inv[k, 0] + best_b * alloc_inv[k, 3], fmin[k]),
                    fmax[k])

@@ -52,8 +52,8 @@ from . import store
 from .bundled import CAMPAIGN_DIR
 from .campaign import Progress, execute, load_campaign
 from .metrics import OUTCOMES as OUTCOME_CLASSES
-from .metrics import (alive_rows, core_contact_rows, flat_record, obstacle_contact_rows,
-                      require_current_columns, trial_summaries)
+from .metrics import (alive_rows, contact_row_masks, flat_record, require_current_columns,
+                      trial_summaries)
 from .scenario import scenario_from_dict, turn_rate
 
 DEFAULT_CAMPAIGN = CAMPAIGN_DIR / "impact-envelope.toml"
@@ -110,8 +110,7 @@ def envelope_records(log, scenario) -> list[dict]:
     gap = max(1, round(COLLISION_GAP / dt)) if dt else 1
     hold = max(1, round(SETTLE_HOLD / dt)) if dt else 1
     settled = (speed < SETTLE_SPEED) & (tilt < SETTLE_TILT_DEG)
-    core = core_contact_rows(log)
-    obstacle = obstacle_contact_rows(log)
+    core, obstacle = contact_row_masks(log)
     post, rows = [], []
     for b, rec in enumerate(base):
         alive = alive_rows(log, b)

@@ -32,7 +32,9 @@ def alive_rows(log, b: int) -> np.ndarray:
     return alive_mask(log.time, log.t_end[b])
 
 
-def _contact_rows(log, b):
+def contact_row_masks(log, b: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(core, obstacle)``: :func:`core_contact_rows` and :func:`obstacle_contact_rows` of
+    ``log`` (``(T, B)``, or ``(T,)`` for trial ``b``) in one pass over its rows."""
     force, vforce, flags = log.contact_force, log.vertex_force, log.contact_flags
     if b is not None:
         force, vforce, flags = force[:, b:b + 1], vforce[:, b:b + 1], flags[:, b:b + 1]
@@ -49,7 +51,7 @@ def core_contact_rows(log, b: int | None = None) -> np.ndarray:
     (``vehicle.core_radius``) touched something (:func:`~..contact.model.core_touched`: the
     row's contact force less the sum of its vertices' forces; the core has no dome, so it is
     in no contact flag)."""
-    return _contact_rows(log, b)[0]
+    return contact_row_masks(log, b)[0]
 
 
 def obstacle_contact_rows(log, b: int | None = None) -> np.ndarray:
@@ -57,7 +59,7 @@ def obstacle_contact_rows(log, b: int | None = None) -> np.ndarray:
     flag 1, or the core's touch (:func:`~..contact.model.obstacle_touched`, the rule the
     simulator's ``sim.window_after_contact`` reads too). Every metric of obstacle contact
     reads this."""
-    return _contact_rows(log, b)[1]
+    return contact_row_masks(log, b)[1]
 
 
 def _first(mask: np.ndarray) -> int | None:

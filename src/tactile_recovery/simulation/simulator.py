@@ -263,24 +263,29 @@ class SimLog:
     def status_names(self) -> list[str]:
         return [STATUS_NAMES[s] for s in self.status]
 
-    def trial(self, b: int) -> SimLog:
-        """The log of trial ``b`` alone (a batch of one)."""
+    def _view(self, rows: slice, trials: slice) -> SimLog:
+        """A log of the rows ``rows`` of the trials ``trials`` (views of this one's arrays:
+        time series by both, per-trial arrays by trial, shared ones whole but ``time``)."""
         kw = {}
         for name in self.ARRAYS:
-            if name in self.META:
-                continue
             a = getattr(self, name)
-            if a is None:  # an optional array this log has not got
+            if name in self.META or a is None:  # (an optional array this log has not got)
                 continue
-            if name in self.SHARED:
+            if name == "time":
+                kw[name] = a[rows]
+            elif name in self.SHARED:
                 kw[name] = a
             elif name in self.PER_TRIAL:
-                kw[name] = a[b : b + 1]
+                kw[name] = a[trials]
             else:
-                kw[name] = a[:, b : b + 1]
+                kw[name] = a[rows, trials]
         if self.est_cov is not None:
-            kw["est_cov"] = self.est_cov[:, b : b + 1]
+            kw["est_cov"] = self.est_cov[rows, trials]
         return SimLog(**kw, meta=dict(self.meta))
+
+    def trial(self, b: int) -> SimLog:
+        """The log of trial ``b`` alone (a batch of one)."""
+        return self._view(slice(None), slice(b, b + 1))
 
     def until(self, t: float) -> SimLog:
         """The log's rows up to time ``t`` (views; a row starting at ``t`` kept): e.g.
@@ -289,16 +294,7 @@ class SimLog:
         k = int(np.searchsorted(self.time, t + 1e-12, side="right"))
         if k >= self.time.shape[0]:
             return self
-        kw = {}
-        for name in self.ARRAYS:
-            if name in self.META or getattr(self, name) is None:
-                continue
-            a = getattr(self, name)
-            kw[name] = a if name in self.PER_TRIAL or (
-                name in self.SHARED and name != "time") else a[:max(k, 1)]
-        if self.est_cov is not None:
-            kw["est_cov"] = self.est_cov[:max(k, 1)]
-        return SimLog(**kw, meta=dict(self.meta))
+        return self._view(slice(0, max(k, 1)), slice(None))
 
     def save(self, path) -> None:
         """Write the arrays (and the status names) to a compressed ``.npz``."""
