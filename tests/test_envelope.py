@@ -667,6 +667,41 @@ def test_near_the_floor_or_near_upright_the_recovery_keeps_the_collective_before
             assert abs((A @ f)[0] - T) > 0.1
 
 
+def test_near_the_floor_the_collective_gives_the_vertical_thrust_the_floor_asks_for():
+    """Falling toward the floor tilted (the end of a braked turn, the floor's barrier asking
+    for a deceleration): the braked and predicted rightings' collective is the one whose
+    vertical part is the vertical specific thrust asked for (``m t_z / cos(tilt)``, within
+    the motors' range) -- the cascade's projection of the thrust vector on body z gave
+    ``cos^2(tilt)`` of it; the ``"cascade"`` righting keeps the projection."""
+    dt = 0.002
+    arr = VehicleArrays(VEH)
+    R = np.empty((3, 3))
+    top = float(np.sum(VEH.thrust_max))
+    seen = 0
+    for righting in ("predicted", "braked", "cascade"):
+        ctl = ControllerParams(righting=righting)
+        cpar = as_array(ctl.record(VEH.motor_time_constant + dt / 2, VEH, dt))[0]
+        floor = VEH.shell_radius + ctl.floor_margin
+        for z, vz, tilt_deg in ((0.35, -0.8, 25.0), (0.30, -0.6, 15.0), (0.4, -1.2, 28.0)):
+            x = hover_state(VEH, [0.0, 0.0, z], velocity=[0.0, 0.0, vz])
+            x[6:10] = quat_from_euler(math.radians(tilt_deg), 0.0, 0.0)
+            quat_to_rotmat(x[6:10], R)
+            acc, rate, f = np.zeros(3), np.zeros(3), np.zeros(4)
+            T, _ = recovery_control(x[0:3], x[3:6], R, x[10:13], np.array([0.0, 0.0, z]),
+                                    np.zeros(3), np.zeros(3), 0.0, cpar, VEH.mass, arr.inertia,
+                                    arr.alloc_inv, arr.thrust_min, arr.thrust_max, floor,
+                                    STAGE_NORMAL, x[13:17].copy(),
+                                    cpar["righting_policies"][0], acc, rate, f)
+            assert acc[0] == 0.0 and acc[1] == 0.0 and acc[2] > 0.0  # the floor first
+            vertical = VEH.mass * (acc[2] + GRAVITY)
+            if righting == "cascade":
+                assert T == pytest.approx(vertical * R[2, 2], rel=1e-12)
+            else:
+                assert T == pytest.approx(min(vertical / R[2, 2], top), rel=1e-12)
+                seen += T < top - 1e-9
+    assert seen >= 2  # not only the clipped case
+
+
 def test_the_controllers_motor_model_follows_the_motors_lag():
     """motor_model_step (the controller's model of its motors) against the dynamics' own
     first-order lag, integrated by heun_step over bang-bang commands: within a part in

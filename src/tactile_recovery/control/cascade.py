@@ -373,7 +373,7 @@ def accel_control(acc_cmd, r2, R, w, cpar, mass, inertia, alloc_inv, fmin, fmax,
 
 @njit(cache=True, error_model="numpy", inline="always")
 def thrust_vector_control(t0, t1, t2, r2, max_tilt_rate, R, w, cpar, mass, inertia, alloc_inv,
-                          fmin, fmax, rate_cmd, f_cmd, thrust_first=False):
+                          fmin, fmax, rate_cmd, f_cmd, thrust_first=False, vertical=False):
     """The end of step 2 and steps 3-5 from the thrust vector ``t`` (specific thrust,
     world, m/s^2; ``t2 > 0``, its limits applied) and the yaw rate ``r2``: the collective
     thrust the current attitude delivers of it, the reduced attitude onto ``t``'s
@@ -381,7 +381,10 @@ def thrust_vector_control(t0, t1, t2, r2, max_tilt_rate, R, w, cpar, mass, inert
     ``rate_cmd`` and ``f_cmd``; returns the collective thrust."""
     tn = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
     z0, z1, z2 = t0 / tn, t1 / tn, t2 / tn
-    T = clip_collective(mass * (t0 * R[0, 2] + t1 * R[1, 2] + t2 * R[2, 2]), fmin, fmax)
+    if vertical:
+        T = clip_collective(mass * t2 / max(R[2, 2], 0.5), fmin, fmax)
+    else:
+        T = clip_collective(mass * (t0 * R[0, 2] + t1 * R[1, 2] + t2 * R[2, 2]), fmin, fmax)
     # 3. reduced attitude: rotate body z (e3) onto the desired direction, in the body frame
     angle, ax0, ax1 = tilt_error(R, z0, z1, z2)
     r0, r1 = tilt_rates(angle, ax0, ax1, cpar.attitude_tau, max_tilt_rate)
@@ -598,7 +601,8 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
         max_tilt_rate = 0.5 * cpar.tilt_authority / spin
     T = thrust_vector_control(t0, t1, t2, r2, max_tilt_rate, R, w, cpar, mass, inertia,
                               alloc_inv, fmin, fmax, rate_cmd, f_cmd,
-                              floor_first or (braked and tilt < 0.5 * cpar.max_tilt))
+                              floor_first or (braked and tilt < 0.5 * cpar.max_tilt),
+                              braked and floor_first)
     if braked and stage == STAGE_RIGHTING and R[2, 2] < 0.0:
         # upside down the thrust pushes toward the ground, and the mixer had raised the
         # collective to where the torque fits (mid-range): the torque at the least collective
