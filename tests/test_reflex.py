@@ -178,3 +178,39 @@ def test_a_retreat_past_a_narrow_obstacle_turns_to_the_side_the_vehicle_is_on():
         np.testing.assert_array_equal(reflex.p_rec, p_rec)
     with pytest.raises(ValueError, match="p must be a finite position"):
         reflex.step(v, q, dt, [0.0, np.nan, 1.0])
+
+
+def test_both_ends_of_one_rod_touched_give_the_direction_toward_that_rod():
+    """Eq. 11's tactile direction sums the touched vertices' rod directions; a thin pole along
+    a rod presses both its ends, whose directions cancel. Then the direction is toward the
+    rod (the touched vertices' positions, summed), at any attitude; any other set keeps the
+    rod directions' sum."""
+    from tactile_recovery.control.reflex import tactile_direction
+    from tactile_recovery.math3d import quat_from_euler, quat_to_rotmat
+    from tactile_recovery.vehicle.dynamics import VehicleArrays
+    from tactile_recovery.vehicle.params import VehicleParams
+
+    arr = VehicleArrays(VehicleParams())
+    verts, dirs = arr.vertices, arr.rod_dirs
+    rng = np.random.default_rng(5)
+    R = np.empty((3, 3))
+    n = np.zeros(3)
+    for _ in range(20):
+        quat_to_rotmat(quat_from_euler(*rng.uniform(-np.pi, np.pi, 3)), R)
+        for a, b in VehicleParams().rods:
+            active = np.zeros(len(verts), dtype=np.bool_)
+            active[[a, b]] = True
+            assert np.allclose(dirs[a] + dirs[b], 0.0)  # the printed sum has no direction
+            tactile_direction(R, dirs, verts, active, n)
+            mid = R @ (verts[a] + verts[b])
+            assert np.linalg.norm(mid) > 0.05
+            assert n == pytest.approx(mid, abs=1e-12)
+            active[:] = False
+            active[a] = True
+            tactile_direction(R, dirs, verts, active, n)
+            assert n == pytest.approx(R @ dirs[a], abs=1e-12)
+            c = rng.choice([j for j in range(len(verts))
+                            if j != a and np.linalg.norm(dirs[a] + dirs[j]) > 0.1])
+            active[c] = True
+            tactile_direction(R, dirs, verts, active, n)
+            assert n == pytest.approx(R @ (dirs[a] + dirs[c]), abs=1e-12)

@@ -133,15 +133,24 @@ REFLEX_RUNNING, REFLEX_SETTLED, REFLEX_TIMEOUT = 0, 1, 2
 
 # --- the reflex's equations, compiled: used by the simulator's loop and by :class:`Reflex` ---
 @njit(cache=True, error_model="numpy", inline="always")
-def tactile_direction(Re, rod_dirs, active, n_c):
+def tactile_direction(Re, rod_dirs, vertices, active, n_c):
     """Tactile trigger: ``n_c`` (unnormalised, world) = the sum of the touched vertices' rod
-    directions rotated by ``Re`` (body -> world)."""
+    directions rotated by ``Re`` (body -> world). Where those cancel -- both ends of one rod
+    touched at once, a thin pole along the rod, which Eq. 11 as printed leaves without a
+    direction -- the sum of the touched vertices' positions instead (from the centre toward
+    the touched rod)."""
     for i in range(3):
         n_c[i] = 0.0
     for j in range(rod_dirs.shape[0]):
         if active[j]:
             for i in range(3):
                 n_c[i] += Re[i, 0] * rod_dirs[j, 0] + Re[i, 1] * rod_dirs[j, 1] + Re[i, 2] * rod_dirs[j, 2]
+    if n_c[0] * n_c[0] + n_c[1] * n_c[1] + n_c[2] * n_c[2] > 1e-12:
+        return
+    for j in range(vertices.shape[0]):
+        if active[j]:
+            for i in range(3):
+                n_c[i] += Re[i, 0] * vertices[j, 0] + Re[i, 1] * vertices[j, 1] + Re[i, 2] * vertices[j, 2]
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -227,7 +236,7 @@ def reflex_trigger(rs, rp, trigger, event, active, Re, rod_dirs, vertices, shell
         return False
     fire = False
     if trigger == 1 and event:
-        tactile_direction(Re, rod_dirs, active, rs.n_c)
+        tactile_direction(Re, rod_dirs, vertices, active, rs.n_c)
         fire = True
     elif trigger == 2:
         fire = accel_excess_direction(Re, accel, thrust_accel, rp.accel_threshold, rs.n_c)
