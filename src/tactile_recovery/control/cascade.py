@@ -378,7 +378,9 @@ def thrust_vector_control(t0, t1, t2, r2, max_tilt_rate, R, w, cpar, mass, inert
     world, m/s^2; ``t2 > 0``, its limits applied) and the yaw rate ``r2``: the collective
     thrust the current attitude delivers of it, the reduced attitude onto ``t``'s
     direction (its tilt rate at most ``max_tilt_rate``), the rate loop, the mixer. Writes
-    ``rate_cmd`` and ``f_cmd``; returns the collective thrust."""
+    ``rate_cmd`` and ``f_cmd``; returns the collective thrust. ``vertical``: the collective
+    whose vertical part is ``m t2`` at the current tilt (``m t2 / R_zz``, ``R_zz`` at least
+    0.5) instead of the projection ``m t . b_z``."""
     tn = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
     z0, z1, z2 = t0 / tn, t1 / tn, t2 / tn
     if vertical:
@@ -444,7 +446,10 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
       fitting. While it asks for an upward acceleration the thrust vector is vertical: the
       horizontal retreat waits (turning the body toward it near the floor, the rate loop's
       torques took the collective from the mixer, which gives roll and pitch priority, and
-      the barrier's stops came short).
+      the barrier's stops came short), and (braked and predicted rightings) the collective
+      is the one whose vertical part is the vertical thrust asked for, ``m t_z / cos(tilt)``,
+      not the thrust vector's projection on body z (``cos^2(tilt)`` of it went up at the
+      end of a tilted braked turn).
     * Vertical before horizontal: the thrust vector keeps its vertical part and gives the
       horizontal part only what the motors' collective range has left (and the tilt limit).
     * Stages, as in the collision-recovery literature (attitude, then the fall, then the
