@@ -273,6 +273,15 @@ def shed_collective(f, alloc_inv, fmin, fmax):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def vertical_collective(mass, a_vertical, cos_tilt):
+    """The collective thrust whose vertical part gives the vertical specific thrust
+    ``a_vertical`` (m/s^2) at a tilt of ``cos_tilt`` (taken as at least 0.5: beyond 60 deg
+    the thrust goes mostly sideways): what the recovery controller asks for near the floor
+    and in the braked turn's soft zone."""
+    return mass * a_vertical / max(cos_tilt, 0.5)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def clip_collective(T, fmin, fmax):
     """The collective thrust ``T`` kept within the motors' collective range."""
     T_lo = 0.0
@@ -379,12 +388,12 @@ def thrust_vector_control(t0, t1, t2, r2, max_tilt_rate, R, w, cpar, mass, inert
     thrust the current attitude delivers of it, the reduced attitude onto ``t``'s
     direction (its tilt rate at most ``max_tilt_rate``), the rate loop, the mixer. Writes
     ``rate_cmd`` and ``f_cmd``; returns the collective thrust. ``vertical``: the collective
-    whose vertical part is ``m t2`` at the current tilt (``m t2 / R_zz``, ``R_zz`` at least
-    0.5) instead of the projection ``m t . b_z``."""
+    whose vertical part is ``m t2`` at the current tilt (:func:`vertical_collective`)
+    instead of the projection ``m t . b_z``."""
     tn = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
     z0, z1, z2 = t0 / tn, t1 / tn, t2 / tn
     if vertical:
-        T = clip_collective(mass * t2 / max(R[2, 2], 0.5), fmin, fmax)
+        T = clip_collective(vertical_collective(mass, t2, R[2, 2]), fmin, fmax)
     else:
         T = clip_collective(mass * (t0 * R[0, 2] + t1 * R[1, 2] + t2 * R[2, 2]), fmin, fmax)
     # 3. reduced attitude: rotate body z (e3) onto the desired direction, in the body frame
@@ -561,7 +570,7 @@ def recovery_control(p, v, R, w, p_ref, v_ref, a_ff, yaw_ref, cpar, mass, inerti
             a_z = 0.0
             if vz < 0.0:
                 a_z = max(-vz / lag, _floor_barrier_accel(p[2] - floor, vz, lag, a_top))
-            need = mass * (g + a_z) / max(cos_tilt, 0.5)
+            need = vertical_collective(mass, g + a_z, cos_tilt)
             if T > need:
                 shift = (T - need) / f_cmd.shape[0]
                 for i in range(f_cmd.shape[0]):
