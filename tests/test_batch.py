@@ -1,6 +1,7 @@
 """Batching: a trial is the same alone or in a crowd, and each trial ends on its own."""
 
 import numpy as np
+import pytest
 
 from tactile_recovery import (
     HalfSpace,
@@ -72,3 +73,46 @@ def test_ground_contact_can_be_a_surface_instead_of_an_end():
                    options=SimOptions(duration=0.5, end_on_ground_contact=False))
     assert log.status_names == ["completed"]
     assert log.velocity[:, 0, 2].max() > 1.0  # bounced
+
+
+def _log_arrays(log):
+    """Every array field of a SimLog, by name."""
+    return {k: v for k, v in vars(log).items() if isinstance(v, np.ndarray)}
+
+
+def test_a_log_buffer_gives_the_fresh_logs_own_values_and_reuses_its_memory():
+    """simulation.LogBuffer: a run through a buffer another run has dirtied logs what a
+    fresh log holds, every array bit for bit -- the rows after a trial's end too (zero) --
+    in the same memory when the shape repeats and in new memory when it does not."""
+    from tactile_recovery.simulation import LogBuffer
+
+    world = World([HalfSpace([0.0, 0, 0], [-1, 0, 0])], ground=True)
+    opts = SimOptions(duration=0.6, log_rate=100)
+
+    def flights(B, seed, speed, sink=0.0):
+        x0 = np.array([hover_state(VEH, [-0.8, 0, z], velocity=[speed, 0, -sink])
+                       for z in np.linspace(0.15, 1.0, B)])
+        return x0, np.column_stack([x0[:, 0:3], x0[:, 3:6], np.zeros(B)]), seed
+
+    buf = LogBuffer()
+    # first a run that fills every row (slow, high: all complete), then one whose low
+    # trials hit the ground early -- their later rows must not keep the first run's values
+    x0, ref, seed = flights(8, 1, 0.5)
+    first = simulate(x0, ref, VEH, world, options=opts, seed=seed, log_buffer=buf)
+    assert (first.status == STATUS_NAMES.index("completed")).all()
+    kept = first.position
+    x0, ref, seed = flights(8, 2, 6.0, sink=3.0)
+    fresh = simulate(x0, ref, VEH, world, options=opts, seed=seed)
+    reused = simulate(x0, ref, VEH, world, options=opts, seed=seed, log_buffer=buf)
+    assert (fresh.status == STATUS_NAMES.index("ground_contact")).any()
+    assert np.shares_memory(reused.position, kept)  # the same memory, overwritten
+    a, b = _log_arrays(fresh), _log_arrays(reused)
+    assert a.keys() == b.keys()
+    for k in a:
+        assert a[k].dtype == b[k].dtype and a[k].shape == b[k].shape, k
+        assert a[k].tobytes() == b[k].tobytes(), k  # bit for bit (NaN's too)
+    other = simulate(x0[:5], ref[:5], VEH, world, options=opts, seed=seed, log_buffer=buf)
+    assert not np.shares_memory(other.position, kept)  # another shape: new arrays
+    assert np.array_equal(other.position, fresh.position[:, :5])
+    with pytest.raises(TypeError, match="log_buffer"):
+        simulate(x0, ref, VEH, world, options=opts, log_buffer=np.zeros(3))

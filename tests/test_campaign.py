@@ -17,7 +17,7 @@ import pytest
 from tactile_recovery.cli import main
 from tactile_recovery.errors import ConfigError
 from tactile_recovery.experiments.campaign import cell_seed, load_campaign, run_campaign
-from tactile_recovery.experiments.runners import _submit_all, _worker_threads
+from tactile_recovery.experiments.runners import BLAS_THREADS, _submit_all, _worker_threads
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -170,14 +170,15 @@ def test_workers_and_chunking_do_not_change_the_table(files, reference):
     assert len(list((d / "ref" / "parts").glob("*.parquet"))) == 12
 
 
-def test_pool_workers_run_numba_on_one_thread():
-    env = os.environ.get("NUMBA_NUM_THREADS")
+def test_pool_workers_run_numba_and_blas_on_one_thread():
+    keys = ("NUMBA_NUM_THREADS", *BLAS_THREADS)
+    env = {k: os.environ.get(k) for k in keys}
     pool, futures = _submit_all(2, _worker_threads, [None, None])
     try:
-        assert [f.result(timeout=120) for f in futures] == [(1, 1), (1, 1)]
+        assert [f.result(timeout=120) for f in futures] == [(1, 1, "1", "1", "1")] * 2
     finally:
         pool.shutdown()
-    assert os.environ.get("NUMBA_NUM_THREADS") == env  # the parent's is left as it was
+    assert {k: os.environ.get(k) for k in keys} == env  # the parent's are left as they were
 
 
 def _sweep_cmd(campaign, out, *more):

@@ -8,19 +8,30 @@ import contextlib
 import copy
 import os
 import signal
+import threading
 
 from ..errors import ConfigError
+
+
+#: The variables that set the BLAS libraries' thread counts (one in each pool worker)
+BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+#: The log memory each thread's units reuse (a unit's log is read into its records before
+#: the thread runs the next; simulation.LogBuffer) -- per thread, for a Dask worker's threads
+_LOCAL = threading.local()
 
 
 def run_unit(unit: dict) -> list[dict]:
     """Run one work unit: trials ``first .. first + n - 1`` of one cell. A pure function of
     ``unit``; returns one flat record per trial with the campaign's columns first."""
+    from ..simulation import LogBuffer
     from .metrics import campaign_records
     from .scenario import scenario_from_dict
 
+    if getattr(_LOCAL, "log_buffer", None) is None:
+        _LOCAL.log_buffer = LogBuffer()
     sc = scenario_from_dict(copy.deepcopy(unit["document"]), unit["where"])
     try:
-        log = sc.run(trials=unit["n"], first=unit["first"])
+        log = sc.run(trials=unit["n"], first=unit["first"], log_buffer=_LOCAL.log_buffer)
     except ValueError as exc:  # limits the scenario reader cannot see (e.g. the log size)
         if isinstance(exc, ConfigError):
             raise
@@ -70,10 +81,12 @@ def _init_worker() -> None:
 
 
 def _worker_threads(_=None) -> tuple:
-    """(NUMBA_NUM_THREADS as numba read it, numba's thread count) in this process."""
+    """(NUMBA_NUM_THREADS as numba read it, numba's thread count, the BLAS thread settings
+    OPENBLAS_NUM_THREADS, OMP_NUM_THREADS, MKL_NUM_THREADS) in this process."""
     import numba
 
-    return numba.config.NUMBA_NUM_THREADS, numba.get_num_threads()
+    return (numba.config.NUMBA_NUM_THREADS, numba.get_num_threads(),
+            *(os.environ.get(k) for k in BLAS_THREADS))
 
 
 def _submit_all(workers: int, fn, items):
@@ -84,8 +97,11 @@ def _submit_all(workers: int, fn, items):
 
     ctx = mp.get_context("spawn")
     # the children read NUMBA_NUM_THREADS when they import numba: spawn them with it set
-    # (submit starts the processes; the parent compiles nothing meanwhile)
-    with _environ(NUMBA_NUM_THREADS="1"):
+    # (submit starts the processes; the parent compiles nothing meanwhile); and one BLAS
+    # thread each: their linear algebra is setup work, and OpenBLAS's idle threads spin for
+    # a while after each call, taking a core from the other workers' kernels (Table 2: 1.04-
+    # 1.13x the wall time, docs/performance.md)
+    with _environ(NUMBA_NUM_THREADS="1", **dict.fromkeys(BLAS_THREADS, "1")):
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker)
         futures = {pool.submit(fn, item): item for item in items}
     return pool, futures

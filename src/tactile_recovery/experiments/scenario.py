@@ -349,9 +349,10 @@ class Scenario:
                     field_params=self.field_params,
                     max_known=self.reference.get("max_known", 32), faults=self.faults)
 
-    def run(self, trials: int | None = None, first: int = 0) -> SimLog:
-        """Fly trials ``first .. first + trials - 1`` (all of them by default)."""
-        log = simulate(**self._kwargs(trials, first))
+    def run(self, trials: int | None = None, first: int = 0, log_buffer=None) -> SimLog:
+        """Fly trials ``first .. first + trials - 1`` (all of them by default); ``log_buffer``
+        as :func:`~tactile_recovery.simulation.simulator.simulate` takes it."""
+        log = simulate(**self._kwargs(trials, first), log_buffer=log_buffer)
         log.meta.update(scenario=self.name, seed=self.seed)
         return log
 

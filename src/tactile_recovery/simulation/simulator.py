@@ -416,6 +416,33 @@ def log_arrays(T: int, B: int, V: int, covariance: bool = False) -> LogArrays:
         reflex=np.zeros((T, B), dtype=np.uint8), ref=np.zeros((T, B, 8)))
 
 
+class LogBuffer:
+    """Log memory kept from one :func:`simulate` call to the next (``log_buffer=``).
+
+    A fresh log is fresh memory: on this project's 2-core virtual machine its pages cost more
+    to fault in (about 440 MB/s) than the kernel takes to write them -- a fifth of a Table 2
+    cell of 100 trials (83 MB at 250 Hz; docs/performance.md). A buffer hands the same arrays
+    out again, zeroed, whenever the log's shape repeats (a new shape replaces them): for a
+    loop of runs that reads each log before the next, such as a campaign's worker. The
+    :class:`SimLog` of a run shares the buffer's memory, so it is overwritten by the next run
+    through the same buffer -- copy what must outlive it."""
+
+    def __init__(self) -> None:
+        self._key = None
+        self._arrays = None
+
+    def arrays(self, T: int, B: int, V: int, covariance: bool = False) -> LogArrays:
+        """Zeroed log arrays of ``T`` rows for ``B`` trials (:func:`log_arrays`)."""
+        key = (T, B, V, covariance)
+        if key != self._key:
+            self._arrays, self._key = None, None  # (the old memory goes first)
+            self._arrays, self._key = log_arrays(T, B, V, covariance), key
+        else:
+            for a in self._arrays:
+                a.fill(0)
+        return self._arrays
+
+
 def check_log_size(options: SimOptions, vehicle: VehicleParams, n_trials: int,
                    log_rows: int | None = None) -> int:
     """The log's rows for ``n_trials`` (``log_rows``, or the whole run's); ``ValueError``
@@ -545,6 +572,7 @@ def simulate(
     known_points=None,
     max_known: int = 32,
     faults: FaultParams | None = None,
+    log_buffer: LogBuffer | None = None,
 ) -> SimLog:
     """Run a batch of closed-loop trials.
 
@@ -576,14 +604,20 @@ def simulate(
 
     ``faults``: sensor and motor faults to inject (:class:`~.faults.FaultParams`; default
     none); every injected one is in ``SimLog.fault_events``.
+
+    ``log_buffer``: a :class:`LogBuffer` whose memory the log reuses (the returned log's
+    arrays are then the buffer's until its next use); default a new log.
     """
+    if log_buffer is not None and not isinstance(log_buffer, LogBuffer):
+        raise TypeError(f"log_buffer: a LogBuffer, got {type(log_buffer).__name__}")
     su = _setup(initial_state, reference, vehicle, world, controller, contact, options,
                 actuated, sensors, estimator, seed, first_trial, initial_estimate, reflex, path,
                 field_params, known_points, max_known, faults=faults)
     options, vehicle = su.options, su.vehicle
     tr, T, log_every, use_est = su.trials, su.rows, options.log_every, su.use_estimator
     B = tr.x.shape[0]
-    logs = log_arrays(T, B, vehicle.n_vertices, options.log_covariance)
+    logs = (log_arrays if log_buffer is None else log_buffer.arrays)(
+        T, B, vehicle.n_vertices, options.log_covariance)
     simulate_kernel(su.params, su.vehicle_kernel, su.world, su.route, tr, logs)
     L = logs._asdict()
     status, t_end, events, n_events = tr.status, tr.t_end, tr.events, tr.n_events
