@@ -233,3 +233,111 @@ def test_the_shell_and_core_left_to_their_defaults_follow_a_changed_shell(tmp_pa
     veh.rod_length = 0.3
     veh.validate()
     assert veh.core_radius == pytest.approx(0.075, abs=1e-12)
+
+
+def _shell_contact_oracle(p, R, v, w, verts, kinds, groups, prims, n_groups, shell_radius,
+                          core_radius, cp, ground_group):
+    """shell_contact without its per-point bound, in Python: every point against every
+    primitive within the shell radius of the centre, the same expressions in the same order
+    (the slow reference twin). Also counts the points the bound would have skipped."""
+    from tactile_recovery.contact.model import CLEAR_MARGIN
+    from tactile_recovery.world.sdf import KIND_NONE, primitive_sdf
+
+    V = verts.shape[0]
+    force, torque = np.zeros(3), np.zeros(3)
+    vforce, flags = np.zeros((V, 3)), np.zeros(V, dtype=np.int8)
+    near, ground, skippable = [], False, 0
+    for j in range(kinds.shape[0]):
+        if kinds[j] != KIND_NONE:
+            dc, n0, n1, n2 = primitive_sdf(kinds[j], prims, j, p[0], p[1], p[2])
+            if dc < shell_radius:
+                near.append((j, dc, R.T @ np.array([n0, n1, n2])))
+    if not near:
+        return force, torque, vforce, flags, ground, skippable
+    for i in range(V + 1 if core_radius > 0 else V):
+        rad = 0.0 if i < V else core_radius
+        body = verts[i] if i < V else np.zeros(3)
+        if all(dc - rad + m @ body > CLEAR_MARGIN for _, dc, m in near):
+            skippable += 1
+        r0, r1, r2 = (R[0, 0] * body[0] + R[0, 1] * body[1] + R[0, 2] * body[2],
+                      R[1, 0] * body[0] + R[1, 1] * body[1] + R[1, 2] * body[2],
+                      R[2, 0] * body[0] + R[2, 1] * body[1] + R[2, 2] * body[2]) if i < V else (
+            0.0, 0.0, 0.0)
+        x0, x1, x2 = p[0] + r0, p[1] + r1, p[2] + r2
+        best_d, best_n = np.zeros(n_groups), np.zeros((n_groups, 3))
+        for j, _, _ in near:
+            d, n0, n1, n2 = primitive_sdf(kinds[j], prims, j, x0, x1, x2)
+            d -= rad
+            g = groups[j]
+            if d < best_d[g]:
+                best_d[g], best_n[g] = d, (n0, n1, n2)
+        fx = fy = fz = 0.0
+        for g in range(n_groups):
+            if best_d[g] < 0.0:
+                n0, n1, n2 = best_n[g]
+                c0, c1, c2 = r0 - rad * n0, r1 - rad * n1, r2 - rad * n2
+                f0, f1, f2 = vertex_contact_force(
+                    -best_d[g], n0, n1, n2, v[0] + w[1] * c2 - w[2] * c1,
+                    v[1] + w[2] * c0 - w[0] * c2, v[2] + w[0] * c1 - w[1] * c0, cp)
+                fx += f0
+                fy += f1
+                fz += f2
+                torque[0] += c1 * f2 - c2 * f1
+                torque[1] += c2 * f0 - c0 * f2
+                torque[2] += c0 * f1 - c1 * f0
+                ground = ground or g == ground_group
+                if i < V:
+                    flags[i] = 2 if g == ground_group else max(flags[i], 1)
+        if i < V:
+            vforce[i] = fx, fy, fz
+        force[0] += fx
+        force[1] += fy
+        force[2] += fz
+    return force, torque, vforce, flags, ground, skippable
+
+
+def test_the_per_point_bound_skips_only_points_that_touch_nothing():
+    """shell_contact skips a point when a convex bound clears it of every near primitive;
+    against the same contact without the bound (a reference twin in Python) the forces,
+    torques, per-vertex forces, flags and the ground report are equal bit for bit, for random
+    poses against each kind of primitive (a wall, the ground, a box, a pole thin enough for
+    the core, a sphere, a compound), the centre inside some of them too."""
+    from tactile_recovery import Box, Compound, Cylinder, Sphere
+    from tactile_recovery.contact import shell_contact
+    from tactile_recovery.math3d import quat_from_euler, quat_to_rotmat
+    from tactile_recovery.vehicle.dynamics import VehicleArrays, make_workspace
+    from tactile_recovery.world.obstacles import pack
+
+    world = World([HalfSpace([0.0, 0.0, 0.0], [-1.0, 0.0, 0.0]),
+                   Box([0.6, 1.0, 0.5], [0.4, 0.3, 0.6], rotation=np.eye(3)[[1, 2, 0]]),
+                   Cylinder([-0.3, 1.6, 0.5], 0.04, 2.0),
+                   Sphere([-0.4, 0.3, 0.6], 0.15),
+                   Compound([Box([0.0, 2.4, 0.4], [0.3, 0.3, 0.3]),
+                             Sphere([0.2, 2.4, 0.4], 0.2)])], ground=True)
+    pw = pack(world)
+    kinds, groups, prims = (a[0] for a in pw.broadcast(1))
+    arr = VehicleArrays(VEH)
+    cp = CP.record()
+    V = arr.vertices.shape[0]
+    ws = make_workspace(V, kinds.shape[0], pw.n_groups)
+    near, best_d, best_n = ws[9], ws[10], ws[11]
+    rng = np.random.default_rng(11)
+    touching = skipped = 0
+    for _ in range(1500):
+        p = rng.uniform([-0.6, -0.1, 0.02], [0.8, 2.8, 0.9])
+        R = np.empty((3, 3))
+        quat_to_rotmat(quat_from_euler(*rng.uniform(-np.pi, np.pi, 3)), R)
+        v, w = rng.uniform(-6, 6, 3), rng.uniform(-40, 40, 3)
+        out = (np.zeros(3), np.zeros(3), np.zeros((V, 3)), np.zeros(V, dtype=np.int8))
+        ground = shell_contact(p, R, v, w, arr.vertices, kinds, groups, prims, pw.n_groups,
+                               arr.shell_radius, arr.core_radius, cp, pw.ground_group, *out,
+                               near, best_d, best_n)
+        *ref, ground_ref, skippable = _shell_contact_oracle(
+            p, R, v, w, arr.vertices, kinds, groups, prims, pw.n_groups, arr.shell_radius,
+            arr.core_radius, cp, pw.ground_group)
+        for a, b in zip(out, ref):
+            assert a.tobytes() == b.tobytes(), (p, a, b)
+        assert ground == ground_ref
+        touching += bool(np.any(ref[0]))
+        skipped += skippable
+    assert touching > 300 and skipped > 1000  # both contacts and skips were exercised

@@ -34,6 +34,9 @@ DAMPING_MODELS = ("kelvin-voigt", "printed")
 
 #: A contact force beyond the sum of the vertices' by more than this (N) is the core's.
 CORE_FORCE_TOL = 1e-6
+#: A point whose convex bound (shell_contact) clears every near primitive by more than this
+#: (m) is not tested exactly: some 1e4 times the rounding of a distance 100 m from the origin.
+CLEAR_MARGIN = 1e-9
 
 
 @block("contact")
@@ -105,10 +108,18 @@ def shell_contact(p, R, v, w_world, vertices, kinds, groups, prims, n_groups, sh
     ``p``, ``R``, ``v``, ``w_world``: pose, velocity and world-frame angular velocity.
     Writes ``force`` (3), ``torque`` (3, world frame, about the centre of mass),
     ``vertex_force`` (V, 3) and ``flags`` (V; 1 in contact with anything, 2 in contact with
-    the ground); ``near`` (P, bool), ``best_d`` (G) and ``best_n`` (G, 3) are scratch.
+    the ground); ``near`` (P, 4), ``best_d`` (G) and ``best_n`` (G, 3) are scratch.
     Each obstacle (group) acts on a vertex at most once: for a compound, the part it
     penetrates deepest. Broad phase: a primitive farther than the shell radius from
     the centre cannot touch any vertex (the distances are exact, hence 1-Lipschitz).
+    Per point: every primitive is convex, so its signed distance is a convex function of
+    the point (the supremum of its supporting planes' distances) with the normal ``n`` at
+    the centre as its gradient there, and lies above that tangent plane: a point ``x`` is
+    at least ``dc + n . (x - p)`` from it (``dc`` the centre's distance), inside or out -- for
+    a vertex ``dc + (R^T n) . r_i``, three multiply-adds in the body frame. A point that
+    bound puts clear of every near primitive (by more than :data:`CLEAR_MARGIN`, far beyond
+    the rounding of either expression) touches nothing and is skipped; the others take the
+    exact distance as before, so the forces are the same, bit for bit.
 
     The core (``core_radius > 0``, ``vehicle.core_radius``): a sphere about the centre
     standing for what the rods enclose -- an obstacle thin enough to pass between the
@@ -134,30 +145,44 @@ def shell_contact(p, R, v, w_world, vertices, kinds, groups, prims, n_groups, sh
     touched_ground = False
     any_near = False
     for j in range(P):
-        near[j] = False
+        near[j, 0] = np.inf  # not near
         if kinds[j] != KIND_NONE:
-            dc, _, _, _ = primitive_sdf(kinds[j], prims, j, p[0], p[1], p[2])
+            dc, n0, n1, n2 = primitive_sdf(kinds[j], prims, j, p[0], p[1], p[2])
             if dc < shell_radius:
-                near[j] = True
                 any_near = True
+                near[j, 0] = dc  # and the normal in the body frame, R^T n
+                near[j, 1] = R[0, 0] * n0 + R[1, 0] * n1 + R[2, 0] * n2
+                near[j, 2] = R[0, 1] * n0 + R[1, 1] * n1 + R[2, 1] * n2
+                near[j, 3] = R[0, 2] * n0 + R[1, 2] * n1 + R[2, 2] * n2
     if not any_near:
         return False
     # the vertices, then (i = V, when core_radius > 0) the core: a point at the centre whose
     # surface lies core_radius out, touching at the point of its sphere facing the obstacle
     for i in range(V + 1 if core_radius > 0.0 else V):
-        rad = 0.0
+        rad = 0.0 if i < V else core_radius
+        possible = False  # the convex bound above: can this point touch a near primitive?
+        for j in range(P):
+            dc = near[j, 0]
+            if dc < shell_radius:
+                bound = dc - rad
+                if i < V:
+                    bound += (near[j, 1] * vertices[i, 0] + near[j, 2] * vertices[i, 1]
+                              + near[j, 3] * vertices[i, 2])
+                if bound <= CLEAR_MARGIN:
+                    possible = True
+                    break
+        if not possible:
+            continue
         r0 = r1 = r2 = 0.0
         if i < V:
             r0 = R[0, 0] * vertices[i, 0] + R[0, 1] * vertices[i, 1] + R[0, 2] * vertices[i, 2]
             r1 = R[1, 0] * vertices[i, 0] + R[1, 1] * vertices[i, 1] + R[1, 2] * vertices[i, 2]
             r2 = R[2, 0] * vertices[i, 0] + R[2, 1] * vertices[i, 1] + R[2, 2] * vertices[i, 2]
-        else:
-            rad = core_radius
         x0, x1, x2 = p[0] + r0, p[1] + r1, p[2] + r2
         for g in range(n_groups):
             best_d[g] = 0.0
         for j in range(P):
-            if near[j]:
+            if near[j, 0] < shell_radius:
                 d, n0, n1, n2 = primitive_sdf(kinds[j], prims, j, x0, x1, x2)
                 d -= rad
                 g = groups[j]

@@ -190,7 +190,7 @@ def make_workspace(n_vertices, n_prims, n_groups):
         np.empty(3),
         np.empty((n_vertices, 3)),
         np.empty(n_vertices, dtype=np.int8),
-        np.empty(n_prims, dtype=np.bool_),
+        np.empty((n_prims, 4)),  # (shell_contact's near primitives: distance, normal)
         np.empty(n_groups),
         np.empty((n_groups, 3)),
     )

@@ -21,6 +21,12 @@ box        2     half extents along the local axes
 cylinder   3     radius, half length; the axis is the local z axis
 sphere     4     radius
 ========== ===== ==========================================================
+
+Every kind is convex, so its signed distance is a convex function of the point, and
+:func:`primitive_sdf` returns it with its gradient (a subgradient where it has none: on a
+sphere's centre, a cylinder's axis, inside a box): the contact's per-vertex bound
+(``contact.model.shell_contact``) relies on both. A new kind must keep them or be excluded
+there.
 """
 
 from __future__ import annotations
