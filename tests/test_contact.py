@@ -271,28 +271,21 @@ def _shell_contact_oracle(p, R, v, w, verts, kinds, groups, prims, n_groups, she
             g = groups[j]
             if d < best_d[g]:
                 best_d[g], best_n[g] = d, (n0, n1, n2)
-        fx = fy = fz = 0.0
-        for g in range(n_groups):
-            if best_d[g] < 0.0:
-                n0, n1, n2 = best_n[g]
-                c0, c1, c2 = r0 - rad * n0, r1 - rad * n1, r2 - rad * n2
-                f0, f1, f2 = vertex_contact_force(
-                    -best_d[g], n0, n1, n2, v[0] + w[1] * c2 - w[2] * c1,
-                    v[1] + w[2] * c0 - w[0] * c2, v[2] + w[0] * c1 - w[1] * c0, cp)
-                fx += f0
-                fy += f1
-                fz += f2
-                torque[0] += c1 * f2 - c2 * f1
-                torque[1] += c2 * f0 - c0 * f2
-                torque[2] += c0 * f1 - c1 * f0
-                ground = ground or g == ground_group
-                if i < V:
-                    flags[i] = 2 if g == ground_group else max(flags[i], 1)
+        f_point = np.zeros(3)
+        for g in np.flatnonzero(best_d < 0.0):
+            c = np.array([r0, r1, r2]) - rad * best_n[g]  # the touching point
+            vc = [v[0] + w[1] * c[2] - w[2] * c[1], v[1] + w[2] * c[0] - w[0] * c[2],
+                  v[2] + w[0] * c[1] - w[1] * c[0]]  # v + w x c, Eq. 2 (its order of sums)
+            f = np.array(vertex_contact_force(-best_d[g], *best_n[g], *vc, cp))
+            f_point += f
+            torque += np.array([c[1] * f[2] - c[2] * f[1], c[2] * f[0] - c[0] * f[2],
+                                c[0] * f[1] - c[1] * f[0]])
+            ground = ground or g == ground_group
+            if i < V:
+                flags[i] = 2 if g == ground_group else max(flags[i], 1)
         if i < V:
-            vforce[i] = fx, fy, fz
-        force[0] += fx
-        force[1] += fy
-        force[2] += fz
+            vforce[i] = f_point
+        force += f_point
     return force, torque, vforce, flags, ground, skippable
 
 
