@@ -133,6 +133,15 @@ REFLEX_RUNNING, REFLEX_SETTLED, REFLEX_TIMEOUT = 0, 1, 2
 
 # --- the reflex's equations, compiled: used by the simulator's loop and by :class:`Reflex` ---
 @njit(cache=True, error_model="numpy", inline="always")
+def add_rotated_rows(Re, rows, active, out):
+    """``out += sum of Re @ rows[j]`` over the ``active`` rows (body vectors into world)."""
+    for j in range(rows.shape[0]):
+        if active[j]:
+            for i in range(3):
+                out[i] += Re[i, 0] * rows[j, 0] + Re[i, 1] * rows[j, 1] + Re[i, 2] * rows[j, 2]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def tactile_direction(Re, rod_dirs, vertices, active, n_c):
     """Tactile trigger: ``n_c`` (unnormalised, world) = the sum of the touched vertices' rod
     directions rotated by ``Re`` (body -> world). Where those cancel -- both ends of one rod
@@ -141,16 +150,9 @@ def tactile_direction(Re, rod_dirs, vertices, active, n_c):
     the touched rod)."""
     for i in range(3):
         n_c[i] = 0.0
-    for j in range(rod_dirs.shape[0]):
-        if active[j]:
-            for i in range(3):
-                n_c[i] += Re[i, 0] * rod_dirs[j, 0] + Re[i, 1] * rod_dirs[j, 1] + Re[i, 2] * rod_dirs[j, 2]
-    if n_c[0] * n_c[0] + n_c[1] * n_c[1] + n_c[2] * n_c[2] > 1e-12:
-        return
-    for j in range(vertices.shape[0]):
-        if active[j]:
-            for i in range(3):
-                n_c[i] += Re[i, 0] * vertices[j, 0] + Re[i, 1] * vertices[j, 1] + Re[i, 2] * vertices[j, 2]
+    add_rotated_rows(Re, rod_dirs, active, n_c)
+    if n_c[0] * n_c[0] + n_c[1] * n_c[1] + n_c[2] * n_c[2] <= 1e-12:
+        add_rotated_rows(Re, vertices, active, n_c)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -200,14 +202,14 @@ def contact_location(p, Re, vertices, active, tactile, shell_radius, n_c, out):
         for j in range(vertices.shape[0]):
             if active[j]:
                 cnt += 1
-    for i in range(3):
-        loc = 0.0
-        if cnt > 0:
-            for j in range(vertices.shape[0]):
-                if active[j]:
-                    loc += Re[i, 0] * vertices[j, 0] + Re[i, 1] * vertices[j, 1] + Re[i, 2] * vertices[j, 2]
-            out[i] = p[i] + loc / cnt
-        else:
+    if cnt > 0:
+        for i in range(3):
+            out[i] = 0.0
+        add_rotated_rows(Re, vertices, active, out)
+        for i in range(3):
+            out[i] = p[i] + out[i] / cnt
+    else:
+        for i in range(3):
             out[i] = p[i] + shell_radius * n_c[i]
 
 
